@@ -1,0 +1,59 @@
+"""The task and robot model the core works on.
+
+Rules:
+- These are plain frozen dataclasses: the core must not depend on pydantic or any I/O
+  library. `services.mission` validates JSON into pydantic models and converts them here.
+- Time is counted in steps (integers). A robot moves `speed` world units per step.
+- A robot qualifies for a task when its capabilities are a superset of `reqcap`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True, slots=True)
+class Task:
+    id: str
+    kind: str
+    reqcap: frozenset[str]
+    reqno: int
+    location: tuple[float, float]
+    work: int
+    hard_deps: tuple[str, ...] = ()
+    soft_deps: tuple[str, ...] = ()
+    deadline: int | None = None
+    priority: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class RobotSpec:
+    id: str
+    capabilities: frozenset[str]
+    speed: float
+    start: tuple[float, float]
+
+    def can_do(self, task: Task) -> bool:
+        return task.reqcap <= self.capabilities
+
+
+@dataclass(frozen=True, slots=True)
+class MissionSpec:
+    """A validated mission as the core and the simulator see it (tasks in file order)."""
+
+    name: str
+    tasks: tuple[Task, ...]
+    team: tuple[RobotSpec, ...]
+    params: dict[str, float] = field(default_factory=dict)
+
+    def task(self, task_id: str) -> Task:
+        for t in self.tasks:
+            if t.id == task_id:
+                return t
+        raise KeyError(task_id)
+
+    def robot(self, robot_id: str) -> RobotSpec:
+        for r in self.team:
+            if r.id == robot_id:
+                return r
+        raise KeyError(robot_id)

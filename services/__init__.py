@@ -1,0 +1,1 @@
+"""Code the mrcf processes share: mission model, trace format and validator, CLI."""
