@@ -1,14 +1,37 @@
 """Deterministic in-process simulator: all robot cores, a world and a lossy network.
 
-(API fixed; implementation in progress.)
+Rules:
+- One logical step: failures scheduled for this step happen; every live robot, in id
+  order, gets its Observation and the messages due, and runs `RobotCore.step`; its
+  messages enter the network (delivered `delay` steps later); then the world applies
+  every robot's Command.
+- The world: a robot commanded to a task moves toward its location at its speed; a robot
+  that starts the step at the site executes instead of moving. A task's progress goes up
+  by one in a step when at least `reqno` of the robots executing it count: alive, healthy
+  (not malfunctioning) and holding its reqcap. At `work` it is achieved.
+- A killed robot is removed (crash-stop); a malfunctioning robot keeps running its core
+  and talking, but its work no longer counts (its executor's self-check reports it).
+- All randomness: the network's `random.Random(f"net:{seed}")` and each robot's
+  `random.Random(f"{seed}:{robot_id}")`. The same seed gives a byte-identical trace.
+- active_time: robot-steps spent executing at a task's site. steps: the number of steps
+  until the last task was achieved.
 """
 
 from __future__ import annotations
 
+import math
+import random
 from dataclasses import dataclass, field
 
+from robot_agent.core.cost import CostFn, construction_cost
+from robot_agent.core.messages import Command, Message, Observation
 from robot_agent.core.model import MissionSpec
+from robot_agent.core.params import CoreParams
+from robot_agent.core.robot import RobotCore
+from robot_agent.sim.network import Network
 from services.trace import Event
+
+AT_SITE_EPS = 1e-9
 
 
 @dataclass(frozen=True)
@@ -30,7 +53,222 @@ class SimResult:
     messages: int
     warnings: int
     trace: list[Event] = field(default_factory=list)
+    dropped: int = 0
+    delivered: int = 0
+    warnings_by_precaution: dict[str, int] = field(default_factory=dict)
 
 
-def run_sim(mission: MissionSpec, config: SimConfig) -> SimResult:
-    raise NotImplementedError
+class Simulation:
+    """A run in progress; `run_sim` drives it to the end. Tests may step it by hand."""
+
+    def __init__(
+        self,
+        mission: MissionSpec,
+        config: SimConfig,
+        params: CoreParams | None = None,
+        cost_fn: CostFn = construction_cost,
+    ) -> None:
+        ids = [r.id for r in mission.team]
+        for rid, _ in (*config.kills, *config.malfunctions):
+            if rid not in ids:
+                raise ValueError(f"unknown robot {rid!r} in kill/malfunction schedule")
+        self.mission = mission
+        self.config = config
+        self.tasks = {t.id: t for t in mission.tasks}
+        self.specs = {r.id: r for r in mission.team}
+        self.cores = {
+            r.id: RobotCore(r, mission.tasks, random.Random(f"{config.seed}:{r.id}"), params, cost_fn)
+            for r in sorted(mission.team, key=lambda r: r.id)
+        }
+        self.order = sorted(self.cores)
+        self.alive: set[str] = set(self.order)
+        self.healthy: set[str] = set(self.order)
+        self.position: dict[str, tuple[float, float]] = {r.id: r.start for r in mission.team}
+        self.commands: dict[str, Command] = {r: Command() for r in self.order}
+        self.progress: dict[str, int] = dict.fromkeys(self.tasks, 0)
+        self.achieved: set[str] = set()
+        self.network = Network(self.order, config.loss, config.delay, random.Random(f"net:{config.seed}"))
+        self.kills: dict[int, list[str]] = {}
+        for rid, s in config.kills:
+            self.kills.setdefault(s, []).append(rid)
+        self.malfunctions: dict[int, list[str]] = {}
+        for rid, s in config.malfunctions:
+            self.malfunctions.setdefault(s, []).append(rid)
+        self.trace: list[Event] = []
+        self.active_time = 0
+        self.warnings: dict[str, int] = {}
+        self.now = 0
+        self.last_achieved = 0
+        if config.record_trace:
+            self.trace.append(
+                {
+                    "ev": "start",
+                    "step": 0,
+                    "mission": mission.name,
+                    "seed": config.seed,
+                    "loss": config.loss,
+                    "robots": self.order,
+                    "tasks": [t.id for t in mission.tasks],
+                }
+            )
+
+    @property
+    def done(self) -> bool:
+        return len(self.achieved) == len(self.tasks)
+
+    def _record(self, event: Event) -> None:
+        if self.config.record_trace:
+            self.trace.append(event)
+
+    def _at_site(self, robot: str) -> str | None:
+        cmd = self.commands[robot]
+        if cmd.task is None or cmd.target is None:
+            return None
+        x, y = self.position[robot]
+        if abs(x - cmd.target[0]) <= AT_SITE_EPS and abs(y - cmd.target[1]) <= AT_SITE_EPS:
+            return cmd.task
+        return None
+
+    def step(self) -> None:
+        s = self.now
+        for rid in sorted(self.kills.get(s, ())):
+            if rid in self.alive:
+                self.alive.discard(rid)
+                self._record({"ev": "kill", "step": s, "robot": rid})
+        for rid in sorted(self.malfunctions.get(s, ())):
+            if rid in self.alive and rid in self.healthy:
+                self.healthy.discard(rid)
+                self._record({"ev": "malfunction", "step": s, "robot": rid})
+        for rid in self.order:
+            if rid not in self.alive:
+                continue
+            site = self._at_site(rid)
+            obs = Observation(
+                position=self.position[rid],
+                at_site=site,
+                progress=self.progress[site] if site else 0,
+                achieved=site in self.achieved if site else False,
+                effective=rid in self.healthy,
+            )
+            inbox: list[object] = [obs]
+            inbox.extend(self.network.take(s, rid))
+            out = self.cores[rid].step(s, inbox)
+            for e in out.events:
+                if e.ev == "warning":
+                    name = e.precaution or "unknown"
+                    self.warnings[name] = self.warnings.get(name, 0) + 1
+                    self._record(
+                        {
+                            "ev": "warning",
+                            "step": s,
+                            "robot": rid,
+                            "precaution": name,
+                            "task": e.task,
+                            "reason": e.reason,
+                        }
+                    )
+                else:
+                    self._record(
+                        {
+                            "ev": "role",
+                            "step": s,
+                            "robot": rid,
+                            "op": e.op,
+                            "role": e.role,
+                            "task": e.task,
+                        }
+                    )
+            self._send(s, rid, out.messages)
+            self.commands[rid] = out.command
+        self.network.forget(s)
+        self._world(s)
+        self.now = s + 1
+
+    def _send(self, s: int, rid: str, messages: list[Message]) -> None:
+        self.network.send(s, rid, messages, self.alive)
+
+    def _world(self, s: int) -> None:
+        executing: dict[str, list[str]] = {}
+        for rid in self.order:
+            if rid not in self.alive:
+                continue
+            cmd = self.commands[rid]
+            if cmd.task is None or cmd.target is None:
+                continue
+            site = self._at_site(rid)
+            if site is not None:
+                if cmd.execute and site not in self.achieved:
+                    executing.setdefault(site, []).append(rid)
+                continue
+            x, y = self.position[rid]
+            dx, dy = cmd.target[0] - x, cmd.target[1] - y
+            dist = math.hypot(dx, dy)
+            speed = self.specs[rid].speed
+            if dist <= speed:
+                self.position[rid] = cmd.target
+            else:
+                self.position[rid] = (x + dx / dist * speed, y + dy / dist * speed)
+        for tid in sorted(executing):
+            robots = executing[tid]
+            task = self.tasks[tid]
+            counted = [
+                r
+                for r in robots
+                if r in self.healthy and task.reqcap <= self.specs[r].capabilities
+            ]
+            self.active_time += len(robots)
+            if len(counted) >= task.reqno:
+                self.progress[tid] += 1
+            self._record(
+                {
+                    "ev": "work",
+                    "step": s,
+                    "task": tid,
+                    "robots": robots,
+                    "counted": counted,
+                    "progress": self.progress[tid],
+                }
+            )
+            if self.progress[tid] >= task.work:
+                self.achieved.add(tid)
+                self.last_achieved = s
+                self._record({"ev": "achieved", "step": s, "task": tid})
+
+    def result(self) -> SimResult:
+        completed = self.done
+        steps = self.last_achieved + 1 if completed else self.now
+        warnings = sum(self.warnings.values())
+        self._record(
+            {
+                "ev": "end",
+                "step": self.now,
+                "completed": completed,
+                "steps": steps,
+                "active_time": self.active_time,
+                "messages": self.network.sent,
+                "warnings": warnings,
+            }
+        )
+        return SimResult(
+            completed=completed,
+            steps=steps,
+            active_time=self.active_time,
+            messages=self.network.sent,
+            warnings=warnings,
+            trace=self.trace,
+            dropped=self.network.dropped,
+            delivered=self.network.delivered,
+            warnings_by_precaution=dict(sorted(self.warnings.items())),
+        )
+
+
+def run_sim(
+    mission: MissionSpec,
+    config: SimConfig,
+    params: CoreParams | None = None,
+    cost_fn: CostFn = construction_cost,
+) -> SimResult:
+    sim = Simulation(mission, config, params, cost_fn)
+    while not sim.done and sim.now < config.max_steps:
+        sim.step()
+    return sim.result()

@@ -1,0 +1,67 @@
+"""Tunable timings of the coordination core, validated up front.
+
+All durations are in steps (the core's unit of time: one `step()` call per tick; the
+simulator's logical step, or MRCF_TICK_S seconds in a deployment). Defaults are chosen so
+that at 50% message loss a live peer is heard at least once per timeout window with
+probability > 99% (0.5 ** 8 < 0.004).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+class ConfigError(ValueError):
+    """A core parameter is out of its documented range."""
+
+
+@dataclass(frozen=True, slots=True)
+class CoreParams:
+    # Steps an auction stays open; the offer is re-broadcast every step it is open. >= 2.
+    auction_window: int = 4
+    # Steps a bidder waits for the award after the auction closes, before it may
+    # auction tasks of its own again. >= 1.
+    award_grace: int = 3
+    # Steps an award received stays acceptable. >= 1.
+    award_timeout: int = 4
+    # Steps without hearing an auctioneer (offer or status) before an auctioned task is
+    # considered free again: the auctioneer died mid-auction (precaution 6). >= 2.
+    auction_timeout: int = 8
+    # Steps without hearing any member of another coalition before its task is considered
+    # free again (precaution 4/6 seen from outside). >= 2.
+    coalition_timeout: int = 12
+    # Steps a member waits without hearing its leader before taking over (precaution 4).
+    leader_timeout: int = 8
+    # Steps a leader waits without hearing a member before dropping it (precaution 5).
+    member_timeout: int = 8
+    # Steps a coalition may stay short of reqno members before the leader terminates it.
+    terminate_timeout: int = 20
+    # Steps a released robot stays away from the task it was released from.
+    release_cooldown: int = 12
+    # A robot joins a running coalition only if its cost is below the coalition's max cost
+    # by more than this margin (cost units = steps), so equal-cost robots do not churn.
+    join_margin: float = 2.0
+    # Largest random back-off, in steps, after an auction of one's own was cancelled.
+    max_backoff: int = 3
+    # Steps a robot keeps its own id in a leader's "released" list (re-broadcast).
+    released_memory: int = 6
+
+    def validate(self) -> CoreParams:
+        checks = {
+            "auction_window": self.auction_window >= 2,
+            "award_grace": self.award_grace >= 1,
+            "award_timeout": self.award_timeout >= 1,
+            "auction_timeout": self.auction_timeout >= 2,
+            "coalition_timeout": self.coalition_timeout >= 2,
+            "leader_timeout": self.leader_timeout >= 2,
+            "member_timeout": self.member_timeout >= 2,
+            "terminate_timeout": self.terminate_timeout >= 1,
+            "release_cooldown": self.release_cooldown >= 0,
+            "join_margin": self.join_margin >= 0,
+            "max_backoff": self.max_backoff >= 0,
+            "released_memory": self.released_memory >= 1,
+        }
+        bad = [name for name, ok in checks.items() if not ok]
+        if bad:
+            raise ConfigError(f"core parameters out of range: {', '.join(bad)}")
+        return self

@@ -1,0 +1,748 @@
+"""One robot's coordination core: `step(now, inbox) -> Outbox` and `next_deadline()`.
+
+Rules (the paper's framework, DESIGN.md sections 3-5; mrcf's decisions are marked *):
+- Every step the robot (1) takes in its executor's Observation and the messages heard,
+  updating its world knowledge; (2) performs the duties of its role (auctioneer, leader,
+  member); (3) if it holds no role, selects an action (Figure 2, `selection.py`);
+  (4) broadcasts its Status; (5) tells the executor where to go and whether to execute.
+- Roles are exclusive and change only through `states.ROLE_TRANSITIONS`.
+- A task is a candidate only when the robot is capable, its hard dependencies are known
+  achieved and (*) its soft dependencies are known started. Knowledge of "achieved" and
+  "started" only ever comes from robots that observed it at the task's site, so a robot can
+  never start a task too early, whatever messages are lost.
+- (*) Accept messages go to the leader named in the award (the auctioneer's role ends
+  when it awards). A member's Status is its "under execution" heartbeat: a leader treats
+  it as a join request and as liveness.
+- (*) Members are locked in their coalition: they leave only when released (the leader
+  releases the highest-cost surplus once a cheaper robot has joined), when the task is
+  achieved or terminated, when their leader is gone, or when they malfunction.
+- (*) A robot with bids outstanding does not open an auction of its own until the award
+  could have arrived; it may still join coalitions and accept awards.
+- Precautions (DESIGN.md section 5) each have a name, emitted with every warning:
+  1 invalid_offer, 2 duplicate_coalition / duplicate_auction, 3 missed_update,
+  4 leader_silent, 5 member_silent / terminated, 6 auctioneer_silent / award_unclaimed,
+  7 malfunction.
+- Sets are always iterated sorted: the trace must not depend on the hash seed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from robot_agent.core.auction import select_winners
+from robot_agent.core.cost import CostFn, construction_cost
+from robot_agent.core.messages import (
+    Accept,
+    Achieved,
+    Award,
+    Bid,
+    Cancel,
+    Command,
+    CoreEvent,
+    Join,
+    Leave,
+    Message,
+    Observation,
+    Offer,
+    Outbox,
+    Release,
+    Status,
+    Terminate,
+    Warning,
+)
+from robot_agent.core.model import RobotSpec, Task
+from robot_agent.core.params import CoreParams
+from robot_agent.core.selection import Candidate, Kind, select
+from robot_agent.core.states import Role, RoleEvent, TaskState, next_role
+
+NEVER = -(10**9)
+
+
+class Rng(Protocol):
+    """The slice of `random.Random` the core uses (it is passed in, never imported)."""
+
+    def randint(self, a: int, b: int) -> int: ...
+
+
+@dataclass(slots=True)
+class _Auction:
+    task: str
+    closes_at: int
+    bids: dict[str, float]
+
+
+@dataclass(slots=True)
+class _Member:
+    cost: float
+    last: int
+    healthy: bool = True
+
+
+@dataclass(slots=True)
+class _Coalition:
+    """Leader side."""
+
+    task: str
+    members: dict[str, _Member]
+    released: dict[str, int] = field(default_factory=dict)
+    short_since: int | None = None
+    progress: int = 0
+
+
+@dataclass(slots=True)
+class _Membership:
+    """Member side."""
+
+    task: str
+    leader: str
+    last_leader: int
+    leader_seen: bool = False
+    peers: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class _View:
+    """What this robot knows of other robots' activity on one task."""
+
+    auctioneer: str | None = None
+    auction_last: int = NEVER
+    leader: str | None = None
+    coalition_last: int = NEVER
+    members: tuple[str, ...] = ()
+    maxcost: float = 0.0
+
+
+@dataclass(slots=True)
+class _AwardInfo:
+    auctioneer: str
+    coalition: tuple[str, ...]
+    expires: int
+
+
+class RobotCore:
+    def __init__(
+        self,
+        spec: RobotSpec,
+        tasks: Iterable[Task],
+        rng: Rng,
+        params: CoreParams | None = None,
+        cost_fn: CostFn = construction_cost,
+    ) -> None:
+        self.spec = spec
+        self.id = spec.id
+        self.tasks: dict[str, Task] = {t.id: t for t in tasks}
+        self.capable: tuple[Task, ...] = tuple(
+            t for t in self.tasks.values() if t.reqcap <= spec.capabilities
+        )
+        self.rng = rng
+        self.params = (params or CoreParams()).validate()
+        self.cost_fn = cost_fn
+        self.now = 0
+        self.position: tuple[float, float] = spec.start
+        self.healthy = True
+        self.at_site: str | None = None
+        self.site_progress = 0
+        # world knowledge
+        self.achieved: set[str] = set()
+        self.started: set[str] = set()
+        self._achieved_snap: frozenset[str] = frozenset()
+        self._started_snap: frozenset[str] = frozenset()
+        self.views: dict[str, _View] = {}
+        self.robots_last: dict[str, int] = {}
+        self.progress: dict[str, int] = {}
+        # own commitments
+        self.role: Role | None = None
+        self.task: str | None = None
+        self.auction: _Auction | None = None
+        self.coalition: _Coalition | None = None
+        self.membership: _Membership | None = None
+        self.awards: dict[str, _AwardInfo] = {}
+        self.pending_bids: dict[str, int] = {}
+        self.backoff: dict[str, int] = {}
+        self.cooldown: dict[str, int] = {}
+        self.announced: set[str] = set()
+        # counters
+        self.dropped = 0
+        self.warnings = 0
+        self._out: list[Message] = []
+        self._events: list[CoreEvent] = []
+
+    # ------------------------------------------------------------------ driver API
+
+    def step(self, now: int, inbox: Iterable[object]) -> Outbox:
+        self.now = now
+        self._out = []
+        self._events = []
+        for item in inbox:
+            handler = self._handlers.get(type(item))
+            if handler is None:
+                self.dropped += 1
+                continue
+            handler(self, item)
+        if self.healthy:
+            self._role_duties()
+        self._expire()
+        if self.role is None and self.healthy:
+            self._select_action()
+        self._out.append(self._status())
+        return Outbox(self._out, self._command(), self._events)
+
+    def next_deadline(self) -> int:
+        """The step at which the core must run again even if nothing arrives."""
+        return self.now + 1
+
+    def task_state(self, task_id: str) -> TaskState:
+        if task_id in self.achieved:
+            return TaskState.ACHIEVED
+        if self.task == task_id and self.role is not None:
+            if self.role is Role.AUCTIONEER:
+                return TaskState.SELECTED
+            return TaskState.OWN if self.at_site == task_id else TaskState.READY
+        if task_id in self.awards:
+            return TaskState.AWARDED
+        v = self.views.get(task_id)
+        if v is not None and v.leader is not None:
+            return TaskState.OTHERS
+        if v is not None and v.auctioneer is not None:
+            return TaskState.AUCTIONED
+        return TaskState.FREE
+
+    # ------------------------------------------------------------------ helpers
+
+    def _send(self, msg: Message) -> None:
+        self._out.append(msg)
+
+    def _warn(self, precaution: str, task: str | None, reason: str) -> None:
+        self.warnings += 1
+        self._events.append(CoreEvent("warning", task, precaution=precaution, reason=reason))
+
+    def _set_role(self, event: RoleEvent, task: str | None) -> None:
+        new = next_role(self.role, event)
+        if self.role is not None:
+            self._events.append(CoreEvent("role", self.task, op="end", role=self.role.value))
+        if new is not None:
+            self._events.append(CoreEvent("role", task, op="begin", role=new.value))
+        self.role = new
+        self.task = task if new is not None else None
+        if new is Role.LEADER or new is Role.MEMBER:
+            self.views.pop(task or "", None)  # my own coalition is not "executed by others"
+        if new is not Role.AUCTIONEER:
+            self.auction = None
+        if new is not Role.LEADER:
+            self.coalition = None
+        if new is not Role.MEMBER:
+            self.membership = None
+
+    def _view(self, task_id: str) -> _View:
+        v = self.views.get(task_id)
+        if v is None:
+            v = self.views[task_id] = _View()
+        return v
+
+    def _cost(self, task: Task) -> float:
+        return self.cost_fn(self.spec, self.position, task, self.progress.get(task.id, 0))
+
+    def _deps_ok(self, task: Task) -> bool:
+        achieved, started = self.achieved, self.started
+        return all(d in achieved for d in task.hard_deps) and all(
+            d in started for d in task.soft_deps
+        )
+
+    def _learn_started(self, task_id: str) -> None:
+        if task_id not in self.started:
+            self.started.add(task_id)
+            self._started_snap = frozenset(self.started)
+
+    def _learn_achieved(self, task_id: str, via: str) -> None:
+        if task_id in self.achieved or task_id not in self.tasks:
+            return
+        self.achieved.add(task_id)
+        self._achieved_snap = frozenset(self.achieved)
+        self._learn_started(task_id)
+        if via == "rebroadcast":
+            self._warn("missed_update", task_id, "completion learned from a re-broadcast")
+        self.views.pop(task_id, None)
+        self.awards.pop(task_id, None)
+        self.pending_bids.pop(task_id, None)
+        if self.task == task_id and self.role is not None:
+            if self.role in (Role.LEADER, Role.MEMBER) and task_id not in self.announced:
+                self.announced.add(task_id)
+                self._send(Achieved(self.id, task_id))
+            self._set_role(RoleEvent.FINISH, None)
+
+    # ------------------------------------------------------------------ inputs
+
+    def _on_observation(self, obs: Observation) -> None:
+        self.position = obs.position
+        self.at_site = obs.at_site
+        if obs.at_site is None or obs.at_site != self.task:
+            return
+        task_id = obs.at_site
+        if obs.progress > self.progress.get(task_id, 0):
+            self.progress[task_id] = obs.progress
+        if obs.progress > 0:
+            self._learn_started(task_id)
+        if obs.achieved:
+            self._learn_achieved(task_id, via="observed")
+            return
+        if not obs.effective and self.healthy:
+            self._malfunction(task_id)
+
+    def _malfunction(self, task_id: str) -> None:
+        """Precaution 7: my share has no effect any more. Leave, and never bid again."""
+        self.healthy = False
+        self._warn("malfunction", task_id, "own execution has no effect: leaving the task")
+        if self.role is Role.MEMBER and self.membership is not None:
+            self._send(Leave(self.id, self.membership.leader, task_id))
+        if self.role is not None:
+            self._set_role(RoleEvent.LEAVE, None)
+
+    def _on_status(self, m: Status) -> None:
+        src = m.src
+        self.robots_last[src] = self.now
+        a = self.auction
+        if a is not None and m.role is not None and src in a.bids:
+            del a.bids[src]  # the bidder took up another role since: its bid is void
+        if not m.achieved <= self.achieved:
+            for t in sorted(m.achieved - self.achieved):
+                self._learn_achieved(t, via="rebroadcast")
+        if not m.started <= self.started:
+            self.started |= m.started & self.tasks.keys()
+            self._started_snap = frozenset(self.started)
+        ms = self.membership
+        if (
+            ms is not None
+            and src == ms.leader
+            and ms.leader_seen
+            and (m.role != Role.LEADER.value or m.task != ms.task)
+        ):
+            # Precaution 4, fast path: my leader says it no longer leads my task.
+            ms.last_leader = NEVER
+        t = m.task
+        if t is None or t in self.achieved or t not in self.tasks:
+            return
+        if m.progress > self.progress.get(t, 0):
+            self.progress[t] = m.progress
+        role = m.role
+        if role == Role.AUCTIONEER.value:
+            if self.role is Role.AUCTIONEER and self.task == t:
+                self._duplicate_auction(src, t)
+            elif self.task != t:
+                v = self._view(t)
+                if v.leader is None:
+                    v.auctioneer, v.auction_last = src, self.now
+            return
+        if role not in (Role.LEADER.value, Role.MEMBER.value):
+            return
+        leader = src if role == Role.LEADER.value else m.leader
+        if self.task == t and self.role is Role.LEADER and self.coalition is not None:
+            if role == Role.MEMBER.value and leader == self.id:
+                self._add_member(src, m.cost, m.healthy)
+            elif role == Role.LEADER.value:
+                self._duplicate_coalition(src, t)
+            return
+        if self.task == t and self.role is Role.MEMBER and ms is not None:
+            if role == Role.LEADER.value:
+                if src == ms.leader:
+                    ms.last_leader, ms.leader_seen = self.now, True
+                    if self.id in m.released:
+                        self._released(t, "release learned from the leader's re-broadcast")
+                elif src < ms.leader or not ms.leader_seen:
+                    self._warn("duplicate_coalition", t, f"following leader {src}, not {ms.leader}")
+                    ms.leader, ms.last_leader, ms.leader_seen = src, self.now, True
+            else:
+                ms.peers[src] = self.now
+            return
+        v = self._view(t)
+        v.leader, v.coalition_last, v.auctioneer = leader, self.now, None
+        if role == Role.LEADER.value:
+            v.members, v.maxcost = m.members, m.maxcost
+        elif leader == self.id and self.role is None and self.healthy:
+            # A member follows me as its leader, so an award naming me leader was lost.
+            task = self.tasks[t]
+            if task.reqcap <= self.spec.capabilities and self._deps_ok(task):
+                if t not in self.awards:
+                    self._warn("missed_update", t, f"{src} follows me as leader: award lost")
+                self.awards[t] = _AwardInfo(src, (self.id, src), self.now + 1)
+
+    def _on_offer(self, m: Offer) -> None:
+        src, t = m.src, m.task
+        if t not in self.tasks:
+            self.dropped += 1
+            return
+        if t in self.achieved:
+            self._invalid_offer(src, t, "achieved", None)
+            return
+        if self.task == t and self.role in (Role.LEADER, Role.MEMBER):
+            leader = self.id if self.role is Role.LEADER else self._my_leader()
+            self._invalid_offer(src, t, "executing", leader)
+            return
+        v = self._view(t)
+        if v.leader is not None:
+            self._invalid_offer(src, t, "executing", v.leader)
+            return
+        if self.role is Role.AUCTIONEER and self.task == t:
+            if not self._duplicate_auction(src, t):
+                return
+        elif v.auctioneer is not None and v.auctioneer != src and v.auctioneer < src:
+            self._invalid_offer(src, t, "auctioned", v.auctioneer)
+            return
+        v.auctioneer, v.auction_last = src, self.now
+        if self.role is None and self.healthy:
+            task = self.tasks[t]
+            if task.reqcap <= self.spec.capabilities and self._deps_ok(task):
+                self._send(Bid(self.id, src, t, self._cost(task)))
+                self.pending_bids[t] = m.closes_at + self.params.award_grace
+
+    def _invalid_offer(self, auctioneer: str, t: str, reason: str, detail: str | None) -> None:
+        """Precaution 1: the auctioneer's knowledge is stale: warn it."""
+        self._warn("invalid_offer", t, f"offer by {auctioneer} for a task {reason}")
+        self._send(Warning(self.id, auctioneer, t, reason, detail))
+
+    def _duplicate_auction(self, other: str, t: str) -> bool:
+        """Precaution 2 for auctions: the lower robot id keeps its auction.
+
+        Returns True when this robot yielded (so it may bid in the other auction)."""
+        if other < self.id:
+            self._warn("duplicate_auction", t, f"yielding to the auction of {other}")
+            self._send(Cancel(self.id, t))
+            self._set_role(RoleEvent.CLOSE_AUCTION, None)
+            return True
+        self._send(Warning(self.id, other, t, "auctioned", self.id))
+        return False
+
+    def _duplicate_coalition(self, other: str, t: str) -> None:
+        """Precaution 2: two coalitions execute one task; the lower leader id keeps it."""
+        if other < self.id:
+            self._warn("duplicate_coalition", t, f"stepping down: {other} leads it too")
+            self._set_role(RoleEvent.STEP_DOWN, t)
+            self.membership = _Membership(t, other, self.now, leader_seen=True)
+            self._send(Join(self.id, other, t, self._cost(self.tasks[t])))
+
+    def _my_leader(self) -> str | None:
+        return self.membership.leader if self.membership is not None else None
+
+    def _on_bid(self, m: Bid) -> None:
+        a = self.auction
+        if a is not None and a.task == m.task and self.now <= a.closes_at:
+            a.bids[m.src] = m.cost
+
+    def _on_warning(self, m: Warning) -> None:
+        t = m.task
+        if t not in self.tasks:
+            self.dropped += 1
+            return
+        if m.reason == "achieved":
+            self._learn_achieved(t, via="warning")
+            return
+        mine = self.role is Role.AUCTIONEER and self.task == t
+        v = self._view(t)
+        if m.reason == "executing" and m.detail is not None:
+            v.leader, v.coalition_last, v.auctioneer = m.detail, self.now, None
+        elif m.reason == "auctioned" and m.detail is not None:
+            if mine and m.detail > self.id:
+                return  # I keep my auction; the other one yields
+            v.auctioneer, v.auction_last = m.detail, self.now
+        if mine:
+            self._warn("invalid_offer", t, f"auction withdrawn: {m.src} says {m.reason}")
+            self._send(Cancel(self.id, t))
+            self._set_role(RoleEvent.CLOSE_AUCTION, None)
+
+    def _on_cancel(self, m: Cancel) -> None:
+        v = self.views.get(m.task)
+        if v is not None and v.auctioneer == m.src:
+            v.auctioneer = None
+        self.pending_bids.pop(m.task, None)
+
+    def _on_award(self, m: Award) -> None:
+        t = m.task
+        if t not in self.tasks or t in self.achieved or not m.coalition:
+            return
+        self.pending_bids.pop(t, None)
+        if self.task == t and self.role in (Role.LEADER, Role.MEMBER):
+            return
+        v = self._view(t)
+        v.leader, v.coalition_last, v.auctioneer = m.coalition[0], self.now, None
+        v.members, v.maxcost = m.coalition, max(m.costs, default=0.0)
+        if self.id in m.coalition and self.role is None and self.healthy:
+            self.awards[t] = _AwardInfo(m.src, m.coalition, self.now + self.params.award_timeout)
+
+    def _on_accept(self, m: Accept) -> None:
+        if self.role is Role.LEADER and self.task == m.task:
+            self._add_member(m.src, m.cost, True)
+
+    def _on_join(self, m: Join) -> None:
+        if self.role is Role.LEADER and self.task == m.task:
+            self._add_member(m.src, m.cost, True)
+
+    def _on_release(self, m: Release) -> None:
+        if self.role is Role.MEMBER and self.task == m.task and m.src == self._my_leader():
+            self._released(m.task, None)
+
+    def _released(self, t: str, missed: str | None) -> None:
+        if missed is not None:
+            self._warn("missed_update", t, missed)
+        self._set_role(RoleEvent.RELEASED, None)
+        self.cooldown[t] = self.now + self.params.release_cooldown
+
+    def _on_leave(self, m: Leave) -> None:
+        c = self.coalition
+        if c is not None and c.task == m.task:
+            c.members.pop(m.src, None)
+
+    def _on_achieved(self, m: Achieved) -> None:
+        self._learn_achieved(m.task, via="message")
+
+    def _on_terminate(self, m: Terminate) -> None:
+        t = m.task
+        v = self.views.get(t)
+        if v is not None and v.leader == m.src:
+            v.leader, v.members = None, ()
+        if self.role is Role.MEMBER and self.task == t and self._my_leader() == m.src:
+            self._set_role(RoleEvent.TERMINATE, None)
+
+    _handlers: dict[type, Callable[[RobotCore, Any], None]] = {}
+
+    # ------------------------------------------------------------------ role duties
+
+    def _role_duties(self) -> None:
+        if self.role is Role.AUCTIONEER:
+            self._auctioneer_duties()
+        elif self.role is Role.LEADER:
+            self._leader_duties()
+        elif self.role is Role.MEMBER:
+            self._member_duties()
+
+    def _auctioneer_duties(self) -> None:
+        a = self.auction
+        assert a is not None
+        if self.now < a.closes_at:
+            self._send(Offer(self.id, a.task, a.closes_at))
+            return
+        task = self.tasks[a.task]
+        winners = select_winners(a.bids, task.reqno)
+        self._set_role(RoleEvent.CLOSE_AUCTION, None)
+        if winners is None:
+            self._send(Cancel(self.id, task.id))
+            self.backoff[task.id] = self.now + 1 + self.rng.randint(0, self.params.max_backoff)
+            return
+        costs = tuple(a.bids[r] for r in winners)
+        self._send(Award(self.id, task.id, winners, costs))
+        v = self._view(task.id)
+        v.leader, v.coalition_last, v.auctioneer = winners[0], self.now, None
+        v.members, v.maxcost = winners, max(costs)
+        if self.id in winners:
+            self.awards[task.id] = _AwardInfo(self.id, winners, self.now + 1)
+
+    def _add_member(self, robot: str, cost: float, healthy: bool) -> None:
+        c = self.coalition
+        assert c is not None
+        if robot in c.released and self.now - c.released[robot] <= self.params.released_memory:
+            return  # a released member's last heartbeats are not a join request
+        if not healthy:
+            c.members.pop(robot, None)
+            return
+        info = c.members.get(robot)
+        if info is None:
+            c.members[robot] = _Member(cost, self.now, healthy)
+        else:
+            info.cost, info.last, info.healthy = cost, self.now, healthy
+
+    def _leader_duties(self) -> None:
+        c = self.coalition
+        assert c is not None
+        task = self.tasks[c.task]
+        p = self.params
+        c.members[self.id] = _Member(self._cost(task), self.now)
+        for r in sorted(c.members):
+            if r != self.id and self.now - c.members[r].last > p.member_timeout:
+                del c.members[r]
+                self._warn("member_silent", task.id, f"member {r} went silent: dropped")
+        surplus = len(c.members) - task.reqno
+        if surplus > 0:
+            others = sorted(
+                ((info.cost, r) for r, info in c.members.items() if r != self.id), reverse=True
+            )
+            for _, r in others[:surplus]:
+                del c.members[r]
+                c.released[r] = self.now
+                self._send(Release(self.id, r, task.id))
+        if len(c.members) < task.reqno:
+            if c.short_since is None:
+                c.short_since = self.now
+            elif self.now - c.short_since >= p.terminate_timeout:
+                self._warn("terminated", task.id, "coalition stayed short of members")
+                self._send(Terminate(self.id, task.id))
+                self._set_role(RoleEvent.TERMINATE, None)
+                return
+        else:
+            c.short_since = None
+        for r in [r for r, s in c.released.items() if self.now - s > p.released_memory]:
+            del c.released[r]
+
+    def _member_duties(self) -> None:
+        ms = self.membership
+        assert ms is not None
+        p = self.params
+        if self.now - ms.last_leader <= p.leader_timeout and ms.last_leader != NEVER:
+            return
+        # Precaution 4: the leader went silent (or never showed up). The lowest id among
+        # the live members I know takes over; the others wait for its status.
+        live = [
+            r
+            for r, last in ms.peers.items()
+            if r != ms.leader and self.now - last <= p.member_timeout
+        ]
+        candidate = min([self.id, *live])
+        if candidate == self.id:
+            self._warn("leader_silent", ms.task, f"leader {ms.leader} silent: taking over")
+            peers = {r: _Member(0.0, ms.peers[r]) for r in live}
+            peers[self.id] = _Member(self._cost(self.tasks[ms.task]), self.now)
+            self._set_role(RoleEvent.TAKE_OVER, ms.task)
+            self.coalition = _Coalition(ms.task, peers)
+        else:
+            ms.last_leader, ms.leader, ms.leader_seen = self.now, candidate, False
+
+    # ------------------------------------------------------------------ expiry
+
+    def _expire(self) -> None:
+        now, p = self.now, self.params
+        for t in sorted(self.views):
+            v = self.views[t]
+            if v.auctioneer is not None and now - v.auction_last > p.auction_timeout:
+                v.auctioneer = None
+                if t in self.pending_bids:
+                    self._warn("auctioneer_silent", t, "auction never closed: task free again")
+            if v.leader is not None and now - v.coalition_last > p.coalition_timeout:
+                v.leader, v.members = None, ()
+                self._warn("award_unclaimed", t, "no coalition heard: task free again")
+        for t in [t for t, a in self.awards.items() if a.expires < now]:
+            del self.awards[t]
+        for d in (self.pending_bids, self.backoff, self.cooldown):
+            for t in [t for t, until in d.items() if until < now]:
+                del d[t]
+
+    # ------------------------------------------------------------------ action selection
+
+    def candidates(self) -> list[Candidate]:
+        """Figure 2's priority queue: every task this robot could take up right now."""
+        out: list[Candidate] = []
+        allow_free = not self.pending_bids
+        margin = self.params.join_margin
+        for task in self.capable:
+            t = task.id
+            if t in self.achieved or not self._deps_ok(task):
+                continue
+            cost = self._cost(task)
+            if t in self.awards:
+                out.append(Candidate(t, Kind.AWARD, cost, priority=task.priority))
+                continue
+            v = self.views.get(t)
+            if v is not None and v.leader is not None:
+                short = len(v.members) < task.reqno
+                if (
+                    v.leader != self.id
+                    and t not in self.cooldown
+                    and (short or cost < v.maxcost - margin)
+                ):
+                    out.append(Candidate(t, Kind.JOIN, cost, priority=task.priority))
+                continue
+            if v is not None and v.auctioneer is not None:
+                continue
+            if allow_free and t not in self.backoff:
+                out.append(
+                    Candidate(
+                        t,
+                        Kind.FREE,
+                        cost,
+                        n_soft=len(task.soft_deps),
+                        reqno=task.reqno,
+                        priority=task.priority,
+                    )
+                )
+        return out
+
+    def _select_action(self) -> None:
+        choice = select(self.candidates())
+        if choice is None:
+            return
+        t = choice.task
+        if choice.kind is Kind.FREE:
+            self._set_role(RoleEvent.OPEN_AUCTION, t)
+            self.auction = _Auction(t, self.now + self.params.auction_window, {self.id: choice.cost})
+            self._send(Offer(self.id, t, self.auction.closes_at))
+            return
+        if choice.kind is Kind.JOIN:
+            v = self.views[t]
+            assert v.leader is not None
+            self._set_role(RoleEvent.JOIN, t)
+            self.membership = _Membership(t, v.leader, self.now)
+            self._send(Join(self.id, v.leader, t, choice.cost))
+            return
+        award = self.awards[t]
+        self.awards.clear()
+        leader = award.coalition[0]
+        if leader == self.id:
+            self._set_role(RoleEvent.ACCEPT_LEAD, t)
+            self.coalition = _Coalition(t, {self.id: _Member(choice.cost, self.now)})
+        else:
+            self._set_role(RoleEvent.ACCEPT_MEMBER, t)
+            self.membership = _Membership(t, leader, self.now)
+            self._send(Accept(self.id, leader, t, choice.cost))
+
+    # ------------------------------------------------------------------ outputs
+
+    def _status(self) -> Status:
+        role = self.role.value if self.role is not None else None
+        t = self.task
+        cost = self._cost(self.tasks[t]) if t is not None else 0.0
+        progress = self.progress.get(t, 0) if t is not None else 0
+        members: tuple[str, ...] = ()
+        maxcost = 0.0
+        released: tuple[str, ...] = ()
+        if self.role is Role.LEADER and self.coalition is not None:
+            c = self.coalition
+            members = (self.id, *sorted(r for r in c.members if r != self.id))
+            maxcost = max(info.cost for info in c.members.values())
+            released = tuple(sorted(c.released))
+        return Status(
+            src=self.id,
+            role=role,
+            task=t,
+            leader=self.id if self.role is Role.LEADER else self._my_leader(),
+            cost=cost,
+            at_site=self.at_site is not None and self.at_site == t,
+            healthy=self.healthy,
+            position=self.position,
+            achieved=self._achieved_snap,
+            started=self._started_snap,
+            progress=progress,
+            members=members,
+            maxcost=maxcost,
+            released=released,
+        )
+
+    def _command(self) -> Command:
+        if self.role in (Role.LEADER, Role.MEMBER) and self.healthy and self.task is not None:
+            task = self.tasks[self.task]
+            return Command(task.id, task.location, execute=True)
+        return Command()
+
+
+RobotCore._handlers = {
+    Observation: RobotCore._on_observation,
+    Status: RobotCore._on_status,
+    Offer: RobotCore._on_offer,
+    Bid: RobotCore._on_bid,
+    Warning: RobotCore._on_warning,
+    Cancel: RobotCore._on_cancel,
+    Award: RobotCore._on_award,
+    Accept: RobotCore._on_accept,
+    Join: RobotCore._on_join,
+    Release: RobotCore._on_release,
+    Leave: RobotCore._on_leave,
+    Achieved: RobotCore._on_achieved,
+    Terminate: RobotCore._on_terminate,
+}
