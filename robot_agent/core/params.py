@@ -41,7 +41,8 @@ class CoreParams:
     # A robot joins a running coalition only if its cost is below the coalition's max cost
     # by more than this margin (cost units = steps), so equal-cost robots do not churn.
     join_margin: float = 2.0
-    # Largest random back-off, in steps, after an auction of one's own was cancelled.
+    # Largest random back-off, in steps, before auctioning again after an auction of
+    # one's own was cancelled; it doubles with each consecutive cancel, up to 16x.
     max_backoff: int = 3
     # Steps a robot keeps its own id in a leader's "released" list (re-broadcast).
     released_memory: int = 6

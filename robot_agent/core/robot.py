@@ -118,6 +118,7 @@ class _View:
 class _AwardInfo:
     auctioneer: str
     coalition: tuple[str, ...]
+    costs: tuple[float, ...]
     expires: int
 
 
@@ -163,6 +164,7 @@ class RobotCore:
         self.backoff: dict[str, int] = {}
         self.cooldown: dict[str, int] = {}
         self.announced: set[str] = set()
+        self.cancelled_in_a_row = 0
         # counters
         self.dropped = 0
         self.warnings = 0
@@ -296,6 +298,10 @@ class RobotCore:
         self._warn("malfunction", task_id, "own execution has no effect: leaving the task")
         if self.role is Role.MEMBER and self.membership is not None:
             self._send(Leave(self.id, self.membership.leader, task_id))
+        if self.role is Role.LEADER and self.coalition is not None:
+            if not any(r != self.id for r in self.coalition.members):
+                self._send(Terminate(self.id, task_id))  # nobody to hand over to
+            # else: my members see my status drop the task and take over at once
         if self.role is not None:
             self._set_role(RoleEvent.LEAVE, None)
 
@@ -365,7 +371,7 @@ class RobotCore:
             if task.reqcap <= self.spec.capabilities and self._deps_ok(task):
                 if t not in self.awards:
                     self._warn("missed_update", t, f"{src} follows me as leader: award lost")
-                self.awards[t] = _AwardInfo(src, (self.id, src), self.now + 1)
+                self.awards[t] = _AwardInfo(src, (self.id, src), (m.cost, m.cost), self.now + 1)
 
     def _on_offer(self, m: Offer) -> None:
         src, t = m.src, m.task
@@ -467,7 +473,9 @@ class RobotCore:
         v.leader, v.coalition_last, v.auctioneer = m.coalition[0], self.now, None
         v.members, v.maxcost = m.coalition, max(m.costs, default=0.0)
         if self.id in m.coalition and self.role is None and self.healthy:
-            self.awards[t] = _AwardInfo(m.src, m.coalition, self.now + self.params.award_timeout)
+            self.awards[t] = _AwardInfo(
+                m.src, m.coalition, m.costs, self.now + self.params.award_timeout
+            )
 
     def _on_accept(self, m: Accept) -> None:
         if self.role is Role.LEADER and self.task == m.task:
@@ -525,16 +533,24 @@ class RobotCore:
         winners = select_winners(a.bids, task.reqno)
         self._set_role(RoleEvent.CLOSE_AUCTION, None)
         if winners is None:
+            # Exponential back-off over consecutive failed auctions breaks the symmetry of
+            # robots that keep auctioning at the same time and so never bid for each other.
             self._send(Cancel(self.id, task.id))
-            self.backoff[task.id] = self.now + 1 + self.rng.randint(0, self.params.max_backoff)
+            self.cancelled_in_a_row += 1
+            spread = self.params.max_backoff * 2 ** min(self.cancelled_in_a_row - 1, 4)
+            wait = 1 + self.rng.randint(0, spread)
+            for t in self.tasks:
+                if t not in self.achieved:
+                    self.backoff[t] = max(self.backoff.get(t, 0), self.now + wait)
             return
+        self.cancelled_in_a_row = 0
         costs = tuple(a.bids[r] for r in winners)
         self._send(Award(self.id, task.id, winners, costs))
         v = self._view(task.id)
         v.leader, v.coalition_last, v.auctioneer = winners[0], self.now, None
         v.members, v.maxcost = winners, max(costs)
         if self.id in winners:
-            self.awards[task.id] = _AwardInfo(self.id, winners, self.now + 1)
+            self.awards[task.id] = _AwardInfo(self.id, winners, costs, self.now + 1)
 
     def _add_member(self, robot: str, cost: float, healthy: bool) -> None:
         c = self.coalition
@@ -686,7 +702,16 @@ class RobotCore:
         leader = award.coalition[0]
         if leader == self.id:
             self._set_role(RoleEvent.ACCEPT_LEAD, t)
-            self.coalition = _Coalition(t, {self.id: _Member(choice.cost, self.now)})
+            # The other awardees count as members from the start (they have
+            # member_timeout steps to show up), so the coalition does not look short
+            # and attract needless joiners while their acceptances are on the way.
+            members = {
+                r: _Member(cost, self.now)
+                for r, cost in zip(award.coalition, award.costs, strict=False)
+                if r != self.id
+            }
+            members[self.id] = _Member(choice.cost, self.now)
+            self.coalition = _Coalition(t, members)
         else:
             self._set_role(RoleEvent.ACCEPT_MEMBER, t)
             self.membership = _Membership(t, leader, self.now)

@@ -6,6 +6,8 @@ Rules:
 - A delivered message arrives `delay` steps after it was sent (>= 1), in send order.
 - One seeded `random.Random` draws the losses, in a fixed order (senders by id, messages
   in send order, recipients by id), so a seed fixes the run.
+- Links can be cut one way (`block(src, dst)`) for scenario tests: a cut link drops
+  everything without drawing from the random stream.
 """
 
 from __future__ import annotations
@@ -31,6 +33,13 @@ class Network:
         self.dropped = 0
         self.sent_by: dict[str, int] = dict.fromkeys(self.robots, 0)
         self._queue: dict[int, dict[str, list[Message]]] = defaultdict(lambda: defaultdict(list))
+        self.blocked: set[tuple[str, str]] = set()
+
+    def block(self, src: str, dst: str) -> None:
+        self.blocked.add((src, dst))
+
+    def unblock_all(self) -> None:
+        self.blocked.clear()
 
     def send(self, step: int, src: str, messages: list[Message], alive: set[str]) -> None:
         due = self._queue[step + self.delay]
@@ -45,6 +54,9 @@ class Network:
             else:
                 continue
             for r in recipients:
+                if self.blocked and (src, r) in self.blocked:
+                    self.dropped += 1
+                    continue
                 if loss and rnd() < loss:
                     self.dropped += 1
                     continue

@@ -112,6 +112,13 @@ class Simulation:
                 }
             )
 
+    def kill_now(self, robot: str) -> None:
+        """Schedule a crash-stop of `robot` at the coming step (scenario tests)."""
+        self.kills.setdefault(self.now, []).append(robot)
+
+    def malfunction_now(self, robot: str) -> None:
+        self.malfunctions.setdefault(self.now, []).append(robot)
+
     @property
     def done(self) -> bool:
         return len(self.achieved) == len(self.tasks)
