@@ -178,9 +178,17 @@ class Scenario:
         if name == "validate":
             trace = [*sim.trace]
             if sim.done:
-                trace.append({"ev": "end", "step": sim.now, "completed": True, "steps": sim.now,
-                              "active_time": sim.active_time, "messages": sim.network.sent,
-                              "warnings": sum(sim.warnings.values())})
+                trace.append(
+                    {
+                        "ev": "end",
+                        "step": sim.now,
+                        "completed": True,
+                        "steps": sim.now,
+                        "active_time": sim.active_time,
+                        "messages": sim.network.sent,
+                        "warnings": sum(sim.warnings.values()),
+                    }
+                )
                 return format_violations(validate(sim.mission, trace)).splitlines()
             vs = [v for v in validate(sim.mission, trace) if v.rule != "complete"]
             return format_violations(vs).splitlines()

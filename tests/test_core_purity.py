@@ -1,8 +1,9 @@
 """The coordination core stays sans-I/O (STYLE practice 1).
 
-Walks the import graph of robot_agent/core, following its own modules, and fails if any
-module it reaches imports something outside a small allow-list of pure standard-library
-modules: no zenoh, asyncio, time, random, threading, socket, os, subprocess, pydantic...
+Reads the imports of every module of robot_agent/core (so the whole graph the core can
+reach through its own modules) and fails if any imports something outside a small
+allow-list of pure standard-library modules: no zenoh, asyncio, time, random, threading,
+socket, os, subprocess, pydantic...
 """
 
 from __future__ import annotations
@@ -40,31 +41,17 @@ def _imports(path: Path) -> set[str]:
 
 
 def _graph() -> dict[str, set[str]]:
-    """External top-level modules imported by each core module reachable from the package."""
-    seen: dict[str, set[str]] = {}
-    todo = ["robot_agent.core"]
-    while todo:
-        name = todo.pop()
-        if name in seen:
-            continue
-        rel = name.removeprefix("robot_agent.core").strip(".").replace(".", "/")
-        path = CORE / (f"{rel}.py" if rel else "__init__.py")
-        if not path.exists():
-            path = CORE / rel / "__init__.py"
-        external: set[str] = set()
-        for mod in _imports(path):
-            if mod == "robot_agent.core" or mod.startswith("robot_agent.core."):
-                todo.append(mod)
-            else:
-                external.add(mod.split(".")[0])
-        seen[name] = external
-    for path in CORE.rglob("*.py"):
-        rel = path.relative_to(CORE).with_suffix("")
-        name = ".".join(("robot_agent", "core", *rel.parts)).removesuffix(".__init__")
-        if name not in seen:
-            todo.append(name)
-            seen[name] = {m.split(".")[0] for m in _imports(path) if not m.startswith("robot_agent.core")}
-    return seen
+    """Each core module (every file under robot_agent/core, so every module the core can
+    reach through its own imports) mapped to the outside top-level modules it imports."""
+    graph: dict[str, set[str]] = {}
+    for path in sorted(CORE.rglob("*.py")):
+        external = {
+            mod.split(".")[0]
+            for mod in _imports(path)
+            if mod != "robot_agent.core" and not mod.startswith("robot_agent.core.")
+        }
+        graph[str(path.relative_to(CORE))] = external
+    return graph
 
 
 def test_core_imports_only_pure_stdlib() -> None:

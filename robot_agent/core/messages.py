@@ -135,8 +135,20 @@ class Status:
     kind: str = "status"
 
 
-Message = Offer | Bid | Warning | Cancel | Award | Accept | Join | Release | Leave | Achieved
-Message = Message | Terminate | Status
+Message = (
+    Offer
+    | Bid
+    | Warning
+    | Cancel
+    | Award
+    | Accept
+    | Join
+    | Release
+    | Leave
+    | Achieved
+    | Terminate
+    | Status
+)
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__.lower(): cls

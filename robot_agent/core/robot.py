@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 from robot_agent.core.auction import select_winners
 from robot_agent.core.cost import CostFn, construction_cost
@@ -298,10 +298,14 @@ class RobotCore:
         self._warn("malfunction", task_id, "own execution has no effect: leaving the task")
         if self.role is Role.MEMBER and self.membership is not None:
             self._send(Leave(self.id, self.membership.leader, task_id))
-        if self.role is Role.LEADER and self.coalition is not None:
-            if not any(r != self.id for r in self.coalition.members):
-                self._send(Terminate(self.id, task_id))  # nobody to hand over to
-            # else: my members see my status drop the task and take over at once
+        # A leader with members hands over implicitly: they see my status drop the task
+        # and take over at once. With nobody to hand over to, the task is freed.
+        if (
+            self.role is Role.LEADER
+            and self.coalition is not None
+            and not any(r != self.id for r in self.coalition.members)
+        ):
+            self._send(Terminate(self.id, task_id))
         if self.role is not None:
             self._set_role(RoleEvent.LEAVE, None)
 
@@ -312,8 +316,8 @@ class RobotCore:
         if a is not None and m.role is not None and src in a.bids:
             del a.bids[src]  # the bidder took up another role since: its bid is void
         if not m.achieved <= self.achieved:
-            for t in sorted(m.achieved - self.achieved):
-                self._learn_achieved(t, via="rebroadcast")
+            for done in sorted(m.achieved - self.achieved):
+                self._learn_achieved(done, via="rebroadcast")
         if not m.started <= self.started:
             self.started |= m.started & self.tasks.keys()
             self._started_snap = frozenset(self.started)
@@ -511,7 +515,7 @@ class RobotCore:
         if self.role is Role.MEMBER and self.task == t and self._my_leader() == m.src:
             self._set_role(RoleEvent.TERMINATE, None)
 
-    _handlers: dict[type, Callable[[RobotCore, Any], None]] = {}
+    _handlers: ClassVar[dict[type, Callable[[RobotCore, Any], None]]] = {}
 
     # ------------------------------------------------------------------ role duties
 
@@ -687,7 +691,9 @@ class RobotCore:
         t = choice.task
         if choice.kind is Kind.FREE:
             self._set_role(RoleEvent.OPEN_AUCTION, t)
-            self.auction = _Auction(t, self.now + self.params.auction_window, {self.id: choice.cost})
+            self.auction = _Auction(
+                t, self.now + self.params.auction_window, {self.id: choice.cost}
+            )
             self._send(Offer(self.id, t, self.auction.closes_at))
             return
         if choice.kind is Kind.JOIN:

@@ -12,16 +12,16 @@ Rules:
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 
 
-class Role(str, Enum):
+class Role(StrEnum):
     AUCTIONEER = "auctioneer"
     LEADER = "leader"
     MEMBER = "member"
 
 
-class TaskState(str, Enum):
+class TaskState(StrEnum):
     FREE = "free"
     AUCTIONED = "auctioned"
     SELECTED = "selected"
@@ -44,7 +44,7 @@ TASK_STATE_MEANING: dict[TaskState, str] = {
 }
 
 
-class RoleEvent(str, Enum):
+class RoleEvent(StrEnum):
     OPEN_AUCTION = "open_auction"  # selected a free task
     CLOSE_AUCTION = "close_auction"  # awarded, cancelled, or yielded to another auction
     ACCEPT_LEAD = "accept_lead"  # accepted an award naming it leader

@@ -77,7 +77,9 @@ class Simulation:
         self.tasks = {t.id: t for t in mission.tasks}
         self.specs = {r.id: r for r in mission.team}
         self.cores = {
-            r.id: RobotCore(r, mission.tasks, random.Random(f"{config.seed}:{r.id}"), params, cost_fn)
+            r.id: RobotCore(
+                r, mission.tasks, random.Random(f"{config.seed}:{r.id}"), params, cost_fn
+            )
             for r in sorted(mission.team, key=lambda r: r.id)
         }
         self.order = sorted(self.cores)
@@ -87,7 +89,9 @@ class Simulation:
         self.commands: dict[str, Command] = {r: Command() for r in self.order}
         self.progress: dict[str, int] = dict.fromkeys(self.tasks, 0)
         self.achieved: set[str] = set()
-        self.network = Network(self.order, config.loss, config.delay, random.Random(f"net:{config.seed}"))
+        self.network = Network(
+            self.order, config.loss, config.delay, random.Random(f"net:{config.seed}")
+        )
         self.kills: dict[int, list[str]] = {}
         for rid, s in config.kills:
             self.kills.setdefault(s, []).append(rid)
@@ -219,9 +223,7 @@ class Simulation:
             robots = executing[tid]
             task = self.tasks[tid]
             counted = [
-                r
-                for r in robots
-                if r in self.healthy and task.reqcap <= self.specs[r].capabilities
+                r for r in robots if r in self.healthy and task.reqcap <= self.specs[r].capabilities
             ]
             self.active_time += len(robots)
             if len(counted) >= task.reqno:

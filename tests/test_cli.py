@@ -1,0 +1,116 @@
+"""The `mrcf` command as a user runs it: real processes, readable errors, no tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+MISSION = ROOT / "missions" / "construction-9.json"
+
+
+def mrcf(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_validate_ok() -> None:
+    proc = mrcf("validate", str(MISSION))
+    assert proc.returncode == 0
+    assert proc.stdout.strip() == "ok"
+
+
+def test_validate_reports_errors_without_traceback(tmp_path: Path) -> None:
+    bad = tmp_path / "cycle.json"
+    bad.write_text(
+        json.dumps(
+            {
+                "name": "bad",
+                "tasks": [
+                    {
+                        "id": "a",
+                        "kind": "k",
+                        "reqcap": [],
+                        "reqno": 1,
+                        "location": [0, 0],
+                        "work": 1,
+                        "hard_deps": ["b"],
+                    },
+                    {
+                        "id": "b",
+                        "kind": "k",
+                        "reqcap": [],
+                        "reqno": 0,
+                        "location": [0, 0],
+                        "work": 1,
+                        "hard_deps": ["a"],
+                    },
+                ],
+            }
+        )
+    )
+    proc = mrcf("validate", str(bad))
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    assert "cycle" in proc.stderr and "'b'" in proc.stderr
+    assert "reqno" in proc.stderr
+
+
+def test_validate_missing_and_not_json(tmp_path: Path) -> None:
+    proc = mrcf("validate", str(tmp_path / "nope.json"))
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert "nope.json" in proc.stderr
+    garbage = tmp_path / "garbage.json"
+    garbage.write_text("{ not json")
+    proc = mrcf("validate", str(garbage))
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert "line 1" in proc.stderr
+
+
+def test_sim_prints_summary_and_validates() -> None:
+    proc = mrcf(
+        "sim",
+        "--mission",
+        str(MISSION),
+        "--seed",
+        "3",
+        "--loss",
+        "0.3",
+        "--kill",
+        "r7@40",
+        "--malfunction",
+        "r4@30",
+        "--json",
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["completed"] is True
+    assert out["violations"] == []
+    assert out["steps"] > 0 and out["messages"] > 0 and out["active_time"] > 0
+    assert out["kills"] == ["r7@40"] and out["malfunctions"] == ["r4@30"]
+
+
+def test_sim_human_output_and_trace(tmp_path: Path) -> None:
+    trace = tmp_path / "t.jsonl"
+    proc = mrcf("sim", "--mission", str(MISSION), "--seed", "1", "--trace", str(trace))
+    assert proc.returncode == 0, proc.stderr
+    for word in ("steps", "active time", "messages", "warnings", "violations   0"):
+        assert word in proc.stdout
+    first = json.loads(trace.read_text().splitlines()[0])
+    assert first["ev"] == "start" and first["mission"] == "construction-9"
+
+
+def test_sim_bad_kill_spec_is_a_usage_error() -> None:
+    proc = mrcf("sim", "--mission", str(MISSION), "--kill", "r7")
+    assert proc.returncode == 2
+    assert "ID@STEP" in proc.stderr and "Traceback" not in proc.stderr
+    proc = mrcf("sim", "--mission", str(MISSION), "--kill", "zz@3")
+    assert proc.returncode == 2
+    assert "unknown robot 'zz'" in proc.stderr
