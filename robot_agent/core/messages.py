@@ -129,7 +129,7 @@ class Status:
     started: frozenset[str]
     progress: int = 0
     members: tuple[str, ...] = ()  # leader only: the coalition, leader first
-    maxcost: float = 0.0  # leader only
+    maxcost: float = 0.0  # leader only: highest cost among the members other than itself
     released: tuple[str, ...] = ()  # leader only
     dst: str | None = None
     kind: str = "status"

@@ -109,9 +109,16 @@ class _View:
     auctioneer: str | None = None
     auction_last: int = NEVER
     leader: str | None = None
-    coalition_last: int = NEVER
-    members: tuple[str, ...] = ()
+    # Last first-hand sign of the coalition (a Status of one of its robots, a Release),
+    # and last second-hand one (an award, another robot's Warning). Hearsay alone keeps
+    # a view for less time, and is never passed on as a warning once it is old.
+    heard: int = NEVER
+    told: int = NEVER
+    # None until the leader's own Status (or the award) tells who the members are.
+    members: tuple[str, ...] | None = None
+    # The highest cost among the members a cheaper robot could replace (not the leader).
     maxcost: float = 0.0
+    bid: bool = False  # this robot bid in the current auction of the task
 
 
 @dataclass(slots=True)
@@ -322,14 +329,13 @@ class RobotCore:
             self.started |= m.started & self.tasks.keys()
             self._started_snap = frozenset(self.started)
         ms = self.membership
-        if (
-            ms is not None
-            and src == ms.leader
-            and ms.leader_seen
-            and (m.role != Role.LEADER.value or m.task != ms.task)
-        ):
-            # Precaution 4, fast path: my leader says it no longer leads my task.
-            ms.last_leader = NEVER
+        if ms is not None and src == ms.leader and ms.leader_seen:
+            if m.task == ms.task and m.role == Role.MEMBER.value and m.leader not in (None, src):
+                # My leader stepped down into another coalition of my task: follow it.
+                ms.leader, ms.last_leader, ms.leader_seen = m.leader, self.now, False
+            elif m.task != ms.task or m.role != Role.LEADER.value:
+                # Precaution 4, fast path: my leader left my task; take over now.
+                ms.last_leader = NEVER
         t = m.task
         if t is None or t in self.achieved or t not in self.tasks:
             return
@@ -359,23 +365,36 @@ class RobotCore:
                     ms.last_leader, ms.leader_seen = self.now, True
                     if self.id in m.released:
                         self._released(t, "release learned from the leader's re-broadcast")
+                        self._coalition_heard(t, src, m)
                 elif src < ms.leader or not ms.leader_seen:
                     self._warn("duplicate_coalition", t, f"following leader {src}, not {ms.leader}")
                     ms.leader, ms.last_leader, ms.leader_seen = src, self.now, True
             else:
                 ms.peers[src] = self.now
             return
-        v = self._view(t)
-        v.leader, v.coalition_last, v.auctioneer = leader, self.now, None
         if role == Role.LEADER.value:
-            v.members, v.maxcost = m.members, m.maxcost
-        elif leader == self.id and self.role is None and self.healthy:
+            self._coalition_heard(t, src, m)
+            return
+        v = self._view(t)
+        if v.leader != leader:
+            v.members, v.maxcost = None, 0.0  # a new coalition: members unknown yet
+        v.leader, v.heard, v.auctioneer = leader, self.now, None
+        if leader == self.id and self.role is None and self.healthy:
             # A member follows me as its leader, so an award naming me leader was lost.
             task = self.tasks[t]
             if task.reqcap <= self.spec.capabilities and self._deps_ok(task):
                 if t not in self.awards:
                     self._warn("missed_update", t, f"{src} follows me as leader: award lost")
                 self.awards[t] = _AwardInfo(src, (self.id, src), (m.cost, m.cost), self.now + 1)
+
+    def _view_alive(self, v: _View) -> bool:
+        p, now = self.params, self.now
+        return now - v.heard <= p.coalition_timeout or now - v.told <= p.leader_timeout
+
+    def _coalition_heard(self, t: str, leader: str, m: Status) -> None:
+        v = self._view(t)
+        v.leader, v.heard, v.auctioneer = leader, self.now, None
+        v.members, v.maxcost = m.members, m.maxcost
 
     def _on_offer(self, m: Offer) -> None:
         src, t = m.src, m.task
@@ -391,8 +410,11 @@ class RobotCore:
             return
         v = self._view(t)
         if v.leader is not None:
-            self._invalid_offer(src, t, "executing", v.leader)
-            return
+            p = self.params
+            if self.now - v.heard <= p.leader_timeout or self.now - v.told <= p.award_timeout:
+                self._invalid_offer(src, t, "executing", v.leader)
+                return
+            v.leader, v.members = None, None  # my knowledge is too old to contradict the offer
         if self.role is Role.AUCTIONEER and self.task == t:
             if not self._duplicate_auction(src, t):
                 return
@@ -405,6 +427,7 @@ class RobotCore:
             if task.reqcap <= self.spec.capabilities and self._deps_ok(task):
                 self._send(Bid(self.id, src, t, self._cost(task)))
                 self.pending_bids[t] = m.closes_at + self.params.award_grace
+                v.bid = True
 
     def _invalid_offer(self, auctioneer: str, t: str, reason: str, detail: str | None) -> None:
         """Precaution 1: the auctioneer's knowledge is stale: warn it."""
@@ -450,7 +473,7 @@ class RobotCore:
         mine = self.role is Role.AUCTIONEER and self.task == t
         v = self._view(t)
         if m.reason == "executing" and m.detail is not None:
-            v.leader, v.coalition_last, v.auctioneer = m.detail, self.now, None
+            v.leader, v.told, v.auctioneer = m.detail, self.now, None
         elif m.reason == "auctioned" and m.detail is not None:
             if mine and m.detail > self.id:
                 return  # I keep my auction; the other one yields
@@ -463,7 +486,7 @@ class RobotCore:
     def _on_cancel(self, m: Cancel) -> None:
         v = self.views.get(m.task)
         if v is not None and v.auctioneer == m.src:
-            v.auctioneer = None
+            v.auctioneer, v.bid = None, False
         self.pending_bids.pop(m.task, None)
 
     def _on_award(self, m: Award) -> None:
@@ -474,8 +497,8 @@ class RobotCore:
         if self.task == t and self.role in (Role.LEADER, Role.MEMBER):
             return
         v = self._view(t)
-        v.leader, v.coalition_last, v.auctioneer = m.coalition[0], self.now, None
-        v.members, v.maxcost = m.coalition, max(m.costs, default=0.0)
+        v.leader, v.told, v.auctioneer = m.coalition[0], self.now, None
+        v.members, v.maxcost, v.bid = m.coalition, max(m.costs[1:], default=0.0), False
         if self.id in m.coalition and self.role is None and self.healthy:
             self.awards[t] = _AwardInfo(
                 m.src, m.coalition, m.costs, self.now + self.params.award_timeout
@@ -492,6 +515,10 @@ class RobotCore:
     def _on_release(self, m: Release) -> None:
         if self.role is Role.MEMBER and self.task == m.task and m.src == self._my_leader():
             self._released(m.task, None)
+            v = self._view(m.task)
+            if v.leader != m.src:
+                v.members, v.maxcost = None, 0.0
+            v.leader, v.heard, v.auctioneer = m.src, self.now, None
 
     def _released(self, t: str, missed: str | None) -> None:
         if missed is not None:
@@ -511,7 +538,7 @@ class RobotCore:
         t = m.task
         v = self.views.get(t)
         if v is not None and v.leader == m.src:
-            v.leader, v.members = None, ()
+            v.leader, v.members = None, None
         if self.role is Role.MEMBER and self.task == t and self._my_leader() == m.src:
             self._set_role(RoleEvent.TERMINATE, None)
 
@@ -551,8 +578,8 @@ class RobotCore:
         costs = tuple(a.bids[r] for r in winners)
         self._send(Award(self.id, task.id, winners, costs))
         v = self._view(task.id)
-        v.leader, v.coalition_last, v.auctioneer = winners[0], self.now, None
-        v.members, v.maxcost = winners, max(costs)
+        v.leader, v.told, v.auctioneer = winners[0], self.now, None
+        v.members, v.maxcost = winners, max(costs[1:], default=0.0)
         if self.id in winners:
             self.awards[task.id] = _AwardInfo(self.id, winners, costs, self.now + 1)
 
@@ -633,10 +660,11 @@ class RobotCore:
             v = self.views[t]
             if v.auctioneer is not None and now - v.auction_last > p.auction_timeout:
                 v.auctioneer = None
-                if t in self.pending_bids:
+                if v.bid:
+                    v.bid = False
                     self._warn("auctioneer_silent", t, "auction never closed: task free again")
-            if v.leader is not None and now - v.coalition_last > p.coalition_timeout:
-                v.leader, v.members = None, ()
+            if v.leader is not None and not self._view_alive(v):
+                v.leader, v.members = None, None
                 self._warn("award_unclaimed", t, "no coalition heard: task free again")
         for t in [t for t, a in self.awards.items() if a.expires < now]:
             del self.awards[t]
@@ -661,7 +689,8 @@ class RobotCore:
                 continue
             v = self.views.get(t)
             if v is not None and v.leader is not None:
-                short = len(v.members) < task.reqno
+                # Join a coalition known to be short, or one with a member dearer than me.
+                short = v.members is not None and len(v.members) < task.reqno
                 if (
                     v.leader != self.id
                     and t not in self.cooldown
@@ -736,7 +765,7 @@ class RobotCore:
         if self.role is Role.LEADER and self.coalition is not None:
             c = self.coalition
             members = (self.id, *sorted(r for r in c.members if r != self.id))
-            maxcost = max(info.cost for info in c.members.values())
+            maxcost = max((i.cost for r, i in c.members.items() if r != self.id), default=0.0)
             released = tuple(sorted(c.released))
         return Status(
             src=self.id,
