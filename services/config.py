@@ -1,0 +1,41 @@
+"""Deployment configuration from the environment (MRCF_*), validated up front.
+
+Every field documents its unit and range; a bad value stops the process at start with a
+message naming the variable (pydantic-settings), never later in the run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class FabricSettings(BaseSettings):
+    """How a process joins the Zenoh fabric."""
+
+    model_config = SettingsConfigDict(env_prefix="MRCF_", extra="ignore")
+
+    # The router's endpoint (clients connect to it; the router listens on it).
+    zenoh_endpoint: str = Field(default="tcp/127.0.0.1:7447", pattern=r"^(tcp|udp|quic)/.+:\d+$")
+    # "client" for every service but the router; "peer" also works (connects to the router).
+    zenoh_mode: Literal["client", "peer"] = "client"
+    # Zenoh transport lease in milliseconds: how long a hung process stays "alive". >= 500.
+    zenoh_lease_ms: int = Field(default=3000, ge=500, le=60_000)
+
+
+class DeploymentSettings(FabricSettings):
+    # Coordination tick in seconds (one core step). 0.01 .. 5.
+    tick_s: float = Field(default=0.1, gt=0.005, le=5.0)
+    # Mission commander HTTP port.
+    api_port: int = Field(default=8000, ge=1, le=65535)
+    # Fault injector HTTP port.
+    faults_port: int = Field(default=8001, ge=1, le=65535)
+    # Bearer token for mutating endpoints; empty means no authentication.
+    api_token: str = ""
+    # Where services keep their state (SQLite database, traces).
+    data_dir: Path = Path("data")
+    # Address the HTTP services bind to.
+    bind: str = "127.0.0.1"

@@ -1,0 +1,351 @@
+"""Wire encoding: JSON with a version field, validated by pydantic on the way in.
+
+Rules:
+- Every payload on the fabric is a JSON object with `"v": WIRE_VERSION`. Core coordination
+  messages also carry `"kind"` (offer, bid, ..., status) and map one-to-one onto the
+  frozen dataclasses of robot_agent.core.messages.
+- Decoding never raises anything but WireError: oversized, not JSON, wrong version,
+  unknown kind, a field of the wrong type or out of range. Drivers count and drop.
+- Ids follow the mission model's pattern; numbers must be finite; lists are bounded.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from robot_agent.core import messages as core
+
+WIRE_VERSION: Literal[1] = 1
+MAX_PAYLOAD = 256 * 1024
+
+Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$", max_length=64)]
+Num = Annotated[float, Field(allow_inf_nan=False)]
+Step = Annotated[int, Field(ge=-(10**9), le=10**12)]
+Point = tuple[Num, Num]
+Ids = Annotated[list[Id], Field(max_length=4096)]
+
+
+class WireError(ValueError):
+    """A payload that is not a valid mrcf message (the sender's fault, never ours)."""
+
+
+class WireModel(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    v: Literal[1] = WIRE_VERSION
+
+
+# --------------------------------------------------------------------- core messages
+
+
+class _Offer(WireModel):
+    kind: Literal["offer"]
+    src: Id
+    task: Id
+    closes_at: Step
+    dst: Id | None = None
+
+
+class _Bid(WireModel):
+    kind: Literal["bid"]
+    src: Id
+    dst: Id | None
+    task: Id
+    cost: Num
+
+
+class _Warning(WireModel):
+    kind: Literal["warning"]
+    src: Id
+    dst: Id | None
+    task: Id
+    reason: Literal["achieved", "executing", "auctioned"]
+    detail: Id | None = None
+
+
+class _Cancel(WireModel):
+    kind: Literal["cancel"]
+    src: Id
+    task: Id
+    dst: Id | None = None
+
+
+class _Award(WireModel):
+    kind: Literal["award"]
+    src: Id
+    task: Id
+    coalition: Annotated[list[Id], Field(min_length=1, max_length=256)]
+    costs: Annotated[list[Num], Field(min_length=1, max_length=256)]
+    dst: Id | None = None
+
+
+class _Accept(WireModel):
+    kind: Literal["accept"]
+    src: Id
+    dst: Id | None
+    task: Id
+    cost: Num
+
+
+class _Join(WireModel):
+    kind: Literal["join"]
+    src: Id
+    dst: Id | None
+    task: Id
+    cost: Num
+
+
+class _Release(WireModel):
+    kind: Literal["release"]
+    src: Id
+    dst: Id | None
+    task: Id
+
+
+class _Leave(WireModel):
+    kind: Literal["leave"]
+    src: Id
+    dst: Id | None
+    task: Id
+
+
+class _Achieved(WireModel):
+    kind: Literal["achieved"]
+    src: Id
+    task: Id
+    dst: Id | None = None
+
+
+class _Terminate(WireModel):
+    kind: Literal["terminate"]
+    src: Id
+    task: Id
+    dst: Id | None = None
+
+
+class _Status(WireModel):
+    kind: Literal["status"]
+    src: Id
+    role: Literal["auctioneer", "leader", "member"] | None
+    task: Id | None
+    leader: Id | None
+    cost: Num
+    at_site: bool
+    healthy: bool
+    position: Point
+    achieved: Ids
+    started: Ids
+    progress: Annotated[int, Field(ge=0)] = 0
+    members: Annotated[list[Id], Field(max_length=256)] = []
+    maxcost: Num = 0.0
+    released: Annotated[list[Id], Field(max_length=256)] = []
+    dst: Id | None = None
+
+
+_MODELS: dict[str, type[WireModel]] = {
+    "offer": _Offer,
+    "bid": _Bid,
+    "warning": _Warning,
+    "cancel": _Cancel,
+    "award": _Award,
+    "accept": _Accept,
+    "join": _Join,
+    "release": _Release,
+    "leave": _Leave,
+    "achieved": _Achieved,
+    "terminate": _Terminate,
+    "status": _Status,
+}
+
+
+def encode_message(msg: core.Message) -> bytes:
+    """A core message as versioned JSON (frozensets become sorted lists)."""
+    fields: dict[str, Any] = {"v": WIRE_VERSION}
+    for name in msg.__slots__:
+        value = getattr(msg, name)
+        if isinstance(value, frozenset):
+            value = sorted(value)
+        elif isinstance(value, tuple):
+            value = list(value)
+        fields[name] = value
+    return json.dumps(fields, separators=(",", ":")).encode()
+
+
+def _load(data: bytes) -> dict[str, Any]:
+    if len(data) > MAX_PAYLOAD:
+        raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD}")
+    try:
+        obj = json.loads(data)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise WireError(f"not JSON: {exc}") from None
+    if not isinstance(obj, dict):
+        raise WireError("not a JSON object")
+    if obj.get("v") != WIRE_VERSION:
+        raise WireError(f"unsupported wire version {obj.get('v')!r} (expected {WIRE_VERSION})")
+    return obj
+
+
+def decode_message(data: bytes) -> core.Message:
+    """Validate a payload into the core message it encodes, or raise WireError."""
+    obj = _load(data)
+    model = _MODELS.get(obj.get("kind"))  # type: ignore[arg-type]
+    if model is None:
+        raise WireError(f"unknown message kind {obj.get('kind')!r}")
+    try:
+        m = model.model_validate(obj)
+    except ValidationError as exc:
+        raise WireError(_short(exc)) from None
+    fields = m.model_dump(exclude={"v"})
+    cls = core.MESSAGE_TYPES[fields["kind"]]
+    for key in ("achieved", "started"):
+        if key in fields:
+            fields[key] = frozenset(fields[key])
+    for key in ("coalition", "costs", "members", "released", "position"):
+        if key in fields:
+            fields[key] = tuple(fields[key])
+    if cls is core.Award and len(fields["coalition"]) != len(fields["costs"]):
+        raise WireError("award: coalition and costs differ in length")
+    msg: core.Message = cls(**fields)
+    return msg
+
+
+def _short(exc: ValidationError) -> str:
+    first = exc.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    return f"{loc}: {first['msg']}" + (
+        f" (+{exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    )
+
+
+# --------------------------------------------------------------------- deployment payloads
+
+M = TypeVar("M", bound=WireModel)
+
+
+def encode(model: WireModel) -> bytes:
+    return model.model_dump_json().encode()
+
+
+def decode(model: type[M], data: bytes) -> M:
+    obj = _load(data)
+    try:
+        return model.model_validate(obj)
+    except ValidationError as exc:
+        raise WireError(f"{model.__name__}: {_short(exc)}") from None
+
+
+class RobotAnnounce(WireModel):
+    """An agent's spec, announced at start and every few seconds."""
+
+    id: Id
+    capabilities: Annotated[list[Id], Field(max_length=64)]
+    speed: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    start: Point
+    pid: int
+    host: str
+
+
+class RobotState(WireModel):
+    """Published by every agent every tick: what the dashboard and commander show."""
+
+    robot: Id
+    mission: Id | None
+    step: Step
+    role: Literal["auctioneer", "leader", "member"] | None
+    task: Id | None
+    leader: Id | None
+    members: list[Id] = []
+    maxcost: Num = 0.0
+    cost: Num
+    position: Point
+    healthy: bool
+    capabilities: list[Id]
+    sent: int = 0
+    received: int = 0
+    dropped: int = 0
+    malformed: int = 0
+    warnings: int = 0
+    tick_overruns: int = 0
+    ticks: int = 0
+    achieved: Ids = []
+    task_states: dict[Id, str] = {}
+
+
+class AgentEvents(WireModel):
+    """Trace events of one agent (role changes and warnings), in its step numbering."""
+
+    robot: Id
+    mission: Id
+    events: Annotated[list[dict[str, Any]], Field(max_length=1024)]
+
+
+class RosterEntry(WireModel):
+    id: Id
+    capabilities: list[Id]
+    speed: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    start: Point
+
+
+class MissionPackage(WireModel):
+    """What the commander distributes to every robot before the start."""
+
+    mission_id: Id
+    mission: dict[str, Any]  # the mission JSON (services.mission.Mission)
+    roster: list[RosterEntry]
+    tick_s: Annotated[float, Field(gt=0)]
+    seed: int = 0
+
+
+class Control(WireModel):
+    op: Literal["start", "abort"]
+    mission_id: Id
+    start_at: float = 0.0  # epoch seconds at which step 0 begins
+
+
+class Ack(WireModel):
+    robot: Id  # the robot id, or "world"
+    mission_id: Id
+    op: Literal["mission", "start", "abort"]
+    ok: bool = True
+    detail: str = ""
+
+
+class Effort(WireModel):
+    """An agent's executor to the world, every tick: where I am and what I execute."""
+
+    robot: Id
+    mission: Id
+    step: Step
+    position: Point
+    task: Id | None
+    executing: bool
+    capabilities: list[Id]
+
+
+class WorldState(WireModel):
+    mission: Id
+    step: Step
+    progress: dict[Id, int]
+    achieved: list[Id]
+    dead: list[Id] = []
+    malfunctioning: list[Id] = []
+    active_time: int = 0  # robot-steps spent executing at task sites so far
+    completed: bool = False
+
+
+class WorldEvents(WireModel):
+    mission: Id
+    events: Annotated[list[dict[str, Any]], Field(max_length=4096)]
+
+
+class KillOrder(WireModel):
+    robot: Id
+
+
+class MissionAnnounce(WireModel):
+    mission_id: Id
+    state: Literal["distributing", "running", "completed", "failed", "aborted"]
+    start_at: float = 0.0
+    tick_s: float = 0.1
