@@ -1,0 +1,404 @@
+"""The Zenoh driver of one robot: the same sans-I/O core as the simulator, in real time.
+
+Duties, every tick (README "A driver's duties"):
+1. Drain what Zenoh callbacks enqueued: coordination messages (through the netem drop
+   layer; malformed or foreign payloads are counted and dropped), world state, fault
+   rules, kill orders, and the commander's mission/control queries (answered with Acks).
+2. At each tick boundary of the mission's time base (step = floor((time - start_at) /
+   tick_s), shared by every agent and the world), build the Observation from the
+   executor, call `core.step(step, inbox)`, publish its messages (after any injected
+   delay), apply its Command to the executor, and publish Effort (to the world),
+   RobotState (to everyone) and AgentEvents (role changes, warnings; also appended to
+   DATA_DIR/traces/{mission}/{robot}.jsonl).
+3. Sleep until the next tick boundary. A tick that starts late counts as an overrun.
+
+Presence is a liveliness token: a SIGKILL removes it within milliseconds and the others'
+precautions do the rest. SIGTERM and SIGINT close the session cleanly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import socket
+import threading
+import time
+import types
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from netem.drop import DropLayer
+from netem.rules import FaultRules
+from robot_agent.core.messages import Message, Status
+from robot_agent.core.model import RobotSpec
+from robot_agent.core.robot import RobotCore
+from robot_agent.executor import KinematicExecutor
+from services import keys
+from services.config import DeploymentSettings
+from services.fabric import Inbox, Publishers, open_session
+from services.mission import MissionError, parse_mission
+from services.wire import (
+    Ack,
+    AgentEvents,
+    Control,
+    Effort,
+    KillOrder,
+    MissionPackage,
+    RobotAnnounce,
+    RobotState,
+    WireError,
+    WorldState,
+    decode,
+    decode_message,
+    encode,
+    encode_message,
+)
+
+ANNOUNCE_EVERY_S = 2.0
+
+
+@dataclass
+class _Run:
+    """The mission this agent is part of."""
+
+    package: MissionPackage
+    core: RobotCore
+    executor: KinematicExecutor
+    start_at: float | None = None
+    last_step: int = -1
+    trace: Path | None = None
+    world: WorldState | None = None
+
+
+@dataclass
+class _Counters:
+    sent: int = 0
+    received: int = 0
+    dropped: int = 0
+    malformed: int = 0
+    ticks: int = 0
+    overruns: int = 0
+
+
+class Agent:
+    def __init__(self, spec: RobotSpec, settings: DeploymentSettings) -> None:
+        self.spec = spec
+        self.settings = settings
+        self.stop = threading.Event()
+        self.counters = _Counters()
+        self.drop = DropLayer(spec.id, random.Random(f"netem:{spec.id}"))
+        self.run: _Run | None = None
+        self.pending: list[tuple[float, str, bytes]] = []  # delayed sends: (due, key, payload)
+        self._queries: list[tuple[str, zenoh.Query]] = []
+        self._qlock = threading.Lock()
+        self._last_announce = 0.0
+
+    # ------------------------------------------------------------------ plumbing
+
+    def _on_query(self, what: str) -> Any:
+        def callback(query: zenoh.Query) -> None:
+            with self._qlock:  # only enqueue: the main loop replies
+                self._queries.append((what, query))
+
+        return callback
+
+    def serve(self) -> None:
+        session = open_session(self.settings)
+        inbox = Inbox(session)
+        pubs = Publishers(session)
+        token = session.liveliness().declare_token(keys.alive(self.spec.id))
+        queryables = [
+            session.declare_queryable(keys.mission_query(self.spec.id), self._on_query("mission")),
+            session.declare_queryable(keys.control_query(self.spec.id), self._on_query("control")),
+        ]
+        coord_inbox = Inbox(session)
+        subscribed_mission: str | None = None
+        try:
+            inbox.subscribe(keys.FAULT_RULES)
+            inbox.subscribe(keys.kill(self.spec.id))
+            inbox.subscribe(keys.WORLD_STATE)
+            self._announce(pubs)
+            while not self.stop.is_set():
+                self._handle_queries()
+                for item in inbox.drain():
+                    self._handle_control_plane(item.key, item.payload)
+                run = self.run
+                if run is not None and subscribed_mission != run.package.mission_id:
+                    coord_inbox.close()
+                    for key in keys.coord_inbox(run.package.mission_id, self.spec.id):
+                        coord_inbox.subscribe(key)
+                    subscribed_mission = run.package.mission_id
+                if time.time() - self._last_announce >= ANNOUNCE_EVERY_S:
+                    self._announce(pubs)
+                self._flush_delayed(pubs)
+                if run is None or run.start_at is None:
+                    for _ in coord_inbox.drain():
+                        pass  # not started: nothing to coordinate yet
+                    self.stop.wait(0.05)
+                    continue
+                self._tick(run, coord_inbox, pubs)
+        finally:
+            coord_inbox.close()
+            inbox.close()
+            for q in queryables:
+                q.undeclare()
+            token.undeclare()
+            pubs.close()
+            session.close()
+
+    def _announce(self, pubs: Publishers) -> None:
+        self._last_announce = time.time()
+        pubs.put(
+            keys.spec(self.spec.id),
+            encode(
+                RobotAnnounce(
+                    id=self.spec.id,
+                    capabilities=sorted(self.spec.capabilities),
+                    speed=self.spec.speed,
+                    start=self.spec.start,
+                    pid=os.getpid(),
+                    host=socket.gethostname(),
+                )
+            ),
+        )
+
+    # ------------------------------------------------------------------ control plane
+
+    def _handle_control_plane(self, key: str, payload: bytes) -> None:
+        try:
+            if key == keys.FAULT_RULES:
+                self.drop.update(decode(FaultRules, payload))
+            elif key == keys.kill(self.spec.id):
+                decode(KillOrder, payload)
+                os.kill(os.getpid(), signal.SIGKILL)  # a real crash, as the order says
+            elif key == keys.WORLD_STATE and self.run is not None:
+                world = decode(WorldState, payload)
+                if world.mission == self.run.package.mission_id and (
+                    self.run.world is None or world.step >= self.run.world.step
+                ):
+                    self.run.world = world
+        except WireError:
+            self.counters.malformed += 1
+
+    def _handle_queries(self) -> None:
+        with self._qlock:
+            queries, self._queries = self._queries, []
+        now = time.time()
+        for what, query in queries:
+            # Distribution crosses the same faulty network as coordination.
+            if not self.drop.keep_incoming("commander", what, now):
+                continue
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            ack = self._mission(payload) if what == "mission" else self._control(payload)
+            query.reply(str(query.key_expr), encode(ack))
+
+    def _mission(self, payload: bytes) -> Ack:
+        try:
+            package = decode(MissionPackage, payload)
+        except WireError as exc:
+            self.counters.malformed += 1
+            return Ack(
+                robot=self.spec.id, mission_id="unknown", op="mission", ok=False, detail=str(exc)
+            )
+        if self.run is not None and self.run.package.mission_id == package.mission_id:
+            return Ack(robot=self.spec.id, mission_id=package.mission_id, op="mission")
+        try:
+            mission = parse_mission(package.mission)
+        except MissionError as exc:
+            return Ack(
+                robot=self.spec.id,
+                mission_id=package.mission_id,
+                op="mission",
+                ok=False,
+                detail="; ".join(exc.errors),
+            )
+        tasks = [t.to_core() for t in mission.tasks]
+        me = next((r for r in package.roster if r.id == self.spec.id), None)
+        spec = self.spec
+        if me is not None:
+            spec = RobotSpec(spec.id, spec.capabilities, spec.speed, tuple(me.start))  # type: ignore[arg-type]
+        core = RobotCore(spec, tasks, random.Random(f"{package.seed}:{spec.id}"))
+        self.drop.rng = random.Random(f"netem:{package.seed}:{spec.id}")
+        trace_dir = self.settings.data_dir / "traces" / package.mission_id
+        trace_dir.mkdir(parents=True, exist_ok=True)
+        trace = trace_dir / f"{spec.id}.jsonl"
+        trace.write_text("")
+        self.run = _Run(package, core, KinematicExecutor(spec), trace=trace)
+        return Ack(robot=self.spec.id, mission_id=package.mission_id, op="mission")
+
+    def _nack(self, mission_id: str, op: str, detail: str) -> Ack:
+        fields = {"robot": self.spec.id, "mission_id": mission_id, "op": op}
+        return Ack.model_validate(fields | {"ok": False, "detail": detail})
+
+    def _control(self, payload: bytes) -> Ack:
+        try:
+            control = decode(Control, payload)
+        except WireError as exc:
+            self.counters.malformed += 1
+            return Ack(
+                robot=self.spec.id, mission_id="unknown", op="start", ok=False, detail=str(exc)
+            )
+        run = self.run
+        if run is None or run.package.mission_id != control.mission_id:
+            return Ack(
+                robot=self.spec.id,
+                mission_id=control.mission_id,
+                op=control.op,
+                ok=False,
+                detail="mission not received",
+            )
+        if control.op == "start":
+            if run.start_at is None:
+                run.start_at = control.start_at
+        else:
+            self.run = None
+        return Ack(robot=self.spec.id, mission_id=control.mission_id, op=control.op)
+
+    # ------------------------------------------------------------------ coordination
+
+    def _tick(self, run: _Run, coord: Inbox, pubs: Publishers) -> None:
+        assert run.start_at is not None
+        tick = run.package.tick_s
+        now = time.time()
+        step = math.floor((now - run.start_at) / tick)
+        if step <= run.last_step:
+            due = run.start_at + (run.last_step + 1) * tick
+            self.stop.wait(max(0.0, min(due - time.time(), 0.05)))
+            return
+        lateness = now - (run.start_at + step * tick)
+        if step >= 0:
+            self.counters.ticks += 1
+            # Late by more than half a tick, or a step skipped: the tick was not kept.
+            if run.last_step >= 0 and (step > run.last_step + 1 or lateness > tick * 0.5):
+                self.counters.overruns += 1
+        world = run.world
+        progress = world.progress if world else {}
+        achieved = set(world.achieved) if world else set()
+        inbox: list[object] = [run.executor.observe(progress, achieved)]
+        inbox.extend(self._coordination_in(coord, run, now))
+        if step < 0:
+            run.last_step = step
+            return
+        out = run.core.step(step, inbox)
+        run.last_step = step
+        for msg in out.messages:
+            self._send(pubs, run, msg, now)
+        run.executor.apply(out.command)
+        pubs.put(
+            keys.effort(self.spec.id),
+            encode(
+                Effort(
+                    robot=self.spec.id,
+                    mission=run.package.mission_id,
+                    step=step,
+                    position=run.executor.position,
+                    task=out.command.task,
+                    executing=run.executor.executing,
+                    capabilities=sorted(self.spec.capabilities),
+                )
+            ),
+        )
+        if out.events:
+            events = [
+                {"ev": e.ev, "step": step, "robot": self.spec.id}
+                | (
+                    {"op": e.op, "role": e.role, "task": e.task}
+                    if e.ev == "role"
+                    else {"precaution": e.precaution, "task": e.task, "reason": e.reason}
+                )
+                for e in out.events
+            ]
+            if run.trace is not None:
+                with run.trace.open("a") as f:
+                    for ev in events:
+                        f.write(json.dumps(ev, sort_keys=True) + "\n")
+            pubs.put(
+                keys.events(self.spec.id),
+                encode(
+                    AgentEvents(robot=self.spec.id, mission=run.package.mission_id, events=events)
+                ),
+            )
+        pubs.put(keys.state(self.spec.id), encode(self._state(run, out.messages, step)))
+
+    def _coordination_in(self, coord: Inbox, run: _Run, now: float) -> list[Message]:
+        msgs: list[Message] = []
+        for item in coord.drain():
+            parts = item.key.split("/")
+            src = parts[3] if len(parts) == 5 else None
+            if src == self.spec.id:
+                continue  # my own broadcast
+            try:
+                msg = decode_message(item.payload)
+            except WireError:
+                self.counters.malformed += 1
+                continue
+            if src is None or msg.src != src or parts[2] != run.package.mission_id:
+                self.counters.malformed += 1  # forged or foreign: the key says otherwise
+                continue
+            if not self.drop.keep_incoming(src, msg.kind, now):
+                self.counters.dropped += 1
+                continue
+            self.counters.received += 1
+            msgs.append(msg)
+        return msgs
+
+    def _send(self, pubs: Publishers, run: _Run, msg: Message, now: float) -> None:
+        key = keys.coord(run.package.mission_id, self.spec.id, msg.dst)
+        payload = encode_message(msg)
+        self.counters.sent += 1
+        delay = self.drop.outgoing_delay_s(msg.kind, now)
+        if delay > 0:
+            self.pending.append((now + delay, key, payload))
+        else:
+            pubs.put(key, payload)
+
+    def _flush_delayed(self, pubs: Publishers) -> None:
+        if not self.pending:
+            return
+        now = time.time()
+        due = [p for p in self.pending if p[0] <= now]
+        self.pending = [p for p in self.pending if p[0] > now]
+        for _, key, payload in due:
+            pubs.put(key, payload)
+
+    def _state(self, run: _Run, sent: list[Message], step: int) -> RobotState:
+        core = run.core
+        status = next((m for m in sent if isinstance(m, Status)), None)
+        states = {t: core.task_state(t).value for t in core.tasks}
+        return RobotState(
+            robot=self.spec.id,
+            mission=run.package.mission_id,
+            step=step,
+            role=core.role.value if core.role else None,
+            task=core.task,
+            leader=status.leader if status else None,
+            members=list(status.members) if status else [],
+            maxcost=status.maxcost if status else 0.0,
+            cost=status.cost if status else 0.0,
+            position=run.executor.position,
+            healthy=core.healthy,
+            capabilities=sorted(self.spec.capabilities),
+            sent=self.counters.sent,
+            received=self.counters.received,
+            dropped=self.counters.dropped,
+            malformed=self.counters.malformed + core.dropped,
+            warnings=core.warnings,
+            tick_overruns=self.counters.overruns,
+            ticks=self.counters.ticks,
+            achieved=sorted(core.achieved),
+            task_states={t: s for t, s in states.items() if s != "free"},
+        )
+
+
+def install_signal_handlers(agent: Agent) -> None:
+    def _stop(_sig: int, _frame: types.FrameType | None) -> None:
+        agent.stop.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
