@@ -41,7 +41,7 @@ from robot_agent.core.robot import RobotCore
 from robot_agent.executor import KinematicExecutor
 from services import keys
 from services.config import DeploymentSettings
-from services.fabric import Inbox, Publishers, open_session
+from services.fabric import ChannelInbox, Publishers, open_session
 from services.mission import MissionError, parse_mission
 from services.wire import (
     Ack,
@@ -95,29 +95,24 @@ class Agent:
         self.drop = DropLayer(spec.id, random.Random(f"netem:{spec.id}"))
         self.run: _Run | None = None
         self.pending: list[tuple[float, str, bytes]] = []  # delayed sends: (due, key, payload)
-        self._queries: list[tuple[str, zenoh.Query]] = []
-        self._qlock = threading.Lock()
+        self._queryables: dict[str, Any] = {}
         self._last_announce = 0.0
+        self._state_every = 3  # RobotState every 3rd tick, and whenever role or task change
+        self._last_state: tuple[str | None, str | None] | None = None
 
     # ------------------------------------------------------------------ plumbing
 
-    def _on_query(self, what: str) -> Any:
-        def callback(query: zenoh.Query) -> None:
-            with self._qlock:  # only enqueue: the main loop replies
-                self._queries.append((what, query))
-
-        return callback
-
     def serve(self) -> None:
         session = open_session(self.settings)
-        inbox = Inbox(session)
+        inbox = ChannelInbox(session)
         pubs = Publishers(session)
         token = session.liveliness().declare_token(keys.alive(self.spec.id))
-        queryables = [
-            session.declare_queryable(keys.mission_query(self.spec.id), self._on_query("mission")),
-            session.declare_queryable(keys.control_query(self.spec.id), self._on_query("control")),
-        ]
-        coord_inbox = Inbox(session)
+        # Queries wait in Zenoh's own channels until the loop answers them.
+        self._queryables = {
+            "mission": session.declare_queryable(keys.mission_query(self.spec.id)),
+            "control": session.declare_queryable(keys.control_query(self.spec.id)),
+        }
+        coord_inbox = ChannelInbox(session)
         subscribed_mission: str | None = None
         try:
             inbox.subscribe(keys.FAULT_RULES)
@@ -146,7 +141,7 @@ class Agent:
         finally:
             coord_inbox.close()
             inbox.close()
-            for q in queryables:
+            for q in self._queryables.values():
                 q.undeclare()
             token.undeclare()
             pubs.close()
@@ -187,8 +182,10 @@ class Agent:
             self.counters.malformed += 1
 
     def _handle_queries(self) -> None:
-        with self._qlock:
-            queries, self._queries = self._queries, []
+        queries: list[tuple[str, zenoh.Query]] = []
+        for what, queryable in self._queryables.items():
+            while (query := queryable.try_recv()) is not None:
+                queries.append((what, query))
         now = time.time()
         for what, query in queries:
             # Distribution crosses the same faulty network as coordination.
@@ -262,7 +259,7 @@ class Agent:
 
     # ------------------------------------------------------------------ coordination
 
-    def _tick(self, run: _Run, coord: Inbox, pubs: Publishers) -> None:
+    def _tick(self, run: _Run, coord: ChannelInbox, pubs: Publishers) -> None:
         assert run.start_at is not None
         tick = run.package.tick_s
         now = time.time()
@@ -324,9 +321,12 @@ class Agent:
                     AgentEvents(robot=self.spec.id, mission=run.package.mission_id, events=events)
                 ),
             )
-        pubs.put(keys.state(self.spec.id), encode(self._state(run, out.messages, step)))
+        changed = (run.core.role.value if run.core.role else None, run.core.task)
+        if changed != self._last_state or step % self._state_every == 0:
+            self._last_state = changed
+            pubs.put(keys.state(self.spec.id), encode(self._state(run, out.messages, step)))
 
-    def _coordination_in(self, coord: Inbox, run: _Run, now: float) -> list[Message]:
+    def _coordination_in(self, coord: ChannelInbox, run: _Run, now: float) -> list[Message]:
         msgs: list[Message] = []
         for item in coord.drain():
             parts = item.key.split("/")

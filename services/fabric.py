@@ -3,7 +3,10 @@
 Rules:
 - Multicast scouting is always off; endpoints are explicit (MRCF_ZENOH_ENDPOINT).
 - Callbacks only enqueue (`queue.SimpleQueue.put`, never blocking, never calling Zenoh);
-  the owner's loop drains the queue. `Inbox` packages that rule.
+  the owner's loop drains the queue. `Inbox` packages that rule. `ChannelInbox` goes one
+  step further for the hot loops (agents, world): no Python callback at all, Zenoh's own
+  FIFO channel holds the samples until the loop drains them with `try_recv`, so the
+  receiving threads never contend for the GIL with the loop.
 - Publishers declare `reliability=RELIABLE` explicitly (the Python default is best effort)
   and block on congestion rather than drop: message loss is injected by netem, on purpose,
   never by the fabric.
@@ -105,6 +108,45 @@ class Inbox:
         self._subs.clear()
 
 
+class ChannelInbox:
+    """Subscriptions with Zenoh FIFO channels, drained by the owner's loop."""
+
+    CAPACITY = 16384  # samples per subscription; a loop drains it at every tick
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._subs: list[Any] = []
+
+    def subscribe(self, key_expr: str) -> None:
+        handler: zenoh.handlers.FifoChannel[zenoh.Sample] = zenoh.handlers.FifoChannel(
+            self.CAPACITY
+        )
+        self._subs.append(self.session.declare_subscriber(key_expr, handler))
+
+    def subscribe_liveliness(self, key_expr: str, history: bool = True) -> None:
+        handler: zenoh.handlers.FifoChannel[zenoh.Sample] = zenoh.handlers.FifoChannel(
+            self.CAPACITY
+        )
+        self._subs.append(
+            self.session.liveliness().declare_subscriber(key_expr, handler, history=history)
+        )
+
+    def drain(self) -> Iterator[Received]:
+        for sub in self._subs:
+            while (sample := sub.try_recv()) is not None:
+                yield Received(
+                    str(sample.key_expr),
+                    sample.payload.to_bytes(),
+                    sample.kind == zenoh.SampleKind.DELETE,
+                )
+
+    def close(self) -> None:
+        for sub in self._subs:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+        self._subs.clear()
+
+
 class Publishers:
     """Reliable publishers declared once per key and reused."""
 
@@ -119,6 +161,7 @@ class Publishers:
                 key,
                 reliability=zenoh.Reliability.RELIABLE,
                 congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,
             )
         pub.put(payload)
 

@@ -12,9 +12,10 @@ Rules:
 from __future__ import annotations
 
 import json
+from dataclasses import fields
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from robot_agent.core import messages as core
 
@@ -187,28 +188,66 @@ def _load(data: bytes) -> dict[str, Any]:
     return obj
 
 
+_ANY_MESSAGE: TypeAdapter[WireModel] = TypeAdapter(
+    Annotated[
+        _Offer
+        | _Bid
+        | _Warning
+        | _Cancel
+        | _Award
+        | _Accept
+        | _Join
+        | _Release
+        | _Leave
+        | _Achieved
+        | _Terminate
+        | _Status,
+        Field(discriminator="kind"),
+    ]
+)
+_FIELDS = {kind: tuple(f.name for f in fields(cls)) for kind, cls in core.MESSAGE_TYPES.items()}
+_FROZENSETS = {"achieved", "started"}
+_TUPLES = {"coalition", "costs", "members", "released", "position"}
+
+
 def decode_message(data: bytes) -> core.Message:
-    """Validate a payload into the core message it encodes, or raise WireError."""
+    """Validate a payload into the core message it encodes, or raise WireError.
+
+    The hot path parses and validates in one pass (pydantic-core, straight from the
+    bytes); only a payload that fails goes through the slower path that explains why."""
+    if len(data) > MAX_PAYLOAD:
+        raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD}")
+    try:
+        m = _ANY_MESSAGE.validate_json(data)
+    except ValidationError:
+        _explain(data)
+        raise WireError("invalid message") from None  # _explain always raises first
+    kind: str = m.kind  # type: ignore[attr-defined]
+    cls = core.MESSAGE_TYPES[kind]
+    values: dict[str, Any] = {}
+    for name in _FIELDS[kind]:
+        value = getattr(m, name)
+        if name in _FROZENSETS:
+            value = frozenset(value)
+        elif name in _TUPLES:
+            value = tuple(value)
+        values[name] = value
+    if cls is core.Award and len(values["coalition"]) != len(values["costs"]):
+        raise WireError("award: coalition and costs differ in length")
+    msg: core.Message = cls(**values)
+    return msg
+
+
+def _explain(data: bytes) -> None:
+    """Raise the WireError that says, for a person, what is wrong with `data`."""
     obj = _load(data)
     model = _MODELS.get(obj.get("kind"))  # type: ignore[arg-type]
     if model is None:
         raise WireError(f"unknown message kind {obj.get('kind')!r}")
     try:
-        m = model.model_validate(obj)
+        model.model_validate(obj)
     except ValidationError as exc:
         raise WireError(_short(exc)) from None
-    fields = m.model_dump(exclude={"v"})
-    cls = core.MESSAGE_TYPES[fields["kind"]]
-    for key in ("achieved", "started"):
-        if key in fields:
-            fields[key] = frozenset(fields[key])
-    for key in ("coalition", "costs", "members", "released", "position"):
-        if key in fields:
-            fields[key] = tuple(fields[key])
-    if cls is core.Award and len(fields["coalition"]) != len(fields["costs"]):
-        raise WireError("award: coalition and costs differ in length")
-    msg: core.Message = cls(**fields)
-    return msg
 
 
 def _short(exc: ValidationError) -> str:

@@ -34,7 +34,7 @@ import zenoh
 from robot_agent.core.model import Task
 from services import keys
 from services.config import DeploymentSettings
-from services.fabric import Inbox, Publishers, open_session
+from services.fabric import ChannelInbox, Publishers, open_session
 from services.mission import MissionError, parse_mission
 from services.trace import Event
 from services.wire import (
@@ -162,24 +162,17 @@ class WorldService:
         self.package: MissionPackage | None = None
         self.start_at: float | None = None
         self.trace: Path | None = None
-        self._queries: list[tuple[str, zenoh.Query]] = []
-        self._lock = threading.Lock()
-
-    def _on_query(self, what: str) -> Any:
-        def callback(query: zenoh.Query) -> None:
-            with self._lock:
-                self._queries.append((what, query))
-
-        return callback
+        self._queryables: dict[str, Any] = {}
 
     def serve(self) -> None:
         session = open_session(self.settings)
         pubs = Publishers(session)
-        inbox = Inbox(session)
-        queryables = [
-            session.declare_queryable(keys.WORLD_MISSION, self._on_query("mission")),
-            session.declare_queryable(keys.WORLD_CONTROL, self._on_query("control")),
-        ]
+        inbox = ChannelInbox(session)
+        # Queries wait in Zenoh's own channels until the loop answers them.
+        self._queryables = {
+            "mission": session.declare_queryable(keys.WORLD_MISSION),
+            "control": session.declare_queryable(keys.WORLD_CONTROL),
+        }
         try:
             inbox.subscribe(keys.EFFORT_ALL)
             inbox.subscribe_liveliness(keys.ALIVE_ALL, history=True)
@@ -188,24 +181,26 @@ class WorldService:
                 self._tick(inbox, pubs)
         finally:
             inbox.close()
-            for q in queryables:
+            for q in self._queryables.values():
                 q.undeclare()
             pubs.close()
             session.close()
 
     def _answer_queries(self) -> None:
-        with self._lock:
-            queries, self._queries = self._queries, []
-        for what, query in queries:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            try:
-                ack = self._mission(payload) if what == "mission" else self._control(payload)
-            except (WireError, MissionError) as exc:
-                ack = Ack.model_validate(
-                    {"robot": "world", "mission_id": "unknown", "op": "mission", "ok": False}
-                    | {"detail": str(exc)}
-                )
-            query.reply(str(query.key_expr), encode(ack))
+        for what, queryable in self._queryables.items():
+            while (query := queryable.try_recv()) is not None:
+                self._answer(what, query)
+
+    def _answer(self, what: str, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            ack = self._mission(payload) if what == "mission" else self._control(payload)
+        except (WireError, MissionError) as exc:
+            ack = Ack.model_validate(
+                {"robot": "world", "mission_id": "unknown", "op": "mission", "ok": False}
+                | {"detail": str(exc)}
+            )
+        query.reply(str(query.key_expr), encode(ack))
 
     def _mission(self, payload: bytes) -> Ack:
         package = decode(MissionPackage, payload)
@@ -236,7 +231,7 @@ class WorldService:
             self.model, self.package, self.start_at = None, None, None
         return Ack(robot="world", mission_id=control.mission_id, op=control.op)
 
-    def _tick(self, inbox: Inbox, pubs: Publishers) -> None:
+    def _tick(self, inbox: ChannelInbox, pubs: Publishers) -> None:
         model, start_at = self.model, self.start_at
         if model is None or start_at is None:
             for _ in inbox.drain():
