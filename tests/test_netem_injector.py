@@ -1,0 +1,216 @@
+"""FaultInjector logic with a manual clock and a recording publisher (no fabric, no HTTP)."""
+
+from __future__ import annotations
+
+import pytest
+
+from netem.injector import FaultInjector, UnknownRobots, UnknownRule
+from netem.rules import FaultRules
+from netem.schedule import parse_schedule
+from netem.schemas import DelayRequest, DropRequest, KillRequest
+from services import keys
+from services.fabric import Received
+from services.wire import KillOrder, MissionAnnounce, RobotAnnounce, decode, encode
+
+T0 = 1_800_000_000.0
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = T0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class Wire:
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes]] = []
+
+    def __call__(self, key: str, payload: bytes) -> None:
+        self.sent.append((key, payload))
+
+    def rules(self) -> list[FaultRules]:
+        return [decode(FaultRules, p) for k, p in self.sent if k == keys.FAULT_RULES]
+
+
+def make(schedule: object = None) -> tuple[FaultInjector, Clock, Wire]:
+    clock, wire = Clock(), Wire()
+    sched = parse_schedule(schedule) if schedule is not None else None
+    return FaultInjector(wire, schedule=sched, clock=clock, hostname="here"), clock, wire
+
+
+def drop(rate: float = 0.5, duration_s: float | None = None) -> DropRequest:
+    return DropRequest(type="drop", rate=rate, targets=["*"], duration_s=duration_s)
+
+
+def mission(state: str, start_at: float, mission_id: str = "m1") -> Received:
+    ann = MissionAnnounce(mission_id=mission_id, state=state, start_at=start_at)  # type: ignore[arg-type]
+    return Received(keys.MISSION_CURRENT, encode(ann))
+
+
+def test_every_change_bumps_the_version_and_publishes_the_whole_set() -> None:
+    inj, _, wire = make()
+    first = inj.add(drop())
+    second = inj.add(DelayRequest(type="delay", ms=50, targets=["r1"]))
+    assert second.version > first.version > int(T0 * 1000) - 1
+    inj.remove(first.id)
+    inj.reset()
+    published = wire.rules()
+    assert [len(r.rules) for r in published] == [1, 2, 1, 0]
+    versions = [r.version for r in published]
+    assert versions == sorted(set(versions))
+
+
+def test_a_restarted_injector_supersedes_the_old_version() -> None:
+    old, clock, _ = make()
+    for _ in range(5):
+        old.add(drop())
+    clock.now += 1.0
+    new = FaultInjector(Wire(), clock=clock)
+    assert new.version > old.version
+
+
+def test_tick_republishes_every_second_without_a_new_version() -> None:
+    inj, clock, wire = make()
+    inj.add(drop())
+    clock.now += 0.5
+    inj.tick()
+    assert len(wire.rules()) == 1
+    clock.now += 0.6
+    deadline = inj.tick()
+    assert len(wire.rules()) == 2
+    assert wire.rules()[0] == wire.rules()[1]
+    assert deadline == pytest.approx(clock.now + 1.0)
+
+
+def test_expired_rules_are_pruned_at_their_deadline() -> None:
+    inj, clock, wire = make()
+    made = inj.add(drop(duration_s=2.0))
+    assert made.expires_at == pytest.approx(T0 + 2.0)
+    clock.now += 0.5
+    assert inj.tick() == pytest.approx(T0 + 1.0)  # next publication comes first
+    clock.now = T0 + 1.2
+    assert inj.tick() == pytest.approx(T0 + 2.0)  # then the expiry
+    clock.now = T0 + 2.0
+    inj.tick()
+    assert inj.view().rules == []
+    assert wire.rules()[-1].rules == [] and wire.rules()[-1].version > made.version
+
+
+def test_unknown_rule_and_unknown_kill_target() -> None:
+    inj, _, wire = make()
+    with pytest.raises(UnknownRule):
+        inj.remove("drop-nope")
+    with pytest.raises(UnknownRobots, match="ghost"):
+        inj.add(KillRequest(type="kill", targets=["ghost"]))
+    assert wire.sent == []
+
+
+def test_kill_of_a_remote_agent_publishes_a_kill_order() -> None:
+    inj, _, wire = make()
+    ann = RobotAnnounce(id="r3", capabilities=[], speed=1.0, start=(0, 0), pid=77, host="far")
+    inj.handle(Received(keys.spec("r3"), encode(ann)))
+    made = inj.add(KillRequest(type="kill", targets=["r3"]))
+    assert made.kills is not None
+    (outcome,) = made.kills
+    assert outcome.method == "kill_order" and "'far' is not this host" in outcome.detail
+    assert (keys.kill("r3"), encode(KillOrder(robot="r3"))) in wire.sent
+    assert inj.view().kills == [outcome]
+    assert inj.view().rules == []  # a kill is a record, not a rule
+
+
+def test_liveliness_alone_makes_a_robot_killable_by_order() -> None:
+    inj, _, _ = make()
+    inj.handle(Received(keys.alive("r4"), b""))
+    assert [(a.id, a.alive) for a in inj.agents()] == [("r4", True)]
+    made = inj.add(KillRequest(type="kill", targets=["r4"]))
+    assert made.kills and made.kills[0].method == "kill_order"
+    assert "no RobotAnnounce" in made.kills[0].detail
+    inj.handle(Received(keys.alive("r4"), b"", deleted=True))
+    assert [(a.id, a.alive) for a in inj.agents()] == [("r4", False)]
+
+
+def test_malformed_payloads_are_counted_and_dropped() -> None:
+    inj, _, _ = make()
+    inj.handle(Received(keys.spec("r1"), b"not json"))
+    wrong = RobotAnnounce(id="r2", capabilities=[], speed=1.0, start=(0, 0), pid=1, host="h")
+    inj.handle(Received(keys.spec("r1"), encode(wrong)))  # announces another robot
+    inj.handle(Received(keys.MISSION_CURRENT, b'{"v": 1}'))
+    assert inj.health().malformed == 3
+    assert all(a.pid is None for a in inj.agents())
+
+
+SCHEDULE = [
+    {"at_s": 1.0, "fault": {"type": "drop", "rate": 0.2, "targets": ["*"], "duration_s": 2.0}},
+    {"at_s": 5.0, "fault": {"type": "partition", "targets": ["r1"]}},
+]
+
+
+def test_schedule_waits_for_a_running_mission_and_applies_on_time() -> None:
+    inj, clock, _ = make(SCHEDULE)
+    inj.handle(mission("distributing", 0.0))
+    clock.now += 10
+    inj.tick()
+    assert inj.view().rules == []
+    start = clock.now + 3.0  # the commander starts step 0 in 3 s
+    inj.handle(mission("running", start))
+    assert inj.tick() == pytest.approx(start + 1.0)
+    clock.now = start + 1.0
+    inj.tick()
+    (rule,) = inj.view().rules
+    assert rule.type == "drop" and rule.created_at == start + 1.0
+    assert rule.expires_at == pytest.approx(start + 3.0)
+    clock.now = start + 5.5
+    inj.tick()
+    assert [r.type for r in inj.view().rules] == ["partition"]
+    view = inj.view().schedule
+    assert view is not None and view.armed and view.mission_id == "m1"
+    assert [i.state for i in view.items] == ["applied", "applied"]
+
+
+def test_late_injector_skips_expired_entries_and_catches_up_the_rest() -> None:
+    inj, clock, _ = make(SCHEDULE)
+    inj.handle(mission("running", clock.now - 4.0))  # mission started 4 s ago
+    inj.tick()
+    assert inj.view().rules == []  # the drop was due at 1 s and over at 3 s
+    clock.now += 2.0
+    inj.tick()
+    assert [r.type for r in inj.view().rules] == ["partition"]  # due at 5 s, applied at 6 s
+    view = inj.view().schedule
+    assert view is not None and [i.state for i in view.items] == ["skipped", "applied"]
+
+
+def test_mission_end_disarms_and_a_new_run_rearms() -> None:
+    inj, clock, _ = make(SCHEDULE)
+    inj.handle(mission("running", clock.now))
+    clock.now += 1.5
+    inj.tick()
+    inj.handle(mission("completed", clock.now - 1.5))
+    clock.now += 10
+    inj.tick()
+    view = inj.view().schedule
+    assert view is not None and not view.armed
+    assert [i.state for i in view.items] == ["applied", "skipped"]
+    assert inj.view().rules == []  # the drop expired on its own
+    inj.handle(mission("running", clock.now, mission_id="m2"))
+    clock.now += 1.0
+    inj.tick()
+    assert [r.type for r in inj.view().rules] == ["drop"]
+    view = inj.view().schedule
+    assert view is not None and view.mission_id == "m2"
+
+
+def test_scheduled_kill_of_an_unknown_robot_fails_and_the_schedule_goes_on() -> None:
+    inj, clock, _ = make(
+        [
+            {"at_s": 0, "fault": {"type": "kill", "targets": ["ghost"]}},
+            {"at_s": 0, "fault": {"type": "partition", "targets": ["r1", "r2"]}},
+        ]
+    )
+    inj.handle(mission("running", clock.now))
+    inj.tick()
+    view = inj.view().schedule
+    assert view is not None and [i.state for i in view.items] == ["failed", "applied"]
+    assert "ghost" in view.items[0].detail
+    assert [r.targets for r in inj.view().rules] == [["r1", "r2"]]
