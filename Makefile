@@ -14,8 +14,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -e '.[dev]'
 	touch $(STAMP)
 
+# The full local deployment (compose.yaml as local processes); Ctrl-C stops it.
 run: $(STAMP)
-	$(BIN)/mrcf sim --mission missions/construction-9.json --seed 1 --loss 0.2 --kill r7@40
+	$(BIN)/mrcf up
 
 test: $(STAMP)
 	$(BIN)/pytest

@@ -1,0 +1,161 @@
+# The mrcf deployment: one Zenoh router, the simulated world, the mission commander, the
+# fault injector and the nine robots of missions/construction-9.json, one process each.
+#
+# This file is the one description of a deployment. `docker compose up --build` runs it in
+# containers; `mrcf up` (services/launcher.py) runs the very same commands with the same
+# environment as local processes, remapping only addresses, ports, the data directory and
+# the bind address (the rules are at the top of services/launcher.py, and
+# tests/test_launcher.py checks that the two agree).
+#
+# Set MRCF_API_TOKEN (for example in a .env file beside this one) to require
+# `Authorization: Bearer <token>` on the commander's and fault injector's mutating endpoints.
+#
+# Healthchecks are python one-liners (the image has no curl). The launcher reads them too,
+# so keep to the three forms it knows: socket.create_connection(('127.0.0.1', PORT)),
+# urllib.request.urlopen('http://127.0.0.1:PORT/...'), and os.kill(1, 0) (process is up).
+
+name: mrcf
+
+# Environment every service shares.
+x-mrcf-env: &mrcf-env
+  PYTHONUNBUFFERED: "1"
+  MRCF_TICK_S: "0.1"
+  MRCF_DATA_DIR: /data
+  MRCF_API_TOKEN: ${MRCF_API_TOKEN:-}
+  MRCF_ZENOH_ENDPOINT: tcp/router:7447
+
+x-healthcheck-timing: &healthcheck-timing
+  interval: 5s
+  timeout: 3s
+  retries: 5
+  start_period: 10s
+
+x-mrcf-service: &mrcf-service
+  image: mrcf:local
+  build: .
+  restart: unless-stopped
+
+x-robot: &robot
+  <<: *mrcf-service
+  environment:
+    <<: *mrcf-env
+  # A killed robot stays dead: losing robots is what the fault injector is for.
+  restart: "no"
+  depends_on:
+    router:
+      condition: service_healthy
+    world:
+      condition: service_healthy
+  healthcheck:
+    <<: *healthcheck-timing
+    test: ["CMD", "python", "-c", "import os; os.kill(1, 0)"]
+
+services:
+  # The Zenoh router everyone connects to. The eclipse/zenoh image could be used instead,
+  # listening on the same endpoint (tcp/0.0.0.0:7447).
+  router:
+    <<: *mrcf-service
+    command: python -m services.router
+    environment:
+      <<: *mrcf-env
+      MRCF_ZENOH_ENDPOINT: tcp/0.0.0.0:7447
+    ports:
+      - "7447:7447"
+    healthcheck:
+      <<: *healthcheck-timing
+      test:
+        - CMD
+        - python
+        - -c
+        - import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()
+
+  # The simulated physical world: robot poses, task sites and work progress.
+  world:
+    <<: *mrcf-service
+    command: python -m services.world
+    environment:
+      <<: *mrcf-env
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      <<: *healthcheck-timing
+      test: ["CMD", "python", "-c", "import os; os.kill(1, 0)"]
+
+  # Mission upload, distribution, start/abort, status and the dashboard (REST on 8000).
+  commander:
+    <<: *mrcf-service
+    command: python -m mission_commander
+    environment:
+      <<: *mrcf-env
+      MRCF_BIND: 0.0.0.0
+      MRCF_API_PORT: "8000"
+    ports:
+      - "8000:8000"
+    volumes:
+      - mrcf-data:/data
+    depends_on:
+      router:
+        condition: service_healthy
+      world:
+        condition: service_healthy
+    healthcheck:
+      <<: *healthcheck-timing
+      test:
+        - CMD
+        - python
+        - -c
+        - import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/v1/health', timeout=2)
+
+  # The fault injector: message drops, delays, partitions and kills (REST on 8001).
+  faults:
+    <<: *mrcf-service
+    command: python -m netem
+    environment:
+      <<: *mrcf-env
+      MRCF_BIND: 0.0.0.0
+      MRCF_FAULTS_PORT: "8001"
+    ports:
+      - "8001:8001"
+    depends_on:
+      router:
+        condition: service_healthy
+    healthcheck:
+      <<: *healthcheck-timing
+      test:
+        - CMD
+        - python
+        - -c
+        - import urllib.request; urllib.request.urlopen('http://127.0.0.1:8001/api/v1/health', timeout=2)
+
+  # The team of missions/construction-9.json (ids, capabilities, speeds, start poses).
+  r1:
+    <<: *robot
+    command: python -m robot_agent --id r1 --capabilities sense,push --speed 1.5 --start 5,5
+  r2:
+    <<: *robot
+    command: python -m robot_agent --id r2 --capabilities sense,push --speed 1.5 --start 95,5
+  r3:
+    <<: *robot
+    command: python -m robot_agent --id r3 --capabilities sense,push --speed 1.5 --start 35,95
+  r4:
+    <<: *robot
+    command: python -m robot_agent --id r4 --capabilities push --speed 1.0 --start 65,95
+  r5:
+    <<: *robot
+    command: python -m robot_agent --id r5 --capabilities push --speed 1.0 --start 50,5
+  r6:
+    <<: *robot
+    command: python -m robot_agent --id r6 --capabilities push,heavy --speed 0.8 --start 5,55
+  r7:
+    <<: *robot
+    command: python -m robot_agent --id r7 --capabilities push,heavy --speed 0.8 --start 95,30
+  r8:
+    <<: *robot
+    command: python -m robot_agent --id r8 --capabilities push,heavy --speed 0.8 --start 5,75
+  r9:
+    <<: *robot
+    command: python -m robot_agent --id r9 --capabilities push,heavy --speed 0.8 --start 95,45
+
+volumes:
+  mrcf-data:
