@@ -56,6 +56,10 @@ def merge(mission: MissionSpec, trace_dir: Path, seed: int = 0, loss: float = 0.
     }
     trace = [start, *(t[4] for t in body)]
     last = body[-1][0] if body else 0
+    if end is not None:
+        # Agents see the last achievement a step after the world does and end their roles
+        # then: the trace ends after their last event, the mission's `steps` stay as is.
+        end = end | {"step": max(int(end.get("step", 0)), last)}
     trace.append(
         end
         if end is not None
