@@ -1,0 +1,49 @@
+"""The commander's settings: the deployment's MRCF_* variables plus its own knobs.
+
+Rules:
+- Every field has a unit and a range, checked when the process starts (pydantic-settings):
+  a bad MRCF_* value stops the commander with a message naming the variable.
+- The defaults are the deployment's: a 60 s distribution deadline, retries from 0.2 s
+  doubling to 2 s, a 5 s grace before a mission that the live robots can no longer staff
+  is declared failed. Tests shrink them by passing fields to the constructor.
+"""
+
+from __future__ import annotations
+
+from typing import Self
+
+from pydantic import Field, model_validator
+from pydantic_settings import SettingsConfigDict
+
+from services.config import DeploymentSettings
+
+
+class CommanderSettings(DeploymentSettings):
+    model_config = SettingsConfigDict(env_prefix="MRCF_", extra="ignore")
+
+    # Seconds from the start of a distribution phase until the commander gives up on the
+    # targets that have not acknowledged (the mission then fails). 1 .. 3600.
+    distribution_deadline_s: float = Field(default=60.0, ge=1.0, le=3600.0)
+    # Seconds one query waits for its reply before it counts as lost. 0.05 .. 30.
+    query_timeout_s: float = Field(default=1.0, ge=0.05, le=30.0)
+    # First retry back-off in seconds; it doubles after every failed attempt. 0.01 .. 10.
+    retry_initial_s: float = Field(default=0.2, ge=0.01, le=10.0)
+    # Longest back-off between two attempts, in seconds. >= retry_initial_s, <= 60.
+    retry_max_s: float = Field(default=2.0, ge=0.01, le=60.0)
+    # Seconds between step 0 and the moment the start order is sent. 0.1 .. 60.
+    start_delay_s: float = Field(default=1.0, ge=0.1, le=60.0)
+    # Seconds a running mission may stay unstaffable by the live team before it fails. 0 .. 600.
+    unstaffable_grace_s: float = Field(default=5.0, ge=0.0, le=600.0)
+    # Seconds between two MissionAnnounce publications (also sent on every change). 0.1 .. 60.
+    announce_period_s: float = Field(default=1.0, ge=0.1, le=60.0)
+    # Seconds between two drains of the Zenoh inbox. 0.005 .. 1.
+    observe_period_s: float = Field(default=0.05, ge=0.005, le=1.0)
+
+    @model_validator(mode="after")
+    def _backoff_order(self) -> Self:
+        if self.retry_max_s < self.retry_initial_s:
+            raise ValueError(
+                f"MRCF_RETRY_MAX_S ({self.retry_max_s}) must be >= MRCF_RETRY_INITIAL_S"
+                f" ({self.retry_initial_s})"
+            )
+        return self

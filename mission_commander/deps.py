@@ -1,0 +1,70 @@
+"""Request dependencies: the running commander, the settings, and bearer-token auth.
+
+Rules:
+- Routes get what they need through these `Annotated` aliases, never from globals.
+- Authentication applies to mutating endpoints only (uploads, aborts): when MRCF_API_TOKEN
+  is set they need `Authorization: Bearer <token>`; otherwise they answer 401 with a
+  message saying what is missing. Reads stay open so dashboards and health checks work
+  without secrets. Tokens are compared in constant time.
+"""
+
+from __future__ import annotations
+
+import secrets
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from mission_commander.commander import Commander
+from mission_commander.config import CommanderSettings
+
+
+def get_settings(request: Request) -> CommanderSettings:
+    settings: CommanderSettings = request.app.state.settings
+    return settings
+
+
+def get_commander(request: Request) -> Commander:
+    commander: Commander | None = getattr(request.app.state, "commander", None)
+    if commander is None:
+        raise HTTPException(
+            status.HTTP_503_SERVICE_UNAVAILABLE,
+            "the mission commander is starting or stopping; retry in a few seconds",
+        )
+    return commander
+
+
+SettingsDep = Annotated[CommanderSettings, Depends(get_settings)]
+CommanderDep = Annotated[Commander, Depends(get_commander)]
+
+_bearer = HTTPBearer(
+    auto_error=False,
+    description="Needed on mutating endpoints when the commander runs with MRCF_API_TOKEN.",
+)
+
+
+def require_token(
+    settings: SettingsDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> None:
+    expected = settings.api_token
+    if not expected:
+        return
+    challenge = {"WWW-Authenticate": "Bearer"}
+    if credentials is None:
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            "missing bearer token: this commander requires 'Authorization: Bearer <token>'"
+            " on mutating requests (the token is its MRCF_API_TOKEN)",
+            headers=challenge,
+        )
+    if not secrets.compare_digest(credentials.credentials.encode(), expected.encode()):
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            "invalid bearer token: it does not match the commander's MRCF_API_TOKEN",
+            headers=challenge,
+        )
+
+
+TokenDep = Depends(require_token)

@@ -1,0 +1,241 @@
+"""A mission's life in the commander: its states, their transitions, and upload checks.
+
+Rules:
+- States: distributing -> running -> completed, and from distributing or running to failed
+  or aborted. Terminal states never change. TRANSITIONS is the whole table; any other
+  change raises MissionStateError (a commander bug, never user input).
+- An upload is the mission JSON of services/mission.py. It is validated by that module
+  (graph, ids, fields, and staffing by the file's team when one is given); every problem
+  becomes one FastAPI-style error `{"loc": ["body", ...], "msg": ..., "type": ...}` whose
+  message comes from `format_validation_error` (location, the task's id and the reason).
+- The team: when the file names one, every named robot must be live (liveliness token and
+  an announced spec) with at least the capabilities the file gives it; the roster then is
+  the file's team as written. When the file names none, the roster is the live, announced
+  robots (sorted by id) with their announced capabilities, speed and start, and the mission
+  must be staffable by them (the same staffing rule, re-run with that team).
+- A mission id is the name made key-safe plus 8 random hex digits: unique, readable, and a
+  single Zenoh key chunk.
+"""
+
+from __future__ import annotations
+
+import re
+import secrets
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, cast, get_args
+
+from pydantic import ValidationError
+
+from robot_agent.core.model import RobotSpec
+from services import keys
+from services.mission import Mission, MissionError, format_validation_error
+from services.wire import RobotAnnounce, RosterEntry
+
+State = Literal["distributing", "running", "completed", "failed", "aborted"]
+ACTIVE: frozenset[str] = frozenset({"distributing", "running"})
+TERMINAL: frozenset[str] = frozenset({"completed", "failed", "aborted"})
+
+TRANSITIONS: frozenset[tuple[str, str]] = frozenset(
+    {
+        ("distributing", "running"),
+        ("distributing", "failed"),
+        ("distributing", "aborted"),
+        ("running", "completed"),
+        ("running", "failed"),
+        ("running", "aborted"),
+    }
+)
+
+
+class MissionStateError(RuntimeError):
+    """A state change that TRANSITIONS does not allow."""
+
+
+def check_transition(current: State, new: State) -> None:
+    if (current, new) not in TRANSITIONS:
+        raise MissionStateError(f"no mission transition from {current} to {new}")
+
+
+def parse_state(text: str) -> State:
+    """A state name read back from the store."""
+    for state in get_args(State):
+        if text == state:
+            return cast(State, state)
+    raise MissionStateError(f"unknown mission state {text!r}")
+
+
+@dataclass
+class MissionRecord:
+    """A mission as the commander holds it in memory (mirrored in the store)."""
+
+    id: str
+    name: str
+    body: dict[str, Any]
+    mission: Mission
+    roster: list[RosterEntry]
+    seed: int
+    tick_s: float
+    state: State
+    created_at: float
+    start_at: float | None = None
+    finished_at: float | None = None
+    reason: str = ""
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def team(self) -> list[str]:
+        return [r.id for r in self.roster]
+
+    @property
+    def task_ids(self) -> list[str]:
+        return [t.id for t in self.mission.tasks]
+
+    def package_fields(self) -> dict[str, Any]:
+        return {
+            "roster": [r.model_dump(exclude={"v"}) for r in self.roster],
+            "seed": self.seed,
+            "tick_s": self.tick_s,
+        }
+
+    def distributed_mission(self) -> dict[str, Any]:
+        """The mission JSON sent in the MissionPackage: the upload with the roster as team,
+        so it validates on its own (`parse_mission(...).to_spec()` gives the roster)."""
+        out = self.mission.model_dump(mode="json", exclude_none=True)
+        out["team"] = [r.model_dump(exclude={"v"}) for r in self.roster]
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class LiveRobot:
+    """What upload validation needs to know of a robot: is it live, what did it announce."""
+
+    id: str
+    alive: bool
+    announce: RobotAnnounce | None
+
+
+class UploadRejected(Exception):
+    """An upload that cannot become a mission; `errors` is FastAPI's 422 `detail` list."""
+
+    def __init__(self, errors: list[dict[str, Any]]) -> None:
+        self.errors = errors
+        super().__init__("; ".join(str(e["msg"]) for e in errors))
+
+
+def _body_errors(exc: ValidationError, data: object, suffix: str = "") -> list[dict[str, Any]]:
+    lines = format_validation_error(exc, data)
+    return [
+        {"loc": ["body", *err["loc"]], "msg": line + suffix, "type": err["type"]}
+        for err, line in zip(exc.errors(include_url=False), lines, strict=True)
+    ]
+
+
+def validate_upload(
+    data: Any, robots: Mapping[str, LiveRobot]
+) -> tuple[Mission, list[RosterEntry]]:
+    """The mission and its roster, or UploadRejected with every problem (see module rules)."""
+    try:
+        mission = Mission.model_validate(data)
+    except ValidationError as exc:
+        raise UploadRejected(_body_errors(exc, data)) from None
+    live = sorted(r.id for r in robots.values() if r.alive and r.announce is not None)
+    live_text = ", ".join(live) or "none"
+    if mission.team is not None:
+        errors: list[dict[str, Any]] = []
+        for i, spec in enumerate(mission.team):
+            robot = robots.get(spec.id)
+            head = f"team[{i}] (id {spec.id!r})"
+            if robot is None or not robot.alive:
+                errors.append(
+                    {
+                        "loc": ["body", "team", i, "id"],
+                        "msg": f"{head}: robot {spec.id!r} is not live (no liveliness token on"
+                        f" {keys.alive(spec.id)}); live robots: {live_text}",
+                        "type": "robot_not_live",
+                    }
+                )
+            elif robot.announce is None:
+                errors.append(
+                    {
+                        "loc": ["body", "team", i, "id"],
+                        "msg": f"{head}: robot {spec.id!r} is live but has not announced its"
+                        f" spec on {keys.spec(spec.id)} yet; retry in a few seconds",
+                        "type": "robot_not_announced",
+                    }
+                )
+            else:
+                missing = sorted(set(spec.capabilities) - set(robot.announce.capabilities))
+                if missing:
+                    errors.append(
+                        {
+                            "loc": ["body", "team", i, "capabilities"],
+                            "msg": f"{head}.capabilities: robot {spec.id!r} lacks"
+                            f" [{', '.join(missing)}] (it announced"
+                            f" [{', '.join(sorted(robot.announce.capabilities))}])",
+                            "type": "missing_capabilities",
+                        }
+                    )
+        if errors:
+            raise UploadRejected(errors)
+        roster = [
+            RosterEntry(id=r.id, capabilities=list(r.capabilities), speed=r.speed, start=r.start)
+            for r in mission.team
+        ]
+        return mission, roster
+    if not live:
+        raise UploadRejected(
+            [
+                {
+                    "loc": ["body", "team"],
+                    "msg": "team: the mission names no team and no robot is live (liveliness"
+                    f" token on {keys.ALIVE_ALL} and a spec on {keys.SPEC_ALL}); start the"
+                    " agents or give a team",
+                    "type": "no_live_robots",
+                }
+            ]
+        )
+    roster = []
+    for rid in live:
+        ann = robots[rid].announce
+        assert ann is not None
+        roster.append(
+            RosterEntry(
+                id=ann.id, capabilities=list(ann.capabilities), speed=ann.speed, start=ann.start
+            )
+        )
+    with_team = dict(data)
+    with_team["team"] = [r.model_dump(exclude={"v"}) for r in roster]
+    try:
+        Mission.model_validate(with_team)
+    except ValidationError as exc:
+        raise UploadRejected(_body_errors(exc, with_team, f" (live team: {live_text})")) from None
+    return mission, roster
+
+
+def unstaffable(mission: Mission, achieved: set[str], able: Sequence[RosterEntry]) -> list[str]:
+    """Why the robots `able` cannot finish the unachieved tasks (empty when they can).
+
+    The staffing rule of services/mission.py (`Mission.to_spec`), applied to the tasks that
+    are not achieved yet."""
+    todo = [t for t in mission.tasks if t.id not in achieved]
+    if not todo:
+        return []
+    rest = mission.model_copy(update={"tasks": todo, "team": None})
+    specs = [
+        RobotSpec(r.id, frozenset(r.capabilities), float(r.speed), (r.start[0], r.start[1]))
+        for r in able
+    ]
+    try:
+        rest.to_spec(team=specs)
+    except MissionError as exc:
+        return exc.errors
+    return []
+
+
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.\-]+")
+
+
+def new_mission_id(name: str) -> str:
+    slug = _UNSAFE.sub("-", name).strip("-._")[:40] or "mission"
+    return f"{slug}-{secrets.token_hex(4)}"

@@ -1,0 +1,69 @@
+"""Builds the commander's FastAPI app; nothing else happens here.
+
+`create_app(settings)` mounts one router per resource under /api/v1 and the dashboard at
+`/`. Its lifespan owns the
+resources: it opens the SQLite store and the Zenoh session, starts the Commander on them,
+and on shutdown stops the commander and closes the session and the store, in that order.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import zenoh
+from fastapi import APIRouter, FastAPI
+
+from mission_commander.commander import Commander
+from mission_commander.config import CommanderSettings
+from mission_commander.routes import coalitions, dashboard, events, health, missions, robots
+from mission_commander.store import Store
+from services.fabric import open_session
+
+API_PREFIX = "/api/v1"
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    settings: CommanderSettings = app.state.settings
+    store = Store(settings.data_dir / "commander.sqlite")
+    try:
+        try:
+            session = await asyncio.to_thread(open_session, settings)
+        except zenoh.ZError as exc:
+            raise RuntimeError(
+                f"cannot join the Zenoh fabric at {settings.zenoh_endpoint} ({exc}): start the"
+                " router (python -m services.router) or set MRCF_ZENOH_ENDPOINT"
+            ) from exc
+        try:
+            commander = Commander(settings, session, store)
+            await commander.start()
+            try:
+                app.state.commander = commander
+                yield
+            finally:
+                app.state.commander = None
+                await commander.stop()
+        finally:
+            await asyncio.to_thread(session.close)
+    finally:
+        store.close()
+
+
+def create_app(settings: CommanderSettings | None = None) -> FastAPI:
+    app = FastAPI(
+        title="mrcf mission commander",
+        summary="Mission upload and validation, reliable distribution, start/abort, status.",
+        version="1.0.0",
+        lifespan=lifespan,
+        openapi_url=f"{API_PREFIX}/openapi.json",
+    )
+    app.state.settings = settings or CommanderSettings()
+    app.state.commander = None
+    api = APIRouter(prefix=API_PREFIX)
+    for module in (health, missions, robots, coalitions, events):
+        api.include_router(module.router)
+    app.include_router(api)
+    app.include_router(dashboard.router)
+    return app
