@@ -217,7 +217,9 @@ def bench_ticks(robots: int, tasks: int, tick: float, seconds: float) -> dict[st
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="mrcf bench deploy", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="mrcf bench deploy", description=(__doc__ or "").splitlines()[0]
+    )
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("speed")
     s.add_argument("--mission", default=str(ROOT / "missions" / "construction-9.json"))

@@ -642,12 +642,22 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=cmd_experiment)
 
+    b = sub.add_parser("bench", help="benchmarks that print their numbers")
+    bsub = b.add_subparsers(dest="bench", required=True)
+    # `mrcf bench deploy ...` is handed whole to services.bench_deploy (see main).
+    bsub.add_parser("deploy", help="deployment benchmarks: speed | latency | ticks", add_help=False)
+
     _add_up(sub)
     _add_clients(sub)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:2] == ["bench", "deploy"]:
+        from services.bench_deploy import main as bench_deploy
+
+        return bench_deploy(argv[2:])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -941,8 +941,8 @@ class Launcher:
     def _write_token(self) -> None:
         path = write_token(self.data, self.token)
         if self.token:
-            how = "generated, " if self.token_generated else ""
-            self.say("token", f"API token ({how}mode 0600) in {path}")
+            how = "generated" if self.token_generated else "given"
+            self.say("token", f"{self.token} ({how}; also in {path}, mode 0600)")
         else:
             self.say("token", "none: the API runs without authentication")
 
