@@ -41,6 +41,9 @@ x-robot: &robot
     <<: *mrcf-env
   # A killed robot stays dead: losing robots is what the fault injector is for.
   restart: "no"
+  # Each agent writes its half of the run's trace to /data/traces/<mission>/<robot>.jsonl.
+  volumes:
+    - mrcf-data:/data
   depends_on:
     router:
       condition: service_healthy
@@ -75,6 +78,9 @@ services:
     command: python -m services.world
     environment:
       <<: *mrcf-env
+    # The world's half of the trace: /data/traces/<mission>/world.jsonl.
+    volumes:
+      - mrcf-data:/data
     depends_on:
       router:
         condition: service_healthy

@@ -242,6 +242,9 @@ class Agent:
                 robot=self.spec.id, mission_id="unknown", op="start", ok=False, detail=str(exc)
             )
         run = self.run
+        if control.op == "abort" and (run is None or run.package.mission_id != control.mission_id):
+            # Idempotent: a repeated abort (or one for a mission never received) is done.
+            return Ack(robot=self.spec.id, mission_id=control.mission_id, op="abort")
         if run is None or run.package.mission_id != control.mission_id:
             return Ack(
                 robot=self.spec.id,

@@ -216,7 +216,10 @@ class WorldService:
 
     def _control(self, payload: bytes) -> Ack:
         control = decode(Control, payload)
-        if self.package is None or self.package.mission_id != control.mission_id:
+        mine = self.package is not None and self.package.mission_id == control.mission_id
+        if control.op == "abort" and not mine:
+            return Ack(robot="world", mission_id=control.mission_id, op="abort")  # idempotent
+        if not mine:
             return Ack(
                 robot="world",
                 mission_id=control.mission_id,
