@@ -94,6 +94,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             kills=kills,
             malfunctions=malfunctions,
             max_steps=args.max_steps,
+            record_poses=bool(args.trace),
         )
         result = run_sim(spec, config)
     except MissionError as exc:

@@ -15,7 +15,7 @@ from pathlib import Path
 from robot_agent.core.model import MissionSpec
 from services.trace import Event
 
-_ORDER = {"role": 0, "warning": 0, "work": 1, "achieved": 2, "kill": 3}
+_ORDER = {"role": 0, "warning": 0, "pose": 1, "work": 1, "achieved": 2, "kill": 3}
 
 
 def _read(path: Path) -> list[Event]:

@@ -16,6 +16,8 @@ Event kinds (fields beyond "ev" and "step"):
 - achieved:    task (progress reached work this step)
 - kill:        robot (crash-stop: sends nothing more from this step on)
 - malfunction: robot (alive and talking, its work no longer counts from this step on)
+- pose:        robot, x, y (its position after this step; recorded when it changed, and
+               for every robot at step 0; optional: only replays need them)
 - warning:     robot, precaution (name of the routine that fired), task, reason
 - end:         completed (bool), steps, active_time, messages, warnings
 """

@@ -153,6 +153,11 @@ _SCHEMA: Final[dict[str, tuple[_Field, ...]]] = {
     "achieved": (("task", _is_str, "a string"),),
     "kill": (("robot", _is_str, "a string"),),
     "malfunction": (("robot", _is_str, "a string"),),
+    "pose": (
+        ("robot", _is_str, "a string"),
+        ("x", _is_num, "a number"),
+        ("y", _is_num, "a number"),
+    ),
     "warning": (
         ("robot", _is_str, "a string"),
         ("precaution", _is_str, "a string"),
@@ -220,6 +225,7 @@ class _Checker:
             "achieved": self._achieved,
             "kill": self._kill,
             "malfunction": self._malfunction,
+            "pose": self._pose,
             "warning": self._warning,
             "end": self._end,
         }
@@ -546,6 +552,11 @@ class _Checker:
         if robot is not None:
             self.malfunctioning.add(robot)
             self.broken.add(robot)
+
+    def _pose(self, ev: Event, step: int) -> None:
+        """Poses only feed replays; the invariants do not depend on them."""
+        if self.fields_ok(ev, step, "pose"):
+            self.robot_ok(ev, step, "pose")
 
     def _role(self, ev: Event, step: int) -> None:
         if not self.fields_ok(ev, step, "role"):

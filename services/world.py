@@ -69,6 +69,7 @@ class WorldModel:
         self.step = -1
         self.last_achieved = 0
         self.ended = False
+        self.poses: dict[str, tuple[float, float]] = {}
 
     @property
     def completed(self) -> bool:
@@ -90,6 +91,13 @@ class WorldModel:
         """The world's step `step`: count executing robots, progress, achievements."""
         self.step = step
         events: list[Event] = []
+        for robot in sorted(self.efforts):
+            pos = self.efforts[robot].position
+            if robot not in self.dead and self.poses.get(robot) != pos:
+                self.poses[robot] = pos
+                events.append(
+                    {"ev": "pose", "step": step, "robot": robot, "x": pos[0], "y": pos[1]}
+                )
         if self.completed:
             return events
         executing: dict[str, list[str]] = {}

@@ -43,6 +43,7 @@ class SimConfig:
     malfunctions: tuple[tuple[str, int], ...] = ()
     max_steps: int = 5000
     record_trace: bool = True
+    record_poses: bool = False  # pose events, for replays (`mrcf sim --trace` turns it on)
 
 
 @dataclass
@@ -115,6 +116,10 @@ class Simulation:
                     "tasks": [t.id for t in mission.tasks],
                 }
             )
+            if config.record_poses:
+                for rid in self.order:
+                    x, y = self.position[rid]
+                    self.trace.append({"ev": "pose", "step": 0, "robot": rid, "x": x, "y": y})
 
     def kill_now(self, robot: str) -> None:
         """Schedule a crash-stop of `robot` at the coming step (scenario tests)."""
@@ -219,6 +224,9 @@ class Simulation:
                 self.position[rid] = cmd.target
             else:
                 self.position[rid] = (x + dx / dist * speed, y + dy / dist * speed)
+            if self.config.record_poses:
+                nx, ny = self.position[rid]
+                self._record({"ev": "pose", "step": s, "robot": rid, "x": nx, "y": ny})
         for tid in sorted(executing):
             robots = executing[tid]
             task = self.tasks[tid]
