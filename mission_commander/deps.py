@@ -10,7 +10,6 @@ Rules:
 
 from __future__ import annotations
 
-import secrets
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
@@ -18,6 +17,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from mission_commander.commander import Commander
 from mission_commander.config import CommanderSettings
+from services.auth import check_bearer
 
 
 def get_settings(request: Request) -> CommanderSettings:
@@ -48,23 +48,7 @@ def require_token(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
-    expected = settings.api_token
-    if not expected:
-        return
-    challenge = {"WWW-Authenticate": "Bearer"}
-    if credentials is None:
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            "missing bearer token: this commander requires 'Authorization: Bearer <token>'"
-            " on mutating requests (the token is its MRCF_API_TOKEN)",
-            headers=challenge,
-        )
-    if not secrets.compare_digest(credentials.credentials.encode(), expected.encode()):
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            "invalid bearer token: it does not match the commander's MRCF_API_TOKEN",
-            headers=challenge,
-        )
+    check_bearer(settings.api_token, credentials, "commander")
 
 
 TokenDep = Depends(require_token)

@@ -10,7 +10,6 @@ Rules:
 
 from __future__ import annotations
 
-import secrets
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, status
@@ -18,6 +17,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from netem.injector import FaultInjector
 from netem.packet import Detection
+from services.auth import check_bearer
 from services.config import DeploymentSettings
 
 _bearer = HTTPBearer(auto_error=False, description="MRCF_API_TOKEN, when it is set")
@@ -51,17 +51,7 @@ def require_token(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
-    token = settings.api_token
-    if not token:
-        return
-    if credentials is None or not secrets.compare_digest(
-        credentials.credentials.encode(), token.encode()
-    ):
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            "this endpoint needs 'Authorization: Bearer <MRCF_API_TOKEN>'",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
+    check_bearer(settings.api_token, credentials, "fault injector")
 
 
 Authorized = Depends(require_token)

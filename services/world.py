@@ -32,6 +32,7 @@ from typing import Any
 import zenoh
 
 from robot_agent.core.model import Task
+from robot_agent.sim.physics import tally_work
 from services import keys
 from services.config import DeploymentSettings
 from services.fabric import ChannelInbox, Publishers, open_session
@@ -114,27 +115,14 @@ class WorldModel:
             ):
                 continue
             executing.setdefault(e.task, []).append(robot)
-        for tid in sorted(executing):
-            task = self.tasks[tid]
-            robots = executing[tid]
-            counted = [r for r in robots if task.reqcap <= self.caps[r]]
-            self.active_time += len(robots)
-            if len(counted) >= task.reqno:
-                self.progress[tid] += 1
-            events.append(
-                {
-                    "ev": "work",
-                    "step": step,
-                    "task": tid,
-                    "robots": robots,
-                    "counted": counted,
-                    "progress": self.progress[tid],
-                }
-            )
-            if self.progress[tid] >= task.work:
-                self.achieved.append(tid)
-                self.last_achieved = step
-                events.append({"ev": "achieved", "step": step, "task": tid})
+        worked, achieved, active = tally_work(
+            step, self.tasks, executing, self.caps, lambda _robot: True, self.progress
+        )
+        events.extend(worked)
+        self.active_time += active
+        if achieved:
+            self.achieved.extend(achieved)
+            self.last_achieved = step
         if self.completed and not self.ended:
             self.ended = True
             events.append(

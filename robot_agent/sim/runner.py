@@ -29,6 +29,7 @@ from robot_agent.core.model import MissionSpec
 from robot_agent.core.params import CoreParams
 from robot_agent.core.robot import RobotCore
 from robot_agent.sim.network import Network
+from robot_agent.sim.physics import tally_work
 from services.trace import Event
 
 AT_SITE_EPS = 1e-9
@@ -77,6 +78,7 @@ class Simulation:
         self.config = config
         self.tasks = {t.id: t for t in mission.tasks}
         self.specs = {r.id: r for r in mission.team}
+        self.caps = {r.id: r.capabilities for r in mission.team}
         self.cores = {
             r.id: RobotCore(
                 r, mission.tasks, random.Random(f"{config.seed}:{r.id}"), params, cost_fn
@@ -227,29 +229,17 @@ class Simulation:
             if self.config.record_poses:
                 nx, ny = self.position[rid]
                 self._record({"ev": "pose", "step": s, "robot": rid, "x": nx, "y": ny})
-        for tid in sorted(executing):
-            robots = executing[tid]
-            task = self.tasks[tid]
-            counted = [
-                r for r in robots if r in self.healthy and task.reqcap <= self.specs[r].capabilities
-            ]
-            self.active_time += len(robots)
-            if len(counted) >= task.reqno:
-                self.progress[tid] += 1
-            self._record(
-                {
-                    "ev": "work",
-                    "step": s,
-                    "task": tid,
-                    "robots": robots,
-                    "counted": counted,
-                    "progress": self.progress[tid],
-                }
-            )
-            if self.progress[tid] >= task.work:
-                self.achieved.add(tid)
-                self.last_achieved = s
-                self._record({"ev": "achieved", "step": s, "task": tid})
+        if not executing:
+            return
+        events, achieved, active = tally_work(
+            s, self.tasks, executing, self.caps, self.healthy.__contains__, self.progress
+        )
+        self.active_time += active
+        if achieved:
+            self.achieved.update(achieved)
+            self.last_achieved = s
+        if self.config.record_trace:
+            self.trace.extend(events)
 
     def result(self) -> SimResult:
         completed = self.done
