@@ -35,7 +35,7 @@ import zenoh
 
 from netem.drop import DropLayer
 from netem.rules import FaultRules
-from robot_agent.core.messages import Message, Status
+from robot_agent.core.messages import Message, PeerLost, Status
 from robot_agent.core.model import RobotSpec
 from robot_agent.core.robot import RobotCore
 from robot_agent.executor import KinematicExecutor
@@ -96,6 +96,7 @@ class Agent:
         self.run: _Run | None = None
         self.pending: list[tuple[float, str, bytes]] = []  # delayed sends: (due, key, payload)
         self._queryables: dict[str, Any] = {}
+        self.lost: list[str] = []  # peers whose liveliness token vanished since the last step
         self._last_announce = 0.0
         self._state_every = 3  # RobotState every 3rd tick, and whenever role or task change
         self._last_state: tuple[str | None, str | None] | None = None
@@ -118,11 +119,12 @@ class Agent:
             inbox.subscribe(keys.FAULT_RULES)
             inbox.subscribe(keys.kill(self.spec.id))
             inbox.subscribe(keys.WORLD_STATE)
+            inbox.subscribe_liveliness(keys.ALIVE_ALL, history=False)
             self._announce(pubs)
             while not self.stop.is_set():
                 self._handle_queries()
                 for item in inbox.drain():
-                    self._handle_control_plane(item.key, item.payload)
+                    self._handle_control_plane(item.key, item.payload, item.deleted)
                 run = self.run
                 if run is not None and subscribed_mission != run.package.mission_id:
                     coord_inbox.close()
@@ -165,7 +167,11 @@ class Agent:
 
     # ------------------------------------------------------------------ control plane
 
-    def _handle_control_plane(self, key: str, payload: bytes) -> None:
+    def _handle_control_plane(self, key: str, payload: bytes, deleted: bool = False) -> None:
+        if key.startswith(f"{keys.ROOT}/alive/"):
+            if deleted and self.run is not None:
+                self.lost.append(keys.robot_of(key))  # handed to the core at its next step
+            return
         try:
             if key == keys.FAULT_RULES:
                 self.drop.update(decode(FaultRules, payload))
@@ -281,6 +287,8 @@ class Agent:
         progress = world.progress if world else {}
         achieved = set(world.achieved) if world else set()
         inbox: list[object] = [run.executor.observe(progress, achieved)]
+        inbox.extend(PeerLost(r) for r in self.lost)
+        self.lost.clear()
         inbox.extend(self._coordination_in(coord, run, now))
         if step < 0:
             run.last_step = step

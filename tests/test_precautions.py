@@ -16,6 +16,7 @@ from robot_agent.core.messages import (
     Join,
     Leave,
     Offer,
+    PeerLost,
     Release,
     Terminate,
     Warning,
@@ -435,3 +436,33 @@ def test_malfunctioning_leader_without_members_frees_the_task() -> None:
     assert non_status(out) == [Terminate("a", "find")]
     assert role_events(out) == [("end", "leader", "find")]
     assert (status(out).role, status(out).healthy) == (None, False)
+
+
+# --- presence lost (deployment drivers: Zenoh liveliness) ---------------------------------
+
+
+def test_presence_lost_drops_a_member_at_once() -> None:
+    """Precaution 5 with a faster detector: the driver reports r3's liveliness token gone
+    at step 6; the leader drops it in that step instead of after member_timeout."""
+    link = push3_coalition()
+    link.kill("r3")
+    link.inject(6, "r1", PeerLost("r3"))
+    link.run(1)  # step 6
+    assert step_of(link, "r1", "member_silent") == 6
+    assert status(link.outs["r1"]).members == ("r1", "r2")
+
+
+def test_presence_lost_leader_is_replaced_at_once() -> None:
+    """Precaution 4 with a faster detector: the leader r1's presence vanishes at step 6;
+    the lowest-id live member, r2, takes over in that step."""
+    link = push3_coalition()
+    link.kill("r1")
+    link.inject(6, "r2", PeerLost("r1"))
+    link.inject(6, "r3", PeerLost("r1"))
+    link.run(1)  # step 6
+    assert step_of(link, "r2", "leader_silent") == 6
+    assert link.roles()["r2"] == ("leader", "push3")
+    link.run(2)
+    assert link.roles()["r3"] == ("member", "push3")
+    assert link.cores["r3"].membership is not None
+    assert link.cores["r3"].membership.leader == "r2"

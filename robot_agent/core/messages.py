@@ -175,6 +175,16 @@ class Observation:
 
 
 @dataclass(frozen=True, slots=True)
+class PeerLost:
+    """From the driver: `robot`'s presence vanished (in a deployment, its Zenoh liveliness
+    token). Drivers without such a signal (the simulator, like the paper) never send it;
+    the precautions' timeouts then detect the silence instead."""
+
+    robot: str
+    kind: str = "peer_lost"
+
+
+@dataclass(frozen=True, slots=True)
 class Command:
     """The core's order to the executor: go to `target` and, once there, execute `task`."""
 

@@ -47,6 +47,7 @@ from robot_agent.core.messages import (
     Observation,
     Offer,
     Outbox,
+    PeerLost,
     Release,
     Status,
     Terminate,
@@ -315,6 +316,29 @@ class RobotCore:
             self._send(Terminate(self.id, task_id))
         if self.role is not None:
             self._set_role(RoleEvent.LEAVE, None)
+
+    def _on_peer_lost(self, m: PeerLost) -> None:
+        """A peer's presence vanished: act now instead of waiting out the silence timeouts
+        (precautions 4, 5 and 6 with a faster detector)."""
+        robot = m.robot
+        if robot == self.id:
+            return
+        self.robots_last.pop(robot, None)
+        a = self.auction
+        if a is not None:
+            a.bids.pop(robot, None)
+        c = self.coalition
+        if c is not None and robot in c.members:
+            del c.members[robot]
+            self._warn("member_silent", c.task, f"member {robot} is gone (presence lost)")
+        ms = self.membership
+        if ms is not None:
+            ms.peers.pop(robot, None)
+            if robot == ms.leader:
+                ms.last_leader = NEVER  # take over at this step's duties
+        for v in self.views.values():
+            if v.auctioneer == robot:
+                v.auctioneer = None
 
     def _on_status(self, m: Status) -> None:
         src = m.src
@@ -793,6 +817,7 @@ class RobotCore:
 
 RobotCore._handlers = {
     Observation: RobotCore._on_observation,
+    PeerLost: RobotCore._on_peer_lost,
     Status: RobotCore._on_status,
     Offer: RobotCore._on_offer,
     Bid: RobotCore._on_bid,
