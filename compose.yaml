@@ -96,6 +96,8 @@ services:
       <<: *mrcf-env
       MRCF_BIND: 0.0.0.0
       MRCF_API_PORT: "8000"
+      # The dashboard's fault controls go through the commander to the fault injector.
+      MRCF_FAULTS_URL: http://faults:8001
     ports:
       - "8000:8000"
     volumes:

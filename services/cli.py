@@ -209,6 +209,12 @@ def cmd_up(args: argparse.Namespace) -> int:
 MISSION_FILE = "missions/construction-9.json"
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from services.replay import run
+
+    return run(args.trace, args.mission, args.port, args.speed, args.tick, args.paused)
+
+
 # --------------------------------------------------------------------------- REST client
 
 
@@ -647,6 +653,15 @@ def build_parser() -> argparse.ArgumentParser:
     bsub = b.add_subparsers(dest="bench", required=True)
     # `mrcf bench deploy ...` is handed whole to services.bench_deploy (see main).
     bsub.add_parser("deploy", help="deployment benchmarks: speed | latency | ticks", add_help=False)
+
+    r = sub.add_parser("replay", help="serve the dashboard over a recorded trace")
+    r.add_argument("trace", help="a `mrcf sim --trace` file or DATA_DIR/traces/<mission id>/")
+    r.add_argument("--mission", help="the mission file (default: found by the trace's name)")
+    r.add_argument("--port", type=int, default=8002, help="HTTP port (default 8002)")
+    r.add_argument("--speed", type=float, default=1.0, help="x real time (default 1)")
+    r.add_argument("--tick", type=float, help="seconds per step (default: recorded, else 0.1)")
+    r.add_argument("--paused", action="store_true", help="start paused at step 0")
+    r.set_defaults(func=cmd_replay)
 
     _add_up(sub)
     _add_clients(sub)

@@ -493,7 +493,7 @@ def test_health_robots_auth_and_rejections(
         assert c.http.post("/missions/none/abort", headers=AUTH).status_code == 404
         assert c.http.get("/missions").json() == []
         page = httpx.get(f"http://127.0.0.1:{c.port}/", timeout=10)
-        assert page.status_code == 200 and "EventSource('api/v1/events')" in page.text
+        assert page.status_code == 200 and 'src="static/app.js"' in page.text
 
 
 def test_distribute_run_complete_and_restart(

@@ -90,6 +90,9 @@ def test_plan_is_compose_but_for_the_documented_remappings(
             return f"tcp/127.0.0.1:{zenoh}"
         if key in ("MRCF_API_PORT", "MRCF_FAULTS_PORT"):
             return local[value]
+        if key == "MRCF_FAULTS_URL":
+            assert value == "http://faults:8001"
+            return f"http://127.0.0.1:{faults}"
         return value
 
     for p in plans:

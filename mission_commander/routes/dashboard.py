@@ -1,84 +1,154 @@
-"""GET /: the dashboard, one self-contained page fed by the /api/v1/events stream.
+"""The operator dashboard: GET / and /static/*, plus the few routes only the page needs.
 
-It shows the current mission (state, step, tasks with their coalitions and progress), the
-coalitions with their maximum cost, every robot (alive, role, task, position, counters)
-and the latest events and warnings. It is read-only: no token is needed or stored. The
-page is embedded here so the package ships it without package-data configuration.
+The page (mission_commander/static/: index.html, app.js, style.css; plain JavaScript
+modules and SVG, no build step, nothing fetched from the internet) draws the map, the task
+DAG, the coalitions and robots, the event log, charts and the controls, all fed live by
+`GET /api/v1/events` (see routes/events.py). `services/replay.py` serves the very same
+files over a recorded trace.
+
+Rules:
+- `static_router` serves the page and its files from the package directory (shipped as
+  package data); the replay server includes it too. `router` adds the dashboard's API and
+  is what the commander mounts.
+- `GET /api/v1/dashboard/config` says what the page may offer: `mode` "live", whether the
+  commander requires a token for mutations, and whether fault controls are available.
+- `GET /api/v1/dashboard/missions/{id}` is the mission as distributed (tasks with their
+  locations and dependencies, the roster as team): the geometry the map and the DAG need,
+  which the status messages of the event stream do not carry.
+- Fault controls go through the commander (`/api/v1/dashboard/faults...` is a thin proxy
+  to the fault injector's `/api/v1/faults` and `/api/v1/reset`), so the browser needs one
+  origin only (no CORS, one port to expose or tunnel) and the injector's address is the
+  one the commander sees, which also holds inside compose. The caller's Authorization
+  header is forwarded; the injector decides, and its status code and body come back as is
+  (502 when it cannot be reached). Mutations also pass the commander's own token check.
+- The injector's URL: MRCF_FAULTS_URL if set (compose can give `http://faults:8001`), else
+  the `faults_url` of a running `mrcf up` in DATA_DIR/launcher.json, else
+  http://127.0.0.1:MRCF_FAULTS_PORT. It is resolved per request.
 """
 
 from __future__ import annotations
 
-from fastapi import APIRouter
-from fastapi.responses import HTMLResponse
+import os
+from pathlib import Path
+from typing import Annotated, Any
+from urllib.parse import quote
+
+import httpx
+from fastapi import APIRouter, Body, HTTPException, Request, status
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from mission_commander.commander import UnknownMission
+from mission_commander.config import CommanderSettings
+from mission_commander.deps import CommanderDep, SettingsDep, TokenDep
+from services import launcher
+
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+INDEX = STATIC_DIR / "index.html"
+DASHBOARD_API = "/api/v1/dashboard"
+PROXY_TIMEOUT_S = 10.0
+NO_CACHE = {"Cache-Control": "no-cache"}
+
+static_router = APIRouter(tags=["dashboard"])
+static_router.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+
+@static_router.get("/", include_in_schema=False)
+async def index() -> FileResponse:
+    return FileResponse(INDEX, media_type="text/html", headers=NO_CACHE)
+
 
 router = APIRouter(tags=["dashboard"])
-
-PAGE = """<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>mrcf commander</title>
-<meta name="viewport" content="width=device-width, initial-scale=1">
-<style>
- body{font:14px system-ui,sans-serif;margin:1.5em;color:#222}
- h1{font-size:1.3em;margin:0 0 .3em} h2{font-size:1.05em;margin:1.2em 0 .4em}
- table{border-collapse:collapse;min-width:40%} td,th{padding:2px 10px;text-align:left}
- th{border-bottom:1px solid #999} tr:nth-child(even){background:#f4f4f4}
- .free{color:#888}.auctioned{color:#a60}.executing{color:#06c;font-weight:600}
- .achieved{color:#080}.dead{color:#b00}.warn{color:#b00}
- #status{color:#666} #log{font:12px monospace;max-height:20em;overflow:auto}
- progress{width:8em}
-</style></head><body>
-<h1>mrcf mission commander <span id="status">connecting…</span></h1>
-<div id="mission"></div>
-<h2>Coalitions</h2><div id="coalitions"></div>
-<h2>Robots</h2><div id="robots"></div>
-<h2>Events</h2><div id="log"></div>
-<script>
-const st={robots:{},coalitions:[],mission:null};const log=[];
-const ent={'&':'&amp;','<':'&lt;','>':'&gt;','"':'&quot;'};
-const esc=v=>String(v??'').replace(/[&<>"]/g,c=>ent[c]);
-const table=(cols,rows)=>'<table><tr>'+cols.map(c=>'<th>'+esc(c)+'</th>').join('')+'</tr>'+
-  rows.map(r=>'<tr>'+r.map(c=>'<td>'+c+'</td>').join('')+'</tr>').join('')+'</table>';
-function render(){
-  const m=st.mission;
-  document.getElementById('mission').innerHTML=!m?'<p>No mission yet.</p>':
-   `<p><b>${esc(m.name)}</b> (${esc(m.id)}): <span class="${esc(m.state)}">${esc(m.state)}</span>
-    ${m.reason?'— '+esc(m.reason):''}<br>step ${m.steps} · ${m.achieved}/${m.tasks.length} achieved
-    · active time ${m.active_time} · ${m.elapsed_s.toFixed(1)} s · ${m.messages} messages
-    · ${m.dropped} dropped · ${m.warnings} warnings</p>`+
-   table(['task','kind','state','leader','members','progress'],m.tasks.map(t=>[esc(t.id),esc(t.kind),
-    `<span class="${t.state}">${t.state}</span>`,esc(t.leader),esc(t.members.join(', ')),
-    `<progress max="${t.work}" value="${t.progress}"></progress> ${t.progress}/${t.work}`]));
-  document.getElementById('coalitions').innerHTML=!st.coalitions.length?'<p>None.</p>':
-   table(['task','leader','members','max cost'],st.coalitions.map(c=>[esc(c.task),esc(c.leader),
-    esc(c.members.join(', ')),c.max_cost.toFixed(2)]));
-  const rs=Object.values(st.robots).sort((a,b)=>a.id.localeCompare(b.id));
-  document.getElementById('robots').innerHTML=table(['robot','alive','role','task','position',
-   'capabilities','sent','dropped','warnings','seen'],rs.map(r=>[esc(r.id),
-   r.alive?(r.healthy?'yes':'<span class="warn">malfunction</span>')
-    :'<span class="dead">dead</span>',
-   esc(r.role),esc(r.task),r.position?r.position.map(x=>x.toFixed(1)).join(', '):'',
-   esc(r.capabilities.join(', ')),r.sent,r.dropped,r.warnings,r.last_seen.toFixed(1)+' s ago']));
-  document.getElementById('log').innerHTML=
-   log.map(l=>'<div class="'+l[0]+'">'+esc(l[1])+'</div>').join('');
-}
-function note(cls,d){
-  log.unshift([cls,new Date().toLocaleTimeString()+' '+JSON.stringify(d)]);
-  log.length=Math.min(log.length,200);
-}
-const es=new EventSource('api/v1/events');let pending=false;
-const later=()=>{if(!pending){pending=true;setTimeout(()=>{pending=false;render();},200);}};
-es.onopen=()=>{document.getElementById('status').textContent='live';};
-es.onerror=()=>{document.getElementById('status').textContent='reconnecting…';};
-es.addEventListener('snapshot',e=>{const d=JSON.parse(e.data);st.robots={};
-  d.robots.forEach(r=>st.robots[r.id]=r);st.coalitions=d.coalitions;st.mission=d.mission;render();});
-es.addEventListener('robot',e=>{const r=JSON.parse(e.data);st.robots[r.id]=r;later();});
-es.addEventListener('coalition',e=>{st.coalitions=JSON.parse(e.data).coalitions;later();});
-es.addEventListener('mission',e=>{st.mission=JSON.parse(e.data);later();});
-es.addEventListener('event',e=>{note('',JSON.parse(e.data));later();});
-es.addEventListener('warning',e=>{note('warn',JSON.parse(e.data));later();});
-</script></body></html>
-"""
+router.include_router(static_router)
 
 
-@router.get("/", response_class=HTMLResponse, include_in_schema=False)
-async def dashboard() -> HTMLResponse:
-    return HTMLResponse(PAGE)
+def faults_url(settings: CommanderSettings) -> str:
+    """Where the fault injector answers, seen from the commander (see the module rules)."""
+    given = os.environ.get("MRCF_FAULTS_URL", "").strip()
+    if given:
+        return given.rstrip("/")
+    state = launcher.read_state(settings.data_dir)
+    if launcher.launcher_running(state) and state is not None:
+        url = state.get("faults_url")
+        if isinstance(url, str) and url:
+            return url.rstrip("/")
+    host = settings.bind if settings.bind not in ("0.0.0.0", "::", "[::]") else "127.0.0.1"
+    return f"http://{host}:{settings.faults_port}"
+
+
+@router.get(f"{DASHBOARD_API}/config")
+async def config(settings: SettingsDep) -> dict[str, Any]:
+    """What the page may offer: mode, whether a token is needed, fault controls."""
+    return {
+        "mode": "live",
+        "auth": bool(settings.api_token),
+        "faults": True,
+        "tick_s": settings.tick_s,
+    }
+
+
+@router.get(f"{DASHBOARD_API}/missions/{{mission_id}}")
+async def mission_definition(commander: CommanderDep, mission_id: str) -> dict[str, Any]:
+    """The mission as distributed: tasks (locations, dependencies) and the roster."""
+    try:
+        rec = commander.get(mission_id)
+    except UnknownMission:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND,
+            f"no mission {mission_id!r}; GET /api/v1/missions lists the known ones",
+        ) from None
+    return {"id": rec.id, "mission": rec.distributed_mission()}
+
+
+async def _forward(
+    settings: CommanderSettings,
+    request: Request,
+    method: str,
+    path: str,
+    body: object = None,
+) -> JSONResponse:
+    base = faults_url(settings)
+    headers = {}
+    auth = request.headers.get("authorization")
+    if auth:
+        headers["Authorization"] = auth
+    try:
+        async with httpx.AsyncClient(timeout=PROXY_TIMEOUT_S) as client:
+            r = await client.request(method, base + path, json=body, headers=headers)
+    except httpx.HTTPError as exc:
+        raise HTTPException(
+            status.HTTP_502_BAD_GATEWAY,
+            f"fault injector not reachable at {base} ({type(exc).__name__}: {exc});"
+            " is it running? (MRCF_FAULTS_URL tells the commander where it is)",
+        ) from None
+    try:
+        content: Any = r.json() if r.content else None
+    except ValueError:
+        content = {"detail": r.text.strip()}
+    return JSONResponse(content, status_code=r.status_code)
+
+
+@router.get(f"{DASHBOARD_API}/faults")
+async def list_faults(settings: SettingsDep, request: Request) -> JSONResponse:
+    """The injector's active rules and recent kills (GET /api/v1/faults there)."""
+    return await _forward(settings, request, "GET", "/api/v1/faults")
+
+
+@router.post(f"{DASHBOARD_API}/faults", dependencies=[TokenDep])
+async def create_fault(
+    settings: SettingsDep,
+    request: Request,
+    fault: Annotated[dict[str, Any], Body(description="A fault body of netem/schemas.py.")],
+) -> JSONResponse:
+    """POST /api/v1/faults on the injector (drop, delay, partition, kill)."""
+    return await _forward(settings, request, "POST", "/api/v1/faults", fault)
+
+
+@router.delete(f"{DASHBOARD_API}/faults/{{rule_id}}", dependencies=[TokenDep])
+async def delete_fault(settings: SettingsDep, request: Request, rule_id: str) -> JSONResponse:
+    return await _forward(settings, request, "DELETE", f"/api/v1/faults/{quote(rule_id, safe='')}")
+
+
+@router.post(f"{DASHBOARD_API}/faults/reset", dependencies=[TokenDep])
+async def reset_faults(settings: SettingsDep, request: Request) -> JSONResponse:
+    return await _forward(settings, request, "POST", "/api/v1/reset")
