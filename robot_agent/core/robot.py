@@ -129,6 +129,19 @@ class _AwardInfo:
     expires: int
 
 
+class Planner(Protocol):
+    """A pluggable cost/planning strategy (e.g. `domains.mtsp.MtspPlanner`).
+
+    When given, it replaces `cost_fn`: `cost(core, task)` may read the core's knowledge
+    (achieved, views, robots_last, positions, peer_task). A cost of `math.inf` means "not
+    mine": the task is then neither a candidate nor bid for. It must be deterministic."""
+
+    def cost(self, core: RobotCore, task: Task) -> float: ...
+
+
+INF = float("inf")
+
+
 class RobotCore:
     def __init__(
         self,
@@ -137,6 +150,7 @@ class RobotCore:
         rng: Rng,
         params: CoreParams | None = None,
         cost_fn: CostFn = construction_cost,
+        planner: Planner | None = None,
     ) -> None:
         self.spec = spec
         self.id = spec.id
@@ -147,6 +161,10 @@ class RobotCore:
         self.rng = rng
         self.params = (params or CoreParams()).validate()
         self.cost_fn = cost_fn
+        self.planner = planner
+        # other robots' last known position and task (from their Status; planner only)
+        self.positions: dict[str, tuple[float, float]] = {}
+        self.peer_task: dict[str, str | None] = {}
         self.now = 0
         self.position: tuple[float, float] = spec.start
         self.healthy = True
@@ -251,6 +269,8 @@ class RobotCore:
         return v
 
     def _cost(self, task: Task) -> float:
+        if self.planner is not None:
+            return self.planner.cost(self, task)
         return self.cost_fn(self.spec, self.position, task, self.progress.get(task.id, 0))
 
     def _deps_ok(self, task: Task) -> bool:
@@ -319,6 +339,9 @@ class RobotCore:
     def _on_status(self, m: Status) -> None:
         src = m.src
         self.robots_last[src] = self.now
+        if self.planner is not None:
+            self.positions[src] = m.position
+            self.peer_task[src] = m.task
         a = self.auction
         if a is not None and m.role is not None and src in a.bids:
             del a.bids[src]  # the bidder took up another role since: its bid is void
@@ -424,8 +447,9 @@ class RobotCore:
         v.auctioneer, v.auction_last = src, self.now
         if self.role is None and self.healthy:
             task = self.tasks[t]
-            if task.reqcap <= self.spec.capabilities and self._deps_ok(task):
-                self._send(Bid(self.id, src, t, self._cost(task)))
+            cost = self._cost(task) if task.reqcap <= self.spec.capabilities else INF
+            if cost != INF and self._deps_ok(task):
+                self._send(Bid(self.id, src, t, cost))
                 self.pending_bids[t] = m.closes_at + self.params.award_grace
                 v.bid = True
 
@@ -684,6 +708,8 @@ class RobotCore:
             if t in self.achieved or not self._deps_ok(task):
                 continue
             cost = self._cost(task)
+            if cost == INF:
+                continue  # the planner says this task is not mine
             if t in self.awards:
                 out.append(Candidate(t, Kind.AWARD, cost, priority=task.priority))
                 continue

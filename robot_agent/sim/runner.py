@@ -21,13 +21,16 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from robot_agent.core.cost import CostFn, construction_cost
 from robot_agent.core.messages import Command, Message, Observation
-from robot_agent.core.model import MissionSpec
+from robot_agent.core.model import MissionSpec, RobotSpec
 from robot_agent.core.params import CoreParams
-from robot_agent.core.robot import RobotCore
+from robot_agent.core.robot import Planner, RobotCore
+
+PlannerFactory = Callable[[RobotSpec], Planner]
 from robot_agent.sim.network import Network
 from services.trace import Event
 
@@ -68,6 +71,7 @@ class Simulation:
         config: SimConfig,
         params: CoreParams | None = None,
         cost_fn: CostFn = construction_cost,
+        planner: PlannerFactory | None = None,
     ) -> None:
         ids = [r.id for r in mission.team]
         for rid, _ in (*config.kills, *config.malfunctions):
@@ -79,7 +83,12 @@ class Simulation:
         self.specs = {r.id: r for r in mission.team}
         self.cores = {
             r.id: RobotCore(
-                r, mission.tasks, random.Random(f"{config.seed}:{r.id}"), params, cost_fn
+                r,
+                mission.tasks,
+                random.Random(f"{config.seed}:{r.id}"),
+                params,
+                cost_fn,
+                planner(r) if planner is not None else None,
             )
             for r in sorted(mission.team, key=lambda r: r.id)
         }
@@ -284,8 +293,9 @@ def run_sim(
     config: SimConfig,
     params: CoreParams | None = None,
     cost_fn: CostFn = construction_cost,
+    planner: PlannerFactory | None = None,
 ) -> SimResult:
-    sim = Simulation(mission, config, params, cost_fn)
+    sim = Simulation(mission, config, params, cost_fn, planner)
     while not sim.done and sim.now < config.max_steps:
         sim.step()
     return sim.result()
