@@ -121,6 +121,8 @@ class Task(BaseModel):
     work: Annotated[int, Field(strict=True, json_schema_extra={"minimum": 1})]
     deadline: Annotated[int | None, Field(strict=True, json_schema_extra={"minimum": 0})] = None
     priority: Annotated[int, Field(strict=True)] = 0
+    # skills the coalition must hold jointly (each by at least one member); optional
+    jointcap: list[Name] = Field(default_factory=list)
 
     @field_validator("reqno")
     @classmethod
@@ -152,6 +154,7 @@ class Task(BaseModel):
             soft_deps=tuple(self.soft_deps),
             deadline=self.deadline,
             priority=self.priority,
+            jointcap=frozenset(self.jointcap),
         )
 
 

@@ -15,6 +15,9 @@ Rules (the `rule` of each `Violation`):
 - coalition_size: progress went up in a work event with len(counted) < reqno; or `counted`
   holds a robot that is not in `robots`, or that is dead (after its `kill` event) or
   malfunctioning (after its `malfunction` event).
+- joint_skill: progress went up on a task with a `jointcap` while the `counted` robots did
+  not jointly hold every skill of it (each skill by at least one of them); and the
+  progress rule below then expects progress only when they do.
 - progress: per task, progress starts at 0 and in each work event goes up by exactly one
   when len(counted) >= reqno, else stays; it never goes down, never jumps, never exceeds
   `work`, and never changes after the task is achieved. `achieved` is emitted once per
@@ -54,7 +57,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Final
 
-from robot_agent.core.model import MissionSpec, Task
+from robot_agent.core.model import MissionSpec, Task, covers
 from services.trace import ROLES, Event
 
 RULES: Final = (
@@ -62,6 +65,7 @@ RULES: Final = (
     "soft_dep",
     "capability",
     "coalition_size",
+    "joint_skill",
     "role",
     "dead_robot",
     "complete",
@@ -425,8 +429,12 @@ class _Checker:
                     f"robots, needs {task.reqno}"
                 )
                 self.report(step, "coalition_size", tid, None, why)
+            elif task.jointcap and not self.joint_ok(task, counted):
+                missing = _names(task.jointcap - self.joint_have(counted))
+                why = f"{tid} progress went up to {progress}; counted robots lack {missing}"
+                self.report(step, "joint_skill", tid, None, why)
         elif delta == 0:
-            if len(counted) >= task.reqno:
+            if len(counted) >= task.reqno and (not task.jointcap or self.joint_ok(task, counted)):
                 fault = (
                     f"{tid} progress did not go up (stays {progress}) with {len(counted)} "
                     f"counted robots, reqno {task.reqno}"
@@ -442,6 +450,15 @@ class _Checker:
         if progress >= task.work > before and tid not in self.achieved:
             self.pending_achieved[tid] = step
         self.progress[tid] = progress
+
+    def joint_have(self, counted: list[Any]) -> frozenset[str]:
+        have: set[str] = set()
+        for r in counted:
+            have |= self.team.get(r, frozenset())
+        return frozenset(have)
+
+    def joint_ok(self, task: Task, counted: list[Any]) -> bool:
+        return covers([self.team.get(r, frozenset()) for r in counted], task.jointcap)
 
     def check_members(self, step: int, task: Task, robots: list[Any], counted: list[Any]) -> bool:
         """The static checks of a work event's robots and counted, which only depend on the

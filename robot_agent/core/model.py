@@ -4,7 +4,9 @@ Rules:
 - These are plain frozen dataclasses: the core must not depend on pydantic or any I/O
   library. `services.mission` validates JSON into pydantic models and converts them here.
 - Time is counted in steps (integers). A robot moves `speed` world units per step.
-- A robot qualifies for a task when its capabilities are a superset of `reqcap`.
+- A robot qualifies for a task when its capabilities are a superset of `reqcap` and,
+  if the task has a `jointcap` (skills its coalition must cover jointly: each held by at
+  least one member), it holds at least one of those skills.
 """
 
 from __future__ import annotations
@@ -24,6 +26,17 @@ class Task:
     soft_deps: tuple[str, ...] = ()
     deadline: int | None = None
     priority: int = 0
+    jointcap: frozenset[str] = frozenset()
+
+
+def covers(caps: list[frozenset[str]] | tuple[frozenset[str], ...], need: frozenset[str]) -> bool:
+    """Whether these members' capabilities jointly hold every skill of `need`."""
+    if not need:
+        return True
+    have: set[str] = set()
+    for c in caps:
+        have |= c
+    return need <= have
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,7 +47,9 @@ class RobotSpec:
     start: tuple[float, float]
 
     def can_do(self, task: Task) -> bool:
-        return task.reqcap <= self.capabilities
+        if not task.reqcap <= self.capabilities:
+            return False
+        return not task.jointcap or not task.jointcap.isdisjoint(self.capabilities)
 
 
 @dataclass(frozen=True, slots=True)

@@ -27,11 +27,11 @@ Rules (the paper's framework, DESIGN.md sections 3-5; mrcf's decisions are marke
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
-from robot_agent.core.auction import select_winners
+from robot_agent.core.auction import select_covering, select_winners
 from robot_agent.core.cost import CostFn, construction_cost
 from robot_agent.core.messages import (
     Accept,
@@ -52,7 +52,7 @@ from robot_agent.core.messages import (
     Terminate,
     Warning,
 )
-from robot_agent.core.model import RobotSpec, Task
+from robot_agent.core.model import RobotSpec, Task, covers
 from robot_agent.core.params import CoreParams
 from robot_agent.core.selection import Candidate, Kind, select
 from robot_agent.core.states import Role, RoleEvent, TaskState, next_role
@@ -151,13 +151,16 @@ class RobotCore:
         params: CoreParams | None = None,
         cost_fn: CostFn = construction_cost,
         planner: Planner | None = None,
+        roster: Mapping[str, frozenset[str]] | None = None,
     ) -> None:
         self.spec = spec
         self.id = spec.id
         self.tasks: dict[str, Task] = {t.id: t for t in tasks}
-        self.capable: tuple[Task, ...] = tuple(
-            t for t in self.tasks.values() if t.reqcap <= spec.capabilities
-        )
+        self.capable: tuple[Task, ...] = tuple(t for t in self.tasks.values() if spec.can_do(t))
+        # The team's capabilities (joint-skill tasks: auctions and coalitions must cover
+        # `jointcap`); a robot missing from it is taken to hold no skill.
+        self.roster: dict[str, frozenset[str]] = dict(roster or {})
+        self.roster[spec.id] = spec.capabilities
         self.rng = rng
         self.params = (params or CoreParams()).validate()
         self.cost_fn = cost_fn
@@ -405,7 +408,7 @@ class RobotCore:
         if leader == self.id and self.role is None and self.healthy:
             # A member follows me as its leader, so an award naming me leader was lost.
             task = self.tasks[t]
-            if task.reqcap <= self.spec.capabilities and self._deps_ok(task):
+            if self.spec.can_do(task) and self._deps_ok(task):
                 if t not in self.awards:
                     self._warn("missed_update", t, f"{src} follows me as leader: award lost")
                 self.awards[t] = _AwardInfo(src, (self.id, src), (m.cost, m.cost), self.now + 1)
@@ -447,7 +450,7 @@ class RobotCore:
         v.auctioneer, v.auction_last = src, self.now
         if self.role is None and self.healthy:
             task = self.tasks[t]
-            cost = self._cost(task) if task.reqcap <= self.spec.capabilities else INF
+            cost = self._cost(task) if self.spec.can_do(task) else INF
             if cost != INF and self._deps_ok(task):
                 self._send(Bid(self.id, src, t, cost))
                 self.pending_bids[t] = m.closes_at + self.params.award_grace
@@ -477,6 +480,9 @@ class RobotCore:
             self._set_role(RoleEvent.STEP_DOWN, t)
             self.membership = _Membership(t, other, self.now, leader_seen=True)
             self._send(Join(self.id, other, t, self._cost(self.tasks[t])))
+
+    def _caps(self, robot: str) -> frozenset[str]:
+        return self.roster.get(robot, frozenset())
 
     def _my_leader(self) -> str | None:
         return self.membership.leader if self.membership is not None else None
@@ -585,7 +591,10 @@ class RobotCore:
             self._send(Offer(self.id, a.task, a.closes_at))
             return
         task = self.tasks[a.task]
-        winners = select_winners(a.bids, task.reqno)
+        if task.jointcap:
+            winners = select_covering(a.bids, task.reqno, task.jointcap, self.roster)
+        else:
+            winners = select_winners(a.bids, task.reqno)
         self._set_role(RoleEvent.CLOSE_AUCTION, None)
         if winners is None:
             # Exponential back-off over consecutive failed auctions breaks the symmetry of
@@ -632,7 +641,20 @@ class RobotCore:
                 del c.members[r]
                 self._warn("member_silent", task.id, f"member {r} went silent: dropped")
         surplus = len(c.members) - task.reqno
-        if surplus > 0:
+        if surplus > 0 and task.jointcap:
+            # Release the dearest surplus members whose leaving keeps the skills covered.
+            others = sorted(
+                ((info.cost, r) for r, info in c.members.items() if r != self.id), reverse=True
+            )
+            for _, r in others:
+                if len(c.members) <= task.reqno:
+                    break
+                rest = [self._caps(x) for x in c.members if x != r]
+                if covers(rest, task.jointcap):
+                    del c.members[r]
+                    c.released[r] = self.now
+                    self._send(Release(self.id, r, task.id))
+        elif surplus > 0:
             others = sorted(
                 ((info.cost, r) for r, info in c.members.items() if r != self.id), reverse=True
             )
@@ -640,7 +662,9 @@ class RobotCore:
                 del c.members[r]
                 c.released[r] = self.now
                 self._send(Release(self.id, r, task.id))
-        if len(c.members) < task.reqno:
+        if len(c.members) < task.reqno or (
+            task.jointcap and not covers([self._caps(x) for x in c.members], task.jointcap)
+        ):
             if c.short_since is None:
                 c.short_since = self.now
             elif self.now - c.short_since >= p.terminate_timeout:
@@ -717,6 +741,11 @@ class RobotCore:
             if v is not None and v.leader is not None:
                 # Join a coalition known to be short, or one with a member dearer than me.
                 short = v.members is not None and len(v.members) < task.reqno
+                if task.jointcap and v.members is not None and not short:
+                    have = [self._caps(x) for x in v.members]
+                    short = not covers(have, task.jointcap) and not covers(
+                        [*have, frozenset()], task.jointcap & self.spec.capabilities
+                    )
                 if (
                     v.leader != self.id
                     and t not in self.cooldown

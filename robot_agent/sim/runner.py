@@ -8,7 +8,8 @@ Rules:
 - The world: a robot commanded to a task moves toward its location at its speed; a robot
   that starts the step at the site executes instead of moving. A task's progress goes up
   by one in a step when at least `reqno` of the robots executing it count: alive, healthy
-  (not malfunctioning) and holding its reqcap. At `work` it is achieved.
+  (not malfunctioning) and holding its reqcap, and (joint-skill tasks) they jointly hold
+  its `jointcap`. At `work` it is achieved.
 - A killed robot is removed (crash-stop); a malfunctioning robot keeps running its core
   and talking, but its work no longer counts (its executor's self-check reports it).
 - All randomness: the network's `random.Random(f"net:{seed}")` and each robot's
@@ -26,7 +27,7 @@ from dataclasses import dataclass, field
 
 from robot_agent.core.cost import CostFn, construction_cost
 from robot_agent.core.messages import Command, Message, Observation
-from robot_agent.core.model import MissionSpec, RobotSpec
+from robot_agent.core.model import MissionSpec, RobotSpec, covers
 from robot_agent.core.params import CoreParams
 from robot_agent.core.robot import Planner, RobotCore
 
@@ -81,6 +82,7 @@ class Simulation:
         self.config = config
         self.tasks = {t.id: t for t in mission.tasks}
         self.specs = {r.id: r for r in mission.team}
+        roster = {r.id: r.capabilities for r in mission.team}
         self.cores = {
             r.id: RobotCore(
                 r,
@@ -89,6 +91,7 @@ class Simulation:
                 params,
                 cost_fn,
                 planner(r) if planner is not None else None,
+                roster,
             )
             for r in sorted(mission.team, key=lambda r: r.id)
         }
@@ -243,7 +246,10 @@ class Simulation:
                 r for r in robots if r in self.healthy and task.reqcap <= self.specs[r].capabilities
             ]
             self.active_time += len(robots)
-            if len(counted) >= task.reqno:
+            if len(counted) >= task.reqno and (
+                not task.jointcap
+                or covers([self.specs[r].capabilities for r in counted], task.jointcap)
+            ):
                 self.progress[tid] += 1
             self._record(
                 {

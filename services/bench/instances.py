@@ -253,8 +253,10 @@ def read_mrta(path: str | os.PathLike[str]) -> MrtaInstance:
     ):
         raise InstanceError(f"{p}: T_t must be a {n}x{n} matrix of non-negative numbers")
     loc = data["task_locations"]
-    if not isinstance(loc, list) or len(loc) != n or not all(
-        isinstance(xy, list) and len(xy) == 2 and all(_num(c) for c in xy) for xy in loc
+    if (
+        not isinstance(loc, list)
+        or len(loc) != n
+        or not all(isinstance(xy, list) and len(xy) == 2 and all(_num(c) for c in xy) for xy in loc)
     ):
         raise InstanceError(f"{p}: task_locations must be {n} [x, y] pairs")
     prec = data["precedence_constraints"]

@@ -123,7 +123,9 @@ def run_mtsp(
     tours = [[0, *seq[r.id], 0] for r in mission.team]
     problems = [str(v) for v in validate(mission, res.trace)]
     dead = {rid for rid, _ in kills}
-    live_tours = [t for r, t in zip(mission.team, tours, strict=True) if r.id not in dead or len(t) > 2]
+    live_tours = [
+        t for r, t in zip(mission.team, tours, strict=True) if r.id not in dead or len(t) > 2
+    ]
     problems += tours_problems(inst, live_tours, len(live_tours))
     return MtspRun(
         seed=seed,

@@ -83,7 +83,7 @@ def ssi_auction(inst: TspInstance, m: int, objective: str) -> list[list[int]]:
                 )
                 bid = ins if objective == "minsum" else lengths[r] + ins
                 # every robot must end with a city: empty tours bid first while cities last
-                key = (0 if len(t) == 2 and len(left) <= sum(len(x) == 2 for x in tours) else 1)
+                key = 0 if len(t) == 2 and len(left) <= sum(len(x) == 2 for x in tours) else 1
                 cand = (float(key), bid, c, r, at)
                 if best is None or cand[:4] < (best[0], best[1], best[2], best[3]):
                     best = (float(key), bid, c, r, float(at))
