@@ -647,6 +647,9 @@ def build_parser() -> argparse.ArgumentParser:
     bsub = b.add_subparsers(dest="bench", required=True)
     # `mrcf bench deploy ...` is handed whole to services.bench_deploy (see main).
     bsub.add_parser("deploy", help="deployment benchmarks: speed | latency | ticks", add_help=False)
+    from services.bench.commands import add_parsers as add_quality_parsers
+
+    add_quality_parsers(bsub)
 
     _add_up(sub)
     _add_clients(sub)

@@ -30,10 +30,10 @@ from robot_agent.core.messages import Command, Message, Observation
 from robot_agent.core.model import MissionSpec, RobotSpec, covers
 from robot_agent.core.params import CoreParams
 from robot_agent.core.robot import Planner, RobotCore
-
-PlannerFactory = Callable[[RobotSpec], Planner]
 from robot_agent.sim.network import Network
 from services.trace import Event
+
+PlannerFactory = Callable[[RobotSpec], Planner]
 
 AT_SITE_EPS = 1e-9
 

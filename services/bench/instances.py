@@ -16,6 +16,7 @@ Rules:
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -108,7 +109,7 @@ def read_tsplib(path: str | os.PathLike[str]) -> TspInstance:
 
 
 def tour_length(inst: TspInstance, tour: Sequence[int]) -> float:
-    return sum(inst.dist(a, b) for a, b in zip(tour, tour[1:], strict=False))
+    return sum(inst.dist(a, b) for a, b in itertools.pairwise(tour))
 
 
 def tours_cost(inst: TspInstance, tours: Sequence[Sequence[int]], objective: str) -> float:

@@ -65,9 +65,7 @@ def run_mrta(inst: MrtaInstance, seed: int = 0, loss: float = 0.0) -> dict[str, 
     wall = time.perf_counter() - t0
     violations = [str(v) for v in validate(mission, res.trace)]
     end = inst.locations[-1]
-    last: dict[str, tuple[int, tuple[float, float]]] = {
-        r.id: (0, r.start) for r in mission.team
-    }
+    last: dict[str, tuple[int, tuple[float, float]]] = {r.id: (0, r.start) for r in mission.team}
     tasks = {t.id: t for t in mission.tasks}
     for ev in res.trace:
         if ev.get("ev") == "work":

@@ -37,7 +37,7 @@ def ortools_mtsp(
     routing = pywrapcp.RoutingModel(manager)
 
     def cb(a: int, b: int) -> int:
-        return mat[manager.IndexToNode(a)][manager.IndexToNode(b)]
+        return int(mat[manager.IndexToNode(a)][manager.IndexToNode(b)])
 
     transit = routing.RegisterTransitCallback(cb)
     routing.SetArcCostEvaluatorOfAllVehicles(transit)
@@ -75,7 +75,7 @@ def ssi_auction(inst: TspInstance, m: int, objective: str) -> list[list[int]]:
     left = set(range(1, inst.n))
     d = inst.dist
     while left:
-        best: tuple[float, int, int, int, float] | None = None
+        best: tuple[float, float, int, int, float] | None = None
         for c in sorted(left):
             for r, t in enumerate(tours):
                 ins, at = min(
@@ -84,12 +84,12 @@ def ssi_auction(inst: TspInstance, m: int, objective: str) -> list[list[int]]:
                 bid = ins if objective == "minsum" else lengths[r] + ins
                 # every robot must end with a city: empty tours bid first while cities last
                 key = 0 if len(t) == 2 and len(left) <= sum(len(x) == 2 for x in tours) else 1
-                cand = (float(key), bid, c, r, at)
+                cand = (float(key), bid, c, r, float(at))
                 if best is None or cand[:4] < (best[0], best[1], best[2], best[3]):
                     best = (float(key), bid, c, r, float(at))
         assert best is not None
-        _, _, c, r, at = best
-        j = int(at)
+        _, _, c, r, at_f = best
+        j = int(at_f)
         tours[r].insert(j + 1, c)
         lengths[r] = tour_length(inst, tours[r])
         left.discard(c)

@@ -14,6 +14,7 @@ Rules:
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -28,7 +29,7 @@ def route_length(anchor: Point, depot: Point, pts: Sequence[Point], route: Seque
     if not route:
         return 0.0
     total = _d(anchor, pts[route[0]])
-    for a, b in zip(route, route[1:], strict=False):
+    for a, b in itertools.pairwise(route):
         total += _d(pts[a], pts[b])
     return total + _d(pts[route[-1]], depot)
 
