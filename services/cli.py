@@ -653,6 +653,9 @@ def build_parser() -> argparse.ArgumentParser:
     bsub = b.add_subparsers(dest="bench", required=True)
     # `mrcf bench deploy ...` is handed whole to services.bench_deploy (see main).
     bsub.add_parser("deploy", help="deployment benchmarks: speed | latency | ticks", add_help=False)
+    from services.bench.commands import add_parsers as add_quality_parsers
+
+    add_quality_parsers(bsub)
 
     r = sub.add_parser("replay", help="serve the dashboard over a recorded trace")
     r.add_argument("trace", help="a `mrcf sim --trace` file or DATA_DIR/traces/<mission id>/")

@@ -27,11 +27,11 @@ Rules (the paper's framework, DESIGN.md sections 3-5; mrcf's decisions are marke
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
-from robot_agent.core.auction import select_winners
+from robot_agent.core.auction import select_covering, select_winners
 from robot_agent.core.cost import CostFn, construction_cost
 from robot_agent.core.messages import (
     Accept,
@@ -53,7 +53,7 @@ from robot_agent.core.messages import (
     Terminate,
     Warning,
 )
-from robot_agent.core.model import RobotSpec, Task
+from robot_agent.core.model import RobotSpec, Task, covers
 from robot_agent.core.params import CoreParams
 from robot_agent.core.selection import Candidate, Kind, select
 from robot_agent.core.states import Role, RoleEvent, TaskState, next_role
@@ -130,6 +130,19 @@ class _AwardInfo:
     expires: int
 
 
+class Planner(Protocol):
+    """A pluggable cost/planning strategy (e.g. `domains.mtsp.MtspPlanner`).
+
+    When given, it replaces `cost_fn`: `cost(core, task)` may read the core's knowledge
+    (achieved, views, robots_last, positions, peer_task). A cost of `math.inf` means "not
+    mine": the task is then neither a candidate nor bid for. It must be deterministic."""
+
+    def cost(self, core: RobotCore, task: Task) -> float: ...
+
+
+INF = float("inf")
+
+
 class RobotCore:
     def __init__(
         self,
@@ -138,16 +151,24 @@ class RobotCore:
         rng: Rng,
         params: CoreParams | None = None,
         cost_fn: CostFn = construction_cost,
+        planner: Planner | None = None,
+        roster: Mapping[str, frozenset[str]] | None = None,
     ) -> None:
         self.spec = spec
         self.id = spec.id
         self.tasks: dict[str, Task] = {t.id: t for t in tasks}
-        self.capable: tuple[Task, ...] = tuple(
-            t for t in self.tasks.values() if t.reqcap <= spec.capabilities
-        )
+        self.capable: tuple[Task, ...] = tuple(t for t in self.tasks.values() if spec.can_do(t))
+        # The team's capabilities (joint-skill tasks: auctions and coalitions must cover
+        # `jointcap`); a robot missing from it is taken to hold no skill.
+        self.roster: dict[str, frozenset[str]] = dict(roster or {})
+        self.roster[spec.id] = spec.capabilities
         self.rng = rng
         self.params = (params or CoreParams()).validate()
         self.cost_fn = cost_fn
+        self.planner = planner
+        # other robots' last known position and task (from their Status; planner only)
+        self.positions: dict[str, tuple[float, float]] = {}
+        self.peer_task: dict[str, str | None] = {}
         self.now = 0
         self.position: tuple[float, float] = spec.start
         self.healthy = True
@@ -252,6 +273,8 @@ class RobotCore:
         return v
 
     def _cost(self, task: Task) -> float:
+        if self.planner is not None:
+            return self.planner.cost(self, task)
         return self.cost_fn(self.spec, self.position, task, self.progress.get(task.id, 0))
 
     def _deps_ok(self, task: Task) -> bool:
@@ -343,6 +366,9 @@ class RobotCore:
     def _on_status(self, m: Status) -> None:
         src = m.src
         self.robots_last[src] = self.now
+        if self.planner is not None:
+            self.positions[src] = m.position
+            self.peer_task[src] = m.task
         a = self.auction
         if a is not None and m.role is not None and src in a.bids:
             del a.bids[src]  # the bidder took up another role since: its bid is void
@@ -406,7 +432,7 @@ class RobotCore:
         if leader == self.id and self.role is None and self.healthy:
             # A member follows me as its leader, so an award naming me leader was lost.
             task = self.tasks[t]
-            if task.reqcap <= self.spec.capabilities and self._deps_ok(task):
+            if self.spec.can_do(task) and self._deps_ok(task):
                 if t not in self.awards:
                     self._warn("missed_update", t, f"{src} follows me as leader: award lost")
                 self.awards[t] = _AwardInfo(src, (self.id, src), (m.cost, m.cost), self.now + 1)
@@ -448,8 +474,9 @@ class RobotCore:
         v.auctioneer, v.auction_last = src, self.now
         if self.role is None and self.healthy:
             task = self.tasks[t]
-            if task.reqcap <= self.spec.capabilities and self._deps_ok(task):
-                self._send(Bid(self.id, src, t, self._cost(task)))
+            cost = self._cost(task) if self.spec.can_do(task) else INF
+            if cost != INF and self._deps_ok(task):
+                self._send(Bid(self.id, src, t, cost))
                 self.pending_bids[t] = m.closes_at + self.params.award_grace
                 v.bid = True
 
@@ -477,6 +504,9 @@ class RobotCore:
             self._set_role(RoleEvent.STEP_DOWN, t)
             self.membership = _Membership(t, other, self.now, leader_seen=True)
             self._send(Join(self.id, other, t, self._cost(self.tasks[t])))
+
+    def _caps(self, robot: str) -> frozenset[str]:
+        return self.roster.get(robot, frozenset())
 
     def _my_leader(self) -> str | None:
         return self.membership.leader if self.membership is not None else None
@@ -585,7 +615,10 @@ class RobotCore:
             self._send(Offer(self.id, a.task, a.closes_at))
             return
         task = self.tasks[a.task]
-        winners = select_winners(a.bids, task.reqno)
+        if task.jointcap:
+            winners = select_covering(a.bids, task.reqno, task.jointcap, self.roster)
+        else:
+            winners = select_winners(a.bids, task.reqno)
         self._set_role(RoleEvent.CLOSE_AUCTION, None)
         if winners is None:
             # Exponential back-off over consecutive failed auctions breaks the symmetry of
@@ -632,7 +665,20 @@ class RobotCore:
                 del c.members[r]
                 self._warn("member_silent", task.id, f"member {r} went silent: dropped")
         surplus = len(c.members) - task.reqno
-        if surplus > 0:
+        if surplus > 0 and task.jointcap:
+            # Release the dearest surplus members whose leaving keeps the skills covered.
+            others = sorted(
+                ((info.cost, r) for r, info in c.members.items() if r != self.id), reverse=True
+            )
+            for _, r in others:
+                if len(c.members) <= task.reqno:
+                    break
+                rest = [self._caps(x) for x in c.members if x != r]
+                if covers(rest, task.jointcap):
+                    del c.members[r]
+                    c.released[r] = self.now
+                    self._send(Release(self.id, r, task.id))
+        elif surplus > 0:
             others = sorted(
                 ((info.cost, r) for r, info in c.members.items() if r != self.id), reverse=True
             )
@@ -640,7 +686,9 @@ class RobotCore:
                 del c.members[r]
                 c.released[r] = self.now
                 self._send(Release(self.id, r, task.id))
-        if len(c.members) < task.reqno:
+        if len(c.members) < task.reqno or (
+            task.jointcap and not covers([self._caps(x) for x in c.members], task.jointcap)
+        ):
             if c.short_since is None:
                 c.short_since = self.now
             elif self.now - c.short_since >= p.terminate_timeout:
@@ -708,6 +756,8 @@ class RobotCore:
             if t in self.achieved or not self._deps_ok(task):
                 continue
             cost = self._cost(task)
+            if cost == INF:
+                continue  # the planner says this task is not mine
             if t in self.awards:
                 out.append(Candidate(t, Kind.AWARD, cost, priority=task.priority))
                 continue
@@ -715,6 +765,11 @@ class RobotCore:
             if v is not None and v.leader is not None:
                 # Join a coalition known to be short, or one with a member dearer than me.
                 short = v.members is not None and len(v.members) < task.reqno
+                if task.jointcap and v.members is not None and not short:
+                    have = [self._caps(x) for x in v.members]
+                    short = not covers(have, task.jointcap) and not covers(
+                        [*have, frozenset()], task.jointcap & self.spec.capabilities
+                    )
                 if (
                     v.leader != self.id
                     and t not in self.cooldown

@@ -1,8 +1,9 @@
 """The one rule of task progress, shared by the simulator and the deployment's world.
 
 A task's progress goes up by one in a step when at least `reqno` of the robots executing
-it at its site count: their work counts when they are healthy (not malfunctioning) and
-hold the task's reqcap. At `work` the task is achieved. Every robot executing at the site
+it at its site count — their work counts when they are healthy (not malfunctioning) and
+hold the task's reqcap — and, for a joint-skill task, the counted robots together hold
+every skill of its `jointcap`. At `work` the task is achieved. Every robot executing at the site
 adds one step of active time, counted or not.
 """
 
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 
-from robot_agent.core.model import Task
+from robot_agent.core.model import Task, covers
 from services.trace import Event
 
 
@@ -34,7 +35,9 @@ def tally_work(
         task = tasks[tid]
         counted = [r for r in robots if healthy(r) and task.reqcap <= capabilities[r]]
         active += len(robots)
-        if len(counted) >= task.reqno:
+        if len(counted) >= task.reqno and (
+            not task.jointcap or covers([capabilities[r] for r in counted], task.jointcap)
+        ):
             progress[tid] += 1
         events.append(
             {

@@ -8,7 +8,8 @@ Rules:
 - The world: a robot commanded to a task moves toward its location at its speed; a robot
   that starts the step at the site executes instead of moving. A task's progress goes up
   by one in a step when at least `reqno` of the robots executing it count: alive, healthy
-  (not malfunctioning) and holding its reqcap. At `work` it is achieved.
+  (not malfunctioning) and holding its reqcap, and (joint-skill tasks) they jointly hold
+  its `jointcap`. At `work` it is achieved.
 - A killed robot is removed (crash-stop); a malfunctioning robot keeps running its core
   and talking, but its work no longer counts (its executor's self-check reports it).
 - All randomness: the network's `random.Random(f"net:{seed}")` and each robot's
@@ -21,16 +22,19 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from robot_agent.core.cost import CostFn, construction_cost
 from robot_agent.core.messages import Command, Message, Observation
-from robot_agent.core.model import MissionSpec
+from robot_agent.core.model import MissionSpec, RobotSpec
 from robot_agent.core.params import CoreParams
-from robot_agent.core.robot import RobotCore
+from robot_agent.core.robot import Planner, RobotCore
 from robot_agent.sim.network import Network
 from robot_agent.sim.physics import tally_work
 from services.trace import Event
+
+PlannerFactory = Callable[[RobotSpec], Planner]
 
 AT_SITE_EPS = 1e-9
 
@@ -69,6 +73,7 @@ class Simulation:
         config: SimConfig,
         params: CoreParams | None = None,
         cost_fn: CostFn = construction_cost,
+        planner: PlannerFactory | None = None,
     ) -> None:
         ids = [r.id for r in mission.team]
         for rid, _ in (*config.kills, *config.malfunctions):
@@ -78,10 +83,16 @@ class Simulation:
         self.config = config
         self.tasks = {t.id: t for t in mission.tasks}
         self.specs = {r.id: r for r in mission.team}
-        self.caps = {r.id: r.capabilities for r in mission.team}
+        self.caps = roster = {r.id: r.capabilities for r in mission.team}
         self.cores = {
             r.id: RobotCore(
-                r, mission.tasks, random.Random(f"{config.seed}:{r.id}"), params, cost_fn
+                r,
+                mission.tasks,
+                random.Random(f"{config.seed}:{r.id}"),
+                params,
+                cost_fn,
+                planner(r) if planner is not None else None,
+                roster,
             )
             for r in sorted(mission.team, key=lambda r: r.id)
         }
@@ -274,8 +285,9 @@ def run_sim(
     config: SimConfig,
     params: CoreParams | None = None,
     cost_fn: CostFn = construction_cost,
+    planner: PlannerFactory | None = None,
 ) -> SimResult:
-    sim = Simulation(mission, config, params, cost_fn)
+    sim = Simulation(mission, config, params, cost_fn, planner)
     while not sim.done and sim.now < config.max_steps:
         sim.step()
     return sim.result()
