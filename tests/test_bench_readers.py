@@ -17,10 +17,7 @@ from services.bench.instances import (
     tours_problems,
 )
 
-HAVE = (BENCH_DIR / "mtsplib" / "eil51.tsp").exists()
 
-
-@pytest.mark.skipif(not HAVE, reason="shared benchmarks not present")
 def test_public_files_read() -> None:
     inst = read_tsplib(BENCH_DIR / "mtsplib" / "eil51.tsp")
     assert inst.name == "eil51" and inst.n == 51 and inst.coords[0] == (37.0, 52.0)

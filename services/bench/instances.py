@@ -25,8 +25,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+# The repository ships a copy of the public instances (benchmarks/README.md gives their
+# provenance); MRCF_BENCH_DIR points elsewhere, e.g. at a newer copy.
 BENCH_DIR = Path(
-    os.environ.get("MRCF_BENCH_DIR", Path(__file__).resolve().parents[3] / "shared" / "benchmarks")
+    os.environ.get("MRCF_BENCH_DIR", Path(__file__).resolve().parents[2] / "benchmarks")
 )
 
 
