@@ -204,6 +204,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
             res = bench_mtsp(args.instance, args.salesmen, args.objective, args.loss, args.seeds)
         elif args.bench == "mrta":
             res = bench_mrta(args.instance, args.loss, args.seeds)
+        elif args.bench == "scale":
+            from services.bench.scale import run as run_scale
+
+            res = run_scale(Path(args.out), args.steps)
+            print(json.dumps(res, indent=2))
+            print(f"wrote {args.out}/scale.json, scale.png")
+            return 0
         else:
             ms = [int(x) for x in args.m.split(",")]
             res = quality(Path(args.out), args.seeds, args.time_limit, ms)
@@ -237,3 +244,7 @@ def add_parsers(bsub: Any) -> None:
     bq.add_argument("--time-limit", type=float, default=10.0, help="OR-Tools seconds")
     bq.add_argument("--m", default="2,3,5,7")
     bq.set_defaults(func=cmd_bench)
+    bs = bsub.add_parser("scale", help="simulator cost vs team and mission size, with a plot")
+    bs.add_argument("--out", default="out/scale")
+    bs.add_argument("--steps", type=int, default=60, help="simulated steps per size")
+    bs.set_defaults(func=cmd_bench)
