@@ -29,28 +29,25 @@ import os
 import random
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import httpx
-import psutil
 import pytest
 from playwright.sync_api import ConsoleMessage, Page, expect, sync_playwright
 
 from mission_commander.routes.dashboard import STATIC_DIR
 from services.testbed import ROOT, free_port, wait_for
+from tests.deployment import TOKEN, Deployment, deployed, stop_process
 
 CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 MISSION = ROOT / "missions" / "construction-9.json"
-TOKEN = "dashboard-secret-token"
 HEAVY = ("r6", "r7", "r8", "r9")
 FIGURE = ROOT / "docs" / "figures" / "dashboard.png"
 VIEWPORT = {"width": 1400, "height": 900}
@@ -80,83 +77,10 @@ def test_debian_chromium_is_installed() -> None:
 # --------------------------------------------------------------------------- helpers
 
 
-@dataclass
-class Deployment:
-    proc: subprocess.Popen[bytes]
-    data: Path
-    api: str
-    faults: str
-
-    def try_get(self, path: str) -> Any:
-        try:
-            r = httpx.get(f"{self.api}{path}", timeout=5)
-            r.raise_for_status()
-            return r.json()
-        except (httpx.HTTPError, ValueError):
-            return None
-
-
-def _children(pid: int) -> set[int]:
-    try:
-        return {p.pid for p in psutil.Process(pid).children(recursive=True)}
-    except psutil.NoSuchProcess:
-        return set()
-
-
-def _running(pid: int) -> bool:
-    try:
-        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
-    except psutil.NoSuchProcess:
-        return False
-
-
-def _stop(proc: subprocess.Popen[bytes], children: set[int]) -> list[int]:
-    """SIGTERM the process (group), SIGKILL what is left; returns the leftovers killed."""
-    children |= _children(proc.pid)
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=40)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
-    leftovers = [pid for pid in children if _running(pid)]
-    for pid in leftovers:
-        os.kill(pid, signal.SIGKILL)
-    return leftovers
-
-
 @pytest.fixture
 def deployment(tmp_path: Path) -> Iterator[Deployment]:
-    data = tmp_path / "data"
-    api_port, faults_port, zenoh_port = free_port(), free_port(), free_port()
-    proc = subprocess.Popen(
-        [
-            sys.executable, "-m", "services.cli", "up", "--no-mission",
-            "--zenoh-port", str(zenoh_port), "--api-port", str(api_port),
-            "--faults-port", str(faults_port), "--data-dir", str(data),
-            "--tick", "0.1", "--token", TOKEN,
-        ],
-        cwd=ROOT,
-        stdout=(tmp_path / "launcher.log").open("wb"),
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )  # fmt: skip
-    dep = Deployment(proc, data, f"http://127.0.0.1:{api_port}", f"http://127.0.0.1:{faults_port}")
-    children: set[int] = set()
-    try:
-        wait_for("the launcher's plan file", lambda: (data / "launcher.json").exists(), 60)
-
-        def robots_up() -> bool:
-            robots = dep.try_get("/api/v1/robots")
-            return bool(robots) and sum(1 for r in robots if r["alive"] and r.get("speed")) >= 9
-
-        wait_for("the commander and 9 announced robots", robots_up, 120)
-        children = _children(proc.pid)
+    with deployed(tmp_path) as dep:
         yield dep
-    finally:
-        leftovers = _stop(proc, children)
-        assert not leftovers, f"processes left behind after the launcher stopped: {leftovers}"
 
 
 @contextmanager
@@ -402,7 +326,7 @@ def test_dashboard_stays_responsive_with_30_robots_and_200_tasks(tmp_path: Path)
             assert renders > 10, stats
             assert not errors, "\n".join(errors)
     finally:
-        leftovers = _stop(proc, set())
+        leftovers = stop_process(proc, set())
         assert not leftovers
 
 

@@ -14,115 +14,27 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import httpx
-import psutil
 import pytest
 
 from services.deploy_trace import merge
 from services.mission import load_mission
-from services.testbed import ROOT, free_port, wait_for
+from services.testbed import ROOT, wait_for
 from services.validator import format_violations, validate
+from tests.deployment import Deployment, deployed, running
 
 MISSION = ROOT / "missions" / "construction-9.json"
-TOKEN = "e2e-secret-token"
 HEAVY = ("r6", "r7", "r8", "r9")
-
-
-@dataclass
-class Deployment:
-    proc: subprocess.Popen[bytes]
-    data: Path
-    api: str
-    faults: str
-
-    @property
-    def auth(self) -> dict[str, str]:
-        return {"Authorization": f"Bearer {TOKEN}"}
-
-    def plan(self) -> dict[str, Any]:
-        plan: dict[str, Any] = json.loads((self.data / "launcher.json").read_text())
-        return plan
-
-    def pid(self, service: str) -> int:
-        pid = self.plan()["services"][service]["pid"]
-        return int(pid) if pid else -1
-
-    def get(self, path: str) -> Any:
-        r = httpx.get(f"{self.api}{path}", timeout=5)
-        r.raise_for_status()
-        return r.json()
-
-    def try_get(self, path: str) -> Any:
-        try:
-            return self.get(path)
-        except (httpx.HTTPError, ValueError):
-            return None
 
 
 @pytest.fixture
 def deployment(tmp_path: Path) -> Iterator[Deployment]:
-    data = tmp_path / "data"
-    api_port, faults_port, zenoh_port = free_port(), free_port(), free_port()
-    proc = subprocess.Popen(
-        [
-            sys.executable, "-m", "services.cli", "up", "--no-mission",
-            "--zenoh-port", str(zenoh_port), "--api-port", str(api_port),
-            "--faults-port", str(faults_port), "--data-dir", str(data),
-            "--tick", "0.1", "--token", TOKEN,
-        ],
-        cwd=ROOT,
-        stdout=(tmp_path / "launcher.log").open("wb"),
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )  # fmt: skip
-    dep = Deployment(proc, data, f"http://127.0.0.1:{api_port}", f"http://127.0.0.1:{faults_port}")
-    children: set[int] = set()
-    try:
-        wait_for("the launcher's plan file", lambda: (data / "launcher.json").exists(), 60)
-
-        def robots_up() -> bool:
-            robots = dep.try_get("/api/v1/robots")
-            return bool(robots) and sum(1 for r in robots if r["alive"] and r.get("speed")) >= 9
-
-        wait_for("the commander and 9 announced robots", robots_up, 120)
-        children = {p.pid for p in psutil.Process(proc.pid).children(recursive=True)}
+    with deployed(tmp_path) as dep:
         yield dep
-    finally:
-        children |= _children(proc.pid)
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=40)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=10)
-        leftovers = [pid for pid in children if _running(pid)]
-        for pid in leftovers:
-            os.kill(pid, signal.SIGKILL)
-        assert not leftovers, f"processes left behind after the launcher stopped: {leftovers}"
-
-
-def _children(pid: int) -> set[int]:
-    try:
-        return {p.pid for p in psutil.Process(pid).children(recursive=True)}
-    except psutil.NoSuchProcess:
-        return set()
-
-
-def _running(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
-    except psutil.NoSuchProcess:
-        return False
 
 
 def upload(dep: Deployment) -> str:
@@ -197,7 +109,7 @@ def test_robots_finish_while_the_commander_is_killed_and_restarted(
     os.kill(before, signal.SIGKILL)
     wait_for(
         "the launcher to restart the commander",
-        lambda: _running(dep.pid("commander")) and dep.pid("commander") != before,
+        lambda: running(dep.pid("commander")) and dep.pid("commander") != before,
         60,
     )
     done = wait_for(

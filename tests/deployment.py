@@ -1,0 +1,122 @@
+"""The whole deployment for tests: `mrcf up --no-mission` on free ports, as a user runs it.
+
+`deployed(tmp_path)` starts the launcher (router, world, commander, fault injector and the
+9 agents of construction-9), waits until the commander sees the 9 robots announced, and
+on the way out stops the launcher and fails if any process it started is left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import psutil
+
+from services.testbed import ROOT, free_port, wait_for
+
+TOKEN = "e2e-secret-token"
+
+
+@dataclass
+class Deployment:
+    proc: subprocess.Popen[bytes]
+    data: Path
+    api: str
+    faults: str
+
+    @property
+    def auth(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {TOKEN}"}
+
+    def plan(self) -> dict[str, Any]:
+        plan: dict[str, Any] = json.loads((self.data / "launcher.json").read_text())
+        return plan
+
+    def pid(self, service: str) -> int:
+        pid = self.plan()["services"][service]["pid"]
+        return int(pid) if pid else -1
+
+    def get(self, path: str) -> Any:
+        r = httpx.get(f"{self.api}{path}", timeout=5)
+        r.raise_for_status()
+        return r.json()
+
+    def try_get(self, path: str) -> Any:
+        try:
+            return self.get(path)
+        except (httpx.HTTPError, ValueError):
+            return None
+
+
+def children(pid: int) -> set[int]:
+    try:
+        return {p.pid for p in psutil.Process(pid).children(recursive=True)}
+    except psutil.NoSuchProcess:
+        return set()
+
+
+def running(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+def stop_process(proc: subprocess.Popen[bytes], known: set[int]) -> list[int]:
+    """SIGTERM the launcher, SIGKILL what is left; returns the leftovers it had to kill."""
+    known |= children(proc.pid)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=40)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    leftovers = [pid for pid in known if running(pid)]
+    for pid in leftovers:
+        os.kill(pid, signal.SIGKILL)
+    return leftovers
+
+
+@contextmanager
+def deployed(tmp_path: Path, tick: float = 0.1) -> Iterator[Deployment]:
+    data = tmp_path / "data"
+    api_port, faults_port, zenoh_port = free_port(), free_port(), free_port()
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "services.cli", "up", "--no-mission",
+            "--zenoh-port", str(zenoh_port), "--api-port", str(api_port),
+            "--faults-port", str(faults_port), "--data-dir", str(data),
+            "--tick", str(tick), "--token", TOKEN,
+        ],
+        cwd=ROOT,
+        stdout=(tmp_path / "launcher.log").open("wb"),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )  # fmt: skip
+    dep = Deployment(proc, data, f"http://127.0.0.1:{api_port}", f"http://127.0.0.1:{faults_port}")
+    known: set[int] = set()
+    try:
+        wait_for("the launcher's plan file", lambda: (data / "launcher.json").exists(), 60)
+
+        def robots_up() -> bool:
+            robots = dep.try_get("/api/v1/robots")
+            return bool(robots) and sum(1 for r in robots if r["alive"] and r.get("speed")) >= 9
+
+        wait_for("the commander and 9 announced robots", robots_up, 120)
+        known = children(proc.pid)
+        yield dep
+    finally:
+        leftovers = stop_process(proc, known)
+        assert not leftovers, f"processes left behind after the launcher stopped: {leftovers}"
