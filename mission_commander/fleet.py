@@ -24,7 +24,7 @@ Rules:
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
 from services import keys
@@ -228,16 +228,7 @@ class TaskView:
     work: int
 
     def row(self) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "kind": self.kind,
-            "reqno": self.reqno,
-            "state": self.state,
-            "leader": self.leader,
-            "members": self.members,
-            "progress": self.progress,
-            "work": self.work,
-        }
+        return asdict(self)
 
 
 def achieved_tasks(world: WorldState | None, states: Iterable[RobotState]) -> set[str]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import json
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 _END = ("", "")
@@ -53,6 +53,19 @@ class Hub:
 
     def unsubscribe(self, sub: Subscription) -> None:
         self._subs.discard(sub)
+
+    async def stream(self, snapshot: Callable[[], dict[str, Any]]) -> AsyncIterator[dict[str, str]]:
+        """One client's SSE stream: a "snapshot" first, then every published change.
+
+        Subscribing and snapshotting happen with no await in between, so no change falls
+        into the gap."""
+        sub = self.subscribe()
+        try:
+            yield {"event": "snapshot", "data": json.dumps(snapshot())}
+            async for event, data in sub:
+                yield {"event": event, "data": data}
+        finally:
+            self.unsubscribe(sub)
 
     def publish(self, event: str, data: dict[str, Any]) -> None:
         if not self._subs:

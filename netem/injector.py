@@ -36,6 +36,7 @@ from netem.schemas import (
     FaultCreated,
     FaultsView,
     Health,
+    KillMethod,
     KillOutcome,
     KillRequest,
     ResetDone,
@@ -276,30 +277,23 @@ class FaultInjector:
             ann = self._agents[robot].announce
             local = killer.check_local(ann, self._hostname)
             pid, host = (ann.pid, ann.host) if ann else (None, None)
-            if local.ok and pid is not None:
-                if killer.sigkill(pid) == "killed":
-                    outcome = KillOutcome(
-                        rule_id=rule.id,
-                        robot=robot,
-                        at=now,
-                        method="sigkill",
-                        pid=pid,
-                        host=host,
-                        detail=f"SIGKILL sent to pid {pid} ({local.detail})",
-                    )
-                    self._record_kill(outcome)
-                    outcomes.append(outcome)
-                    continue
-                local = killer.LocalKill(False, f"pid {pid} exited before the SIGKILL")
-            self._publish(keys.kill(robot), encode(KillOrder(robot=robot)))
+            method: KillMethod
+            if local.ok and pid is not None and killer.sigkill(pid) == "killed":
+                method, detail = "sigkill", f"SIGKILL sent to pid {pid} ({local.detail})"
+            else:
+                if local.ok and pid is not None:
+                    local = killer.LocalKill(False, f"pid {pid} exited before the SIGKILL")
+                self._publish(keys.kill(robot), encode(KillOrder(robot=robot)))
+                method = "kill_order"
+                detail = f"KillOrder published on {keys.kill(robot)} ({local.detail})"
             outcome = KillOutcome(
                 rule_id=rule.id,
                 robot=robot,
                 at=now,
-                method="kill_order",
+                method=method,
                 pid=pid,
                 host=host,
-                detail=f"KillOrder published on {keys.kill(robot)} ({local.detail})",
+                detail=detail,
             )
             self._record_kill(outcome)
             outcomes.append(outcome)

@@ -812,16 +812,7 @@ def create_app(player: Player) -> FastAPI:
 
     @api.get("/events")
     async def events() -> EventSourceResponse:
-        async def stream() -> AsyncIterator[dict[str, str]]:
-            sub = player.hub.subscribe()
-            try:
-                yield {"event": "snapshot", "data": json.dumps(player.snapshot())}
-                async for event, data in sub:
-                    yield {"event": event, "data": data}
-            finally:
-                player.hub.unsubscribe(sub)
-
-        return EventSourceResponse(stream(), ping=15)
+        return EventSourceResponse(player.hub.stream(player.snapshot), ping=15)
 
     app.include_router(api)
     app.include_router(static_router)

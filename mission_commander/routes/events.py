@@ -9,9 +9,6 @@ event's data is one JSON object. A client that falls far behind is cut off with 
 
 from __future__ import annotations
 
-import json
-from collections.abc import AsyncIterator
-
 from fastapi import APIRouter
 from sse_starlette import EventSourceResponse
 
@@ -22,14 +19,4 @@ router = APIRouter(tags=["events"])
 
 @router.get("/events")
 async def events(commander: CommanderDep) -> EventSourceResponse:
-    async def stream() -> AsyncIterator[dict[str, str]]:
-        # Subscribe and snapshot with no await in between: nothing falls in the gap.
-        sub = commander.hub.subscribe()
-        try:
-            yield {"event": "snapshot", "data": json.dumps(commander.snapshot())}
-            async for event, data in sub:
-                yield {"event": event, "data": data}
-        finally:
-            commander.hub.unsubscribe(sub)
-
-    return EventSourceResponse(stream(), ping=15)
+    return EventSourceResponse(commander.hub.stream(commander.snapshot), ping=15)
