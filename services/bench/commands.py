@@ -1,7 +1,9 @@
 """`mrcf bench mtsp | mrta | quality`: the numbers of docs/quality.md.
 
 Every mrcf run here is checked by the trace validator (and MTSP tours by
-`instances.tours_problems`); `valid` is false if either finds a problem.
+`instances.tours_problems`); `valid` is false if either finds a problem. The MRTA
+yardsticks (SSI auction, CP-SAT: `mrta_solvers`) carry their own `valid` from
+`mrta_solvers.check_schedule`.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from services.bench.instances import (
     tours_problems,
 )
 from services.bench.mrta import run_mrta
+from services.bench.mrta_solvers import check_schedule, cpsat_mrta, ssi_mrta
 from services.bench.mtsp import run_mtsp
 from services.bench.solvers import SolverUnavailable, ortools_mtsp, ssi_auction
 
@@ -68,7 +71,9 @@ def bench_mtsp(path: str, m: int, objective: str, loss: float, seeds: int) -> di
     return out
 
 
-def bench_mrta(path: str, loss: float, seeds: int) -> dict[str, Any]:
+def bench_mrta(
+    path: str, loss: float, seeds: int, cpsat_time_limit: float = 30.0
+) -> dict[str, Any]:
     try:
         inst = read_mrta(path)
     except InstanceError as exc:
@@ -84,9 +89,30 @@ def bench_mrta(path: str, loss: float, seeds: int) -> dict[str, Any]:
         "reference": ref,
         "ratio": round(med / ref, 4) if ref else None,
     }
+    # the centralised yardsticks (services/bench/mrta_solvers.py)
+    ssi = ssi_mrta(inst)
+    out["ssi"] = {
+        "makespan": round(ssi.makespan, 2),
+        "ratio": _ratio(ssi.makespan, ref),
+        "valid": not check_schedule(inst, ssi),
+    }
+    try:
+        cp = cpsat_mrta(inst, cpsat_time_limit, hint=ssi)
+        out["cpsat"] = {
+            "makespan": round(cp.makespan, 2),
+            "optimal": cp.optimal,
+            "ratio": _ratio(cp.makespan, ref),
+            "valid": not check_schedule(inst, cp),
+        }
+    except SolverUnavailable as exc:
+        out["cpsat_error"] = str(exc)
     if seeds > 1:
         out["seeds"] = runs
     return out
+
+
+def _ratio(value: float, ref: float | None) -> float | None:
+    return round(value / ref, 4) if ref else None
 
 
 def quality(out_dir: Path, seeds: int, time_limit: float, ms: list[int]) -> dict[str, Any]:
@@ -122,10 +148,15 @@ def quality(out_dir: Path, seeds: int, time_limit: float, ms: list[int]) -> dict
     for f in sorted((BENCH_DIR / "mrta-precedence").glob("*.json")):
         row = {"instance": f.stem}
         for loss in (0.0, 0.3):
-            r = bench_mrta(str(f), loss, seeds)
+            r = bench_mrta(str(f), loss, seeds, time_limit)
             row[f"mrcf_loss{loss:g}"] = r["ratio"]
             row[f"valid_loss{loss:g}"] = r["valid"]
             row["reference"] = r["reference"]
+        row["ssi_auction"] = r["ssi"]["ratio"]
+        row["cpsat"] = r["cpsat"]["ratio"] if "cpsat" in r else None
+        row["cpsat_optimal"] = r["cpsat"]["optimal"] if "cpsat" in r else None
+        if "cpsat_error" in r:
+            row["cpsat_error"] = r["cpsat_error"]
         mrta_rows.append(row)
         print(json.dumps(row), flush=True)
     result = {"seeds": seeds, "ortools_time_limit_s": time_limit, "mtsp": rows, "mrta": mrta_rows}
@@ -157,13 +188,14 @@ def _markdown(res: dict[str, Any]) -> str:
         )
     lines += [
         "",
-        "| MRTA instance | optimum | mrcf 0% | mrcf 30% | valid |",
-        "|---|---|---|---|---|",
+        "| MRTA instance | optimum | mrcf 0% | mrcf 30% | SSI auction | CP-SAT | valid |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in res["mrta"]:
         lines.append(
             f"| {r['instance']} | {_f(r['reference'])} | {_f(r['mrcf_loss0'])} | "
-            f"{_f(r['mrcf_loss0.3'])} | {r['valid_loss0'] and r['valid_loss0.3']} |"
+            f"{_f(r['mrcf_loss0.3'])} | {_f(r.get('ssi_auction'))} | {_f(r.get('cpsat'))} | "
+            f"{r['valid_loss0'] and r['valid_loss0.3']} |"
         )
     return "\n".join(lines) + "\n"
 
