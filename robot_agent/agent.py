@@ -226,7 +226,9 @@ class Agent:
         spec = self.spec
         if me is not None:
             spec = RobotSpec(spec.id, spec.capabilities, spec.speed, tuple(me.start))  # type: ignore[arg-type]
-        core = RobotCore(spec, tasks, random.Random(f"{package.seed}:{spec.id}"))
+        # The team's skills: joint-skill auctions and coalitions must know who holds what.
+        roster = {r.id: frozenset(r.capabilities) for r in package.roster}
+        core = RobotCore(spec, tasks, random.Random(f"{package.seed}:{spec.id}"), roster=roster)
         self.drop.rng = random.Random(f"netem:{package.seed}:{spec.id}")
         trace_dir = self.settings.data_dir / "traces" / package.mission_id
         trace_dir.mkdir(parents=True, exist_ok=True)

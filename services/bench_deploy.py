@@ -145,29 +145,34 @@ def bench_latency(n: int, rate_hz: float) -> dict[str, Any]:
     }
 
 
-def generated_mission(robots: int, tasks: int, seed: int) -> dict[str, Any]:
-    """A flat-ish mission for N robots: three layers of push tasks needing 1 to 3 robots."""
+def generated_mission(robots: int, tasks: int, seed: int, side: float = 100.0) -> dict[str, Any]:
+    """A flat-ish mission for N robots: three layers of push tasks needing 1 to 3 robots.
+
+    A task of the second or third layer depends on 0 to 2 tasks of the layer before
+    (bounded fan-in: the mission's size grows linearly with its number of tasks). Start
+    poses and task sites are uniform over a `side` x `side` field."""
     rng = random.Random(f"bench-ticks:{seed}")
     team = [
         {
             "id": f"r{i + 1}",
             "capabilities": ["push"] + (["heavy"] if i % 3 == 0 else []),
             "speed": rng.choice([0.8, 1.0, 1.5]),
-            "start": [round(rng.uniform(0, 100), 1), round(rng.uniform(0, 100), 1)],
+            "start": [round(rng.uniform(0, side), 1), round(rng.uniform(0, side), 1)],
         }
         for i in range(robots)
     ]
     out = []
     for i in range(tasks):
         layer = i * 3 // tasks
-        deps = [f"t{j}" for j in range(i) if j * 3 // tasks == layer - 1 and rng.random() < 0.15]
+        prev = [j for j in range(i) if j * 3 // tasks == layer - 1] if layer else []
+        deps = [f"t{j}" for j in sorted(rng.sample(prev, min(len(prev), rng.choice([0, 1, 2]))))]
         out.append(
             {
                 "id": f"t{i}",
                 "kind": "push",
                 "reqcap": ["push"],
                 "reqno": rng.choice([1, 1, 2, 2, 3]),
-                "location": [round(rng.uniform(0, 100), 1), round(rng.uniform(0, 100), 1)],
+                "location": [round(rng.uniform(0, side), 1), round(rng.uniform(0, side), 1)],
                 "work": rng.randint(4, 10),
                 "hard_deps": deps,
             }

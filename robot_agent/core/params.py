@@ -46,6 +46,14 @@ class CoreParams:
     max_backoff: int = 3
     # Steps a robot keeps its own id in a leader's "released" list (re-broadcast).
     released_memory: int = 6
+    # The largest team that runs the paper's protocol as it is: every Status and every
+    # task message broadcast to the whole team. A larger team runs the large-team
+    # protocol (see RobotCore): statuses to the coalition peers, the auctioneers one bid
+    # to and `status_fanout` robots drawn at random each step (gossip); task broadcasts
+    # taken in only near the task. Deliveries then grow linearly with the team. >= 2.
+    broadcast_team: int = 9
+    # Gossip recipients of a Status per step, in a large team. >= 1.
+    status_fanout: int = 4
 
     def validate(self) -> CoreParams:
         checks = {
@@ -61,6 +69,8 @@ class CoreParams:
             "join_margin": self.join_margin >= 0,
             "max_backoff": self.max_backoff >= 0,
             "released_memory": self.released_memory >= 1,
+            "broadcast_team": self.broadcast_team >= 2,
+            "status_fanout": self.status_fanout >= 1,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:

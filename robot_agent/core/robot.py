@@ -27,12 +27,14 @@ Rules (the paper's framework, DESIGN.md sections 3-5; mrcf's decisions are marke
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
 from robot_agent.core.auction import select_covering, select_winners
 from robot_agent.core.cost import CostFn, construction_cost
+from robot_agent.core.gossip import Gossip
 from robot_agent.core.messages import (
     Accept,
     Achieved,
@@ -55,8 +57,10 @@ from robot_agent.core.messages import (
 )
 from robot_agent.core.model import RobotSpec, Task, covers
 from robot_agent.core.params import CoreParams
-from robot_agent.core.selection import Candidate, Kind, select
+from robot_agent.core.selection import Candidate, Kind, rank_key, select
+from robot_agent.core.spatial import TaskGrid
 from robot_agent.core.states import Role, RoleEvent, TaskState, next_role
+from robot_agent.core.tables import MissionTables
 
 NEVER = -(10**9)
 
@@ -101,6 +105,7 @@ class _Membership:
     last_leader: int
     leader_seen: bool = False
     peers: dict[str, int] = field(default_factory=dict)
+    listed: tuple[str, ...] = ()  # the coalition as the leader's last Status listed it
 
 
 @dataclass(slots=True)
@@ -115,6 +120,10 @@ class _View:
     # a view for less time, and is never passed on as a warning once it is old.
     heard: int = NEVER
     told: int = NEVER
+    # The last second-hand sign came from another robot's Warning (not an award seen
+    # first-hand): it is acted on but never passed on, or robots that keep auctioning the
+    # task would keep re-telling each other about a coalition none of them has seen.
+    rumour: bool = False
     # None until the leader's own Status (or the award) tells who the members are.
     members: tuple[str, ...] | None = None
     # The highest cost among the members a cheaper robot could replace (not the leader).
@@ -141,13 +150,19 @@ class Planner(Protocol):
 
 
 INF = float("inf")
+# The broadcasts a large team scopes to each robot's neighbourhood (`RobotCore.wants`).
+SCOPED_BROADCASTS = (Offer, Award, Cancel, Achieved, Terminate)
+# Above this many capable tasks, action selection searches a spatial grid (`spatial.py`).
+GRID_MIN_TASKS = 64
+# A large team's neighbourhood: the disc around a robot holding this many ready tasks.
+NEAR_TASKS = 24
 
 
 class RobotCore:
     def __init__(
         self,
         spec: RobotSpec,
-        tasks: Iterable[Task],
+        tasks: Iterable[Task] | MissionTables,
         rng: Rng,
         params: CoreParams | None = None,
         cost_fn: CostFn = construction_cost,
@@ -156,16 +171,33 @@ class RobotCore:
     ) -> None:
         self.spec = spec
         self.id = spec.id
-        self.tasks: dict[str, Task] = {t.id: t for t in tasks}
-        self.capable: tuple[Task, ...] = tuple(t for t in self.tasks.values() if spec.can_do(t))
+        # Read-only mission tables, shared with the other cores of a simulation.
+        tables = tasks if isinstance(tasks, MissionTables) else MissionTables(tasks)
+        self.tasks: dict[str, Task] = tables.tasks
+        view = tables.capable(spec)
+        self.capable: tuple[Task, ...] = view.tasks
         # The team's capabilities (joint-skill tasks: auctions and coalitions must cover
-        # `jointcap`); a robot missing from it is taken to hold no skill.
-        self.roster: dict[str, frozenset[str]] = dict(roster or {})
-        self.roster[spec.id] = spec.capabilities
+        # `jointcap`); a robot missing from it is taken to hold no skill. Shared, not
+        # copied, when it already names this robot as it is.
+        if roster is not None and roster.get(spec.id) == spec.capabilities:
+            self.roster: Mapping[str, frozenset[str]] = roster
+        else:
+            self.roster = {**(roster or {}), spec.id: spec.capabilities}
+        self._team: tuple[str, ...] = tuple(sorted(r for r in self.roster if r != spec.id))
         self.rng = rng
         self.params = (params or CoreParams()).validate()
         self.cost_fn = cost_fn
         self.planner = planner
+        # Large missions: a grid over the capable tasks' sites prunes action selection.
+        # Only for the construction cost, which is never below the travel time (the bound
+        # the pruning needs); a planner's costs carry no such promise.
+        # It holds the capable tasks that are ready (dependencies met) and not achieved;
+        # `_dependents` tells which tasks to re-check as completions and starts are learnt.
+        self._grid: TaskGrid | None = None
+        self._capable_ids = view.ids
+        self._dependents = view.dependents
+        if planner is None and cost_fn is construction_cost and len(self.capable) > GRID_MIN_TASKS:
+            self._grid = TaskGrid(self.capable, ready=view.roots)
         # other robots' last known position and task (from their Status; planner only)
         self.positions: dict[str, tuple[float, float]] = {}
         self.peer_task: dict[str, str | None] = {}
@@ -177,8 +209,12 @@ class RobotCore:
         # world knowledge
         self.achieved: set[str] = set()
         self.started: set[str] = set()
+        # What my Status re-broadcasts: everything I know, or in a large team (scoped)
+        # a bounded gossip of it (`gossip.py`), so a Status stays small.
         self._achieved_snap: frozenset[str] = frozenset()
         self._started_snap: frozenset[str] = frozenset()
+        self._gossip_achieved = Gossip()
+        self._gossip_started = Gossip()
         self.views: dict[str, _View] = {}
         self.robots_last: dict[str, int] = {}
         self.progress: dict[str, int] = {}
@@ -190,12 +226,30 @@ class RobotCore:
         self.membership: _Membership | None = None
         self.awards: dict[str, _AwardInfo] = {}
         self.pending_bids: dict[str, int] = {}
-        self.backoff: dict[str, int] = {}
+        # After a cancelled auction of its own, no free task until this step has passed.
+        self.backoff_until = NEVER
         self.cooldown: dict[str, int] = {}
         self.announced: set[str] = set()
         self.cancelled_in_a_row = 0
+        # A large team (more than broadcast_team robots) scopes task broadcasts: this
+        # robot takes in offers, awards, cancels, terminations and completions only for
+        # tasks it is involved in or that lie in its neighbourhood (the disc holding its
+        # NEAR_TASKS nearest ready tasks); the rest of the team's progress reaches it by
+        # the Status gossip. See `wants`.
+        self.large_team = len(self._team) >= self.params.broadcast_team
+        self.scoped = self.large_team and self._grid is not None
+        self.near_radius = INF
+        self._near_key: tuple[int, tuple[int, int]] | None = None
+        self._not_worth: set[str] = set()  # gossiped facts judged not worth knowing
+        self._not_worth_key: tuple[float, tuple[int, int]] | None = None
+        # Set by a driver that routes scoped broadcasts itself (the simulator): the inbox
+        # then holds only what `wants` accepted, and is not filtered twice.
+        self.prefiltered = False
+        if self.scoped:
+            self._update_neighbourhood()
         # counters
         self.dropped = 0
+        self.ignored = 0
         self.warnings = 0
         self._out: list[Message] = []
         self._events: list[CoreEvent] = []
@@ -206,10 +260,17 @@ class RobotCore:
         self.now = now
         self._out = []
         self._events = []
+        scoped = self.scoped
+        if scoped:
+            self._update_neighbourhood()
+            scoped = not self.prefiltered
         for item in inbox:
             handler = self._handlers.get(type(item))
             if handler is None:
                 self.dropped += 1
+                continue
+            if scoped and not self.wants(item):
+                self.ignored += 1
                 continue
             handler(self, item)
         if self.healthy:
@@ -217,8 +278,87 @@ class RobotCore:
         self._expire()
         if self.role is None and self.healthy:
             self._select_action()
-        self._out.append(self._status())
+        self._out.extend(self._statuses())
         return Outbox(self._out, self._command(), self._events)
+
+    def wants(self, msg: object) -> bool:
+        """Whether this robot takes in `msg` (always, unless the team scopes broadcasts).
+
+        Scoped: a task broadcast (offer, award, cancel, termination, completion) is taken
+        in when its task is this robot's own, bid for, awarded to it, or a capable task
+        within `near_radius` of it. Directed messages and statuses always are."""
+        if not self.scoped or type(msg) not in SCOPED_BROADCASTS:
+            return True
+        if getattr(msg, "dst", None) is not None:
+            return True
+        t: str = getattr(msg, "task")  # noqa: B009 - every scoped type has one
+        if t not in self.tasks:
+            return True  # unknown: the handler counts it as dropped
+        if type(msg) is Achieved:
+            return self._matters(t)
+        return self._relevant(t)
+
+    def _worth_knowing(self, facts: frozenset[str]) -> frozenset[str]:
+        """The facts of a gossip that `_matters`; the others are remembered as not worth
+        it until my neighbourhood changes, so a gossip costs set operations only."""
+        facts = facts - self._not_worth
+        if not facts:
+            return facts
+        keep = frozenset(t for t in facts if self._matters(t))
+        self._not_worth |= facts - keep
+        return keep
+
+    def _matters(self, t: str) -> bool:
+        """A fact about `t` (done, started) is worth knowing: `t` is relevant, or it
+        unblocks a capable task in my neighbourhood. A large team knows only these."""
+        if self._relevant(t):
+            return True
+        x, y = self.position
+        near = self.near_radius
+        for d in self._dependents.get(t, ()):
+            if math.hypot(d.location[0] - x, d.location[1] - y) <= near:
+                return True
+        return False
+
+    def _relevant(self, t: str) -> bool:
+        """A task I am involved in, or a capable one in my neighbourhood."""
+        if t == self.task or t in self.pending_bids or t in self.awards:
+            return True
+        if t not in self._capable_ids:
+            return False
+        loc = self.tasks[t].location
+        x, y = self.position
+        return math.hypot(loc[0] - x, loc[1] - y) <= self.near_radius
+
+    def involved(self) -> set[str]:
+        """The tasks this robot takes every broadcast of: its own, bid for, awarded."""
+        out = set(self.pending_bids) | set(self.awards)
+        if self.task is not None:
+            out.add(self.task)
+        return out
+
+    def _update_neighbourhood(self) -> None:
+        """`near_radius`: the distance from here that holds NEAR_TASKS ready tasks."""
+        grid = self._grid
+        assert grid is not None
+        x, y = self.position
+        # The bound depends only on the cell I am in and the grid's contents.
+        key = (grid.version, grid.cell_of(x, y))
+        if key == self._near_key:
+            return
+        self._near_key = key
+        seen = 0
+        radius = INF
+        for k, (_, ring) in enumerate(grid.rings(x, y)):
+            seen += len(ring)
+            if seen >= NEAR_TASKS:
+                # every task of rings 0..k lies within (k + 1) cells in x and y
+                radius = (k + 1) * grid.cell * math.sqrt(2)
+                break
+        if (radius, key[1]) != self._not_worth_key:
+            self._not_worth_key = (radius, key[1])
+            self._not_worth.clear()  # what was not worth knowing may be now
+        self.near_radius = radius
 
     def next_deadline(self) -> int:
         """The step at which the core must run again even if nothing arrives."""
@@ -286,15 +426,34 @@ class RobotCore:
     def _learn_started(self, task_id: str) -> None:
         if task_id not in self.started:
             self.started.add(task_id)
-            self._started_snap = frozenset(self.started)
+            if self.scoped:
+                self._gossip_started.add(task_id)
+            else:
+                self._started_snap = frozenset(self.started)
+            self._unblock(task_id)
+
+    def _unblock(self, task_id: str) -> None:
+        """Add the tasks that `task_id`'s start or completion made ready to the grid."""
+        grid = self._grid
+        if grid is None:
+            return
+        for task in self._dependents.get(task_id, ()):
+            if task.id not in self.achieved and self._deps_ok(task):
+                grid.add(task)
 
     def _learn_achieved(self, task_id: str, via: str) -> None:
         if task_id in self.achieved or task_id not in self.tasks:
             return
         self.achieved.add(task_id)
-        self._achieved_snap = frozenset(self.achieved)
+        if self.scoped:
+            self._gossip_achieved.add(task_id)
+        else:
+            self._achieved_snap = frozenset(self.achieved)
+        if self._grid is not None:
+            self._grid.remove(task_id)
+            self._unblock(task_id)
         self._learn_started(task_id)
-        if via == "rebroadcast":
+        if via == "rebroadcast" and not self.scoped:  # scoped: gossip is the normal way
             self._warn("missed_update", task_id, "completion learned from a re-broadcast")
         self.views.pop(task_id, None)
         self.awards.pop(task_id, None)
@@ -373,11 +532,22 @@ class RobotCore:
         if a is not None and m.role is not None and src in a.bids:
             del a.bids[src]  # the bidder took up another role since: its bid is void
         if not m.achieved <= self.achieved:
-            for done in sorted(m.achieved - self.achieved):
+            unknown = m.achieved - self.achieved
+            if self.scoped:
+                unknown = self._worth_knowing(unknown)
+            for done in sorted(unknown):
                 self._learn_achieved(done, via="rebroadcast")
         if not m.started <= self.started:
-            self.started |= m.started & self.tasks.keys()
-            self._started_snap = frozenset(self.started)
+            new: set[str] = set(m.started & self.tasks.keys()) - self.started
+            if self.scoped:
+                new = set(self._worth_knowing(frozenset(new)))
+                for x in sorted(new):
+                    self._gossip_started.add(x)
+            self.started |= new
+            if not self.scoped:
+                self._started_snap = frozenset(self.started)
+            for x in new:
+                self._unblock(x)
         ms = self.membership
         if ms is not None and src == ms.leader and ms.leader_seen:
             if m.task == ms.task and m.role == Role.MEMBER.value and m.leader not in (None, src):
@@ -389,6 +559,8 @@ class RobotCore:
         t = m.task
         if t is None or t in self.achieved or t not in self.tasks:
             return
+        if self.scoped and not self._relevant(t):
+            return  # gossip about a task elsewhere: its knowledge is merged, that is all
         if m.progress > self.progress.get(t, 0):
             self.progress[t] = m.progress
         role = m.role
@@ -413,6 +585,7 @@ class RobotCore:
             if role == Role.LEADER.value:
                 if src == ms.leader:
                     ms.last_leader, ms.leader_seen = self.now, True
+                    ms.listed = m.members
                     if self.id in m.released:
                         self._released(t, "release learned from the leader's re-broadcast")
                         self._coalition_heard(t, src, m)
@@ -461,7 +634,9 @@ class RobotCore:
         v = self._view(t)
         if v.leader is not None:
             p = self.params
-            if self.now - v.heard <= p.leader_timeout or self.now - v.told <= p.award_timeout:
+            if self.now - v.heard <= p.leader_timeout or (
+                self.now - v.told <= p.award_timeout and not v.rumour
+            ):
                 self._invalid_offer(src, t, "executing", v.leader)
                 return
             v.leader, v.members = None, None  # my knowledge is too old to contradict the offer
@@ -528,6 +703,7 @@ class RobotCore:
         v = self._view(t)
         if m.reason == "executing" and m.detail is not None:
             v.leader, v.told, v.auctioneer = m.detail, self.now, None
+            v.rumour = True
         elif m.reason == "auctioned" and m.detail is not None:
             if mine and m.detail > self.id:
                 return  # I keep my auction; the other one yields
@@ -552,6 +728,7 @@ class RobotCore:
             return
         v = self._view(t)
         v.leader, v.told, v.auctioneer = m.coalition[0], self.now, None
+        v.rumour = False
         v.members, v.maxcost, v.bid = m.coalition, max(m.costs[1:], default=0.0), False
         if self.id in m.coalition and self.role is None and self.healthy:
             self.awards[t] = _AwardInfo(
@@ -627,15 +804,14 @@ class RobotCore:
             self.cancelled_in_a_row += 1
             spread = self.params.max_backoff * 2 ** min(self.cancelled_in_a_row - 1, 4)
             wait = 1 + self.rng.randint(0, spread)
-            for t in self.tasks:
-                if t not in self.achieved:
-                    self.backoff[t] = max(self.backoff.get(t, 0), self.now + wait)
+            self.backoff_until = max(self.backoff_until, self.now + wait)
             return
         self.cancelled_in_a_row = 0
         costs = tuple(a.bids[r] for r in winners)
         self._send(Award(self.id, task.id, winners, costs))
         v = self._view(task.id)
         v.leader, v.told, v.auctioneer = winners[0], self.now, None
+        v.rumour = False
         v.members, v.maxcost = winners, max(costs[1:], default=0.0)
         if self.id in winners:
             self.awards[task.id] = _AwardInfo(self.id, winners, costs, self.now + 1)
@@ -728,7 +904,13 @@ class RobotCore:
 
     def _expire(self) -> None:
         now, p = self.now, self.params
-        for t in sorted(self.views):
+        due = [
+            t
+            for t, v in self.views.items()
+            if (v.auctioneer is not None and now - v.auction_last > p.auction_timeout)
+            or (v.leader is not None and not self._view_alive(v))
+        ]
+        for t in sorted(due):
             v = self.views[t]
             if v.auctioneer is not None and now - v.auction_last > p.auction_timeout:
                 v.auctioneer = None
@@ -740,7 +922,7 @@ class RobotCore:
                 self._warn("award_unclaimed", t, "no coalition heard: task free again")
         for t in [t for t, a in self.awards.items() if a.expires < now]:
             del self.awards[t]
-        for d in (self.pending_bids, self.backoff, self.cooldown):
+        for d in (self.pending_bids, self.cooldown):
             for t in [t for t, until in d.items() if until < now]:
                 del d[t]
 
@@ -748,52 +930,89 @@ class RobotCore:
 
     def candidates(self) -> list[Candidate]:
         """Figure 2's priority queue: every task this robot could take up right now."""
+        allow_free = self._free_allowed()
         out: list[Candidate] = []
-        allow_free = not self.pending_bids
-        margin = self.params.join_margin
         for task in self.capable:
-            t = task.id
-            if t in self.achieved or not self._deps_ok(task):
-                continue
-            cost = self._cost(task)
-            if cost == INF:
-                continue  # the planner says this task is not mine
-            if t in self.awards:
-                out.append(Candidate(t, Kind.AWARD, cost, priority=task.priority))
-                continue
-            v = self.views.get(t)
-            if v is not None and v.leader is not None:
-                # Join a coalition known to be short, or one with a member dearer than me.
-                short = v.members is not None and len(v.members) < task.reqno
-                if task.jointcap and v.members is not None and not short:
-                    have = [self._caps(x) for x in v.members]
-                    short = not covers(have, task.jointcap) and not covers(
-                        [*have, frozenset()], task.jointcap & self.spec.capabilities
-                    )
-                if (
-                    v.leader != self.id
-                    and t not in self.cooldown
-                    and (short or cost < v.maxcost - margin)
-                ):
-                    out.append(Candidate(t, Kind.JOIN, cost, priority=task.priority))
-                continue
-            if v is not None and v.auctioneer is not None:
-                continue
-            if allow_free and t not in self.backoff:
-                out.append(
-                    Candidate(
-                        t,
-                        Kind.FREE,
-                        cost,
-                        n_soft=len(task.soft_deps),
-                        reqno=task.reqno,
-                        priority=task.priority,
-                    )
-                )
+            c = self._candidate(task, allow_free)
+            if c is not None:
+                out.append(c)
         return out
 
+    def best_candidate(self) -> Candidate | None:
+        """`select(self.candidates())`, without ranking every task of a large mission.
+
+        With the construction cost (never below the travel time) and many tasks, tasks are
+        visited ring by ring outwards on a grid, and the search stops at the first ring
+        whose distance bound exceeds the best cost found: the choice is the same."""
+        grid = self._grid
+        if grid is None:
+            return select(self.candidates())
+        if not self._free_allowed():
+            # Only awards and joins are possible: they are among the awards and the
+            # coalitions this robot knows of, far fewer than the tasks.
+            ids = set(self.awards) | {t for t, v in self.views.items() if v.leader is not None}
+            found = (self._candidate(self.tasks[t], False) for t in sorted(ids & self._capable_ids))
+            return select(c for c in found if c is not None)
+        allow_free = True
+        best: Candidate | None = None
+        best_key: tuple[float, int, int, int, int, str] | None = None
+        x, y = self.position
+        speed = self.spec.speed
+        for bound, ring in grid.rings(x, y):
+            if best is not None and bound / speed > best.cost:
+                break
+            for task in ring:
+                c = self._candidate(task, allow_free)
+                if c is not None:
+                    k = rank_key(c)
+                    if best_key is None or k < best_key:
+                        best, best_key = c, k
+        return best
+
+    def _free_allowed(self) -> bool:
+        """Free tasks are candidates unless bids are outstanding or a back-off runs."""
+        return not self.pending_bids and self.backoff_until < self.now
+
+    def _candidate(self, task: Task, allow_free: bool) -> Candidate | None:
+        t = task.id
+        if t in self.achieved or not self._deps_ok(task):
+            return None
+        cost = self._cost(task)
+        if cost == INF:
+            return None  # the planner says this task is not mine
+        if t in self.awards:
+            return Candidate(t, Kind.AWARD, cost, priority=task.priority)
+        v = self.views.get(t)
+        if v is not None and v.leader is not None:
+            # Join a coalition known to be short, or one with a member dearer than me.
+            short = v.members is not None and len(v.members) < task.reqno
+            if task.jointcap and v.members is not None and not short:
+                have = [self._caps(x) for x in v.members]
+                short = not covers(have, task.jointcap) and not covers(
+                    [*have, frozenset()], task.jointcap & self.spec.capabilities
+                )
+            if (
+                v.leader != self.id
+                and t not in self.cooldown
+                and (short or cost < v.maxcost - self.params.join_margin)
+            ):
+                return Candidate(t, Kind.JOIN, cost, priority=task.priority)
+            return None
+        if v is not None and v.auctioneer is not None:
+            return None
+        if allow_free:
+            return Candidate(
+                t,
+                Kind.FREE,
+                cost,
+                n_soft=len(task.soft_deps),
+                reqno=task.reqno,
+                priority=task.priority,
+            )
+        return None
+
     def _select_action(self) -> None:
-        choice = select(self.candidates())
+        choice = self.best_candidate()
         if choice is None:
             return
         t = choice.task
@@ -833,7 +1052,43 @@ class RobotCore:
 
     # ------------------------------------------------------------------ outputs
 
-    def _status(self) -> Status:
+    def _statuses(self) -> list[Status]:
+        """This step's Status: broadcast in a small team, else targeted plus gossip."""
+        fields = self._status_fields()
+        if not self.large_team:
+            return [Status(**fields)]
+        team = self._team
+        fanout = self.params.status_fanout
+        targets = self._status_targets()
+        # Gossip: `fanout` distinct others drawn by rejection (fanout << team size, so
+        # this stays O(fanout) per step; a few draws may come up short, which is fine).
+        n, drawn, tries = len(team), 0, 0
+        while drawn < fanout and tries < 4 * fanout:
+            tries += 1
+            r = team[self.rng.randint(0, n - 1)]
+            if r not in targets:
+                targets.add(r)
+                drawn += 1
+        return [Status(**fields, dst=r) for r in sorted(targets)]
+
+    def _status_targets(self) -> set[str]:
+        """The robots that need my Status every step: coalition peers, my auctioneers."""
+        out: set[str] = set()
+        if self.coalition is not None:
+            out.update(self.coalition.members)
+        ms = self.membership
+        if ms is not None:
+            out.add(ms.leader)
+            out.update(ms.peers)
+            out.update(ms.listed)
+        for t in self.pending_bids:
+            v = self.views.get(t)
+            if v is not None and v.auctioneer is not None:
+                out.add(v.auctioneer)
+        out.discard(self.id)
+        return out
+
+    def _status_fields(self) -> dict[str, Any]:
         role = self.role.value if self.role is not None else None
         t = self.task
         cost = self._cost(self.tasks[t]) if t is not None else 0.0
@@ -846,7 +1101,7 @@ class RobotCore:
             members = (self.id, *sorted(r for r in c.members if r != self.id))
             maxcost = max((i.cost for r, i in c.members.items() if r != self.id), default=0.0)
             released = tuple(sorted(c.released))
-        return Status(
+        return dict(
             src=self.id,
             role=role,
             task=t,
@@ -855,8 +1110,8 @@ class RobotCore:
             at_site=self.at_site is not None and self.at_site == t,
             healthy=self.healthy,
             position=self.position,
-            achieved=self._achieved_snap,
-            started=self._started_snap,
+            achieved=self._gossip_achieved.snapshot() if self.scoped else self._achieved_snap,
+            started=self._gossip_started.snapshot() if self.scoped else self._started_snap,
             progress=progress,
             members=members,
             maxcost=maxcost,

@@ -8,12 +8,17 @@ Rules:
   in send order, recipients by id), so a seed fixes the run.
 - Links can be cut one way (`block(src, dst)`) for scenario tests: a cut link drops
   everything without drawing from the random stream.
+- `route(message)`, when given, returns a broadcast's recipients instead of the whole
+  team, leaving out robots that would ignore it anyway (a large team's scoped broadcasts,
+  see `interest.py`); they are skipped before any draw. It is the simulator's stand-in
+  for routing by key, so the cost of a broadcast does not grow with the team.
 """
 
 from __future__ import annotations
 
 import random
 from collections import defaultdict
+from collections.abc import Callable
 
 from robot_agent.core.messages import Message
 
@@ -41,14 +46,22 @@ class Network:
     def unblock_all(self) -> None:
         self.blocked.clear()
 
-    def send(self, step: int, src: str, messages: list[Message], alive: set[str]) -> None:
+    def send(
+        self,
+        step: int,
+        src: str,
+        messages: list[Message],
+        alive: set[str],
+        route: Callable[[Message], list[str]] | None = None,
+    ) -> None:
         due = self._queue[step + self.delay]
         loss, rnd = self.loss, self.rng.random
         self.sent += len(messages)
         self.sent_by[src] += len(messages)
         for m in messages:
             if m.dst is None:
-                recipients = [r for r in self.robots if r != src and r in alive]
+                team = self.robots if route is None else route(m)
+                recipients = [r for r in team if r != src and r in alive]
             elif m.dst in alive:
                 recipients = [m.dst]
             else:

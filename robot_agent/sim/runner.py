@@ -29,7 +29,9 @@ from robot_agent.core.cost import CostFn, construction_cost
 from robot_agent.core.messages import Command, Message, Observation
 from robot_agent.core.model import MissionSpec, RobotSpec
 from robot_agent.core.params import CoreParams
-from robot_agent.core.robot import Planner, RobotCore
+from robot_agent.core.robot import SCOPED_BROADCASTS, Planner, RobotCore
+from robot_agent.core.tables import MissionTables
+from robot_agent.sim.interest import InterestIndex
 from robot_agent.sim.network import Network
 from robot_agent.sim.physics import tally_work
 from services.trace import Event
@@ -84,10 +86,11 @@ class Simulation:
         self.tasks = {t.id: t for t in mission.tasks}
         self.specs = {r.id: r for r in mission.team}
         self.caps = roster = {r.id: r.capabilities for r in mission.team}
+        tables = MissionTables(mission.tasks)  # read-only, shared by every core
         self.cores = {
             r.id: RobotCore(
                 r,
-                mission.tasks,
+                tables,
                 random.Random(f"{config.seed}:{r.id}"),
                 params,
                 cost_fn,
@@ -103,6 +106,14 @@ class Simulation:
         self.commands: dict[str, Command] = {r: Command() for r in self.order}
         self.progress: dict[str, int] = dict.fromkeys(self.tasks, 0)
         self.achieved: set[str] = set()
+        # Only a large team scopes broadcasts; a small one sends them to everyone.
+        self._interest: InterestIndex | None = None
+        if any(c.scoped for c in self.cores.values()):
+            self._interest = InterestIndex(mission.tasks)
+            for c in self.cores.values():
+                c.prefiltered = True
+            self._interest.rebuild(self.cores, self.alive)
+        self._filter = self._route if self._interest is not None else None
         self.network = Network(
             self.order, config.loss, config.delay, random.Random(f"net:{config.seed}")
         )
@@ -210,11 +221,20 @@ class Simulation:
             self._send(s, rid, out.messages)
             self.commands[rid] = out.command
         self.network.forget(s)
+        if self._interest is not None:
+            self._interest.rebuild(self.cores, self.alive)
         self._world(s)
         self.now = s + 1
 
     def _send(self, s: int, rid: str, messages: list[Message]) -> None:
-        self.network.send(s, rid, messages, self.alive)
+        self.network.send(s, rid, messages, self.alive, self._filter)
+
+    def _route(self, message: Message) -> list[str]:
+        """A broadcast's recipients in a large team (see `interest.py`), sorted by id."""
+        if not isinstance(message, SCOPED_BROADCASTS) or self._interest is None:
+            return self.network.robots
+        cores = self.cores
+        return sorted(r for r in self._interest.candidates(message.task) if cores[r].wants(message))
 
     def _world(self, s: int) -> None:
         executing: dict[str, list[str]] = {}

@@ -1,12 +1,16 @@
 """`mrcf bench scale`: how the simulator's cost grows with the team and the mission.
 
 Two series of generated missions (services.bench_deploy.generated_mission: three layers
-of push tasks needing 1 to 3 robots): the team grows at a fixed 5 tasks per robot (10 to
-200 robots, 50 to 1,000 tasks), and the mission grows at a fixed 50 robots (250 to 2,000
-tasks). Each size runs in a fresh process for at most `steps` simulated steps and
-reports wall time per simulated step, messages sent per task, and the process's peak
-resident memory. The fit is the slope of log(wall time per step) against log(robots)
-(1 = linear). Timings are noisy on a shared machine: compare within one run.
+of push tasks needing 1 to 3 robots, bounded fan-in of dependencies): the team grows at a
+fixed 5 tasks per robot (10 to 200 robots, 50 to 1,000 tasks), and the mission grows at a
+fixed 50 robots (250 to 2,000 tasks). Each size runs in a fresh process for at most
+`steps` simulated steps and reports wall time per simulated step, messages sent and
+deliveries per task (a directed message is one delivery, a broadcast one per recipient),
+and the process's peak resident memory. The fit is the slope of log(wall time per step)
+against log(robots) (1 = linear), by least squares over the team series. Teams of more
+than 9 robots run the large-team protocol (targeted statuses with gossip, broadcasts
+scoped to each robot's neighbourhood: see robot_agent/core/robot.py). Timings are noisy
+on a shared machine: compare within one run.
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ def measure(robots: int, tasks: int, steps: int, seed: int = 1) -> dict[str, Any
         "wall_s": round(wall, 3),
         "ms_per_step": round(wall / max(sim.now, 1) * 1e3, 3),
         "messages_per_task": round(result.messages / tasks, 1),
+        "deliveries_per_task": round(result.delivered / tasks, 1),
         "peak_rss_mib": round(peak_kib / 1024, 1),
     }
 
@@ -95,8 +100,8 @@ def _plot(report: dict[str, Any], path: Path) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     for ax, key, label in zip(
         axes,
-        ("ms_per_step", "messages_per_task", "peak_rss_mib"),
-        ("wall time per step (ms)", "messages per task", "peak memory (MiB)"),
+        ("ms_per_step", "deliveries_per_task", "peak_rss_mib"),
+        ("wall time per step (ms)", "deliveries per task", "peak memory (MiB)"),
         strict=True,
     ):
         ax.plot([r["robots"] for r in team], [r[key] for r in team], "o-", label="5 tasks/robot")

@@ -1,0 +1,68 @@
+"""Who may take in a task broadcast of a large team: the simulator's routing index.
+
+A large team scopes task broadcasts (`RobotCore.wants`): a robot takes in an offer,
+award, cancel, termination or completion only for a task it is involved in or that lies
+within its neighbourhood disc. Asking every robot about every broadcast would cost
+robots x broadcasts per step, so the simulator keeps this index, rebuilt after each step
+from the robots' state: task -> robots involved in it, and grid cell -> robots whose disc
+overlaps the cell. A broadcast goes to the index's robots for its task that want it (the
+robot's own `wants` has the last word, as in a deployment, where Zenoh delivers every
+broadcast and the core drops what it does not want).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+
+from robot_agent.core.model import Task
+from robot_agent.core.robot import NEAR_TASKS, RobotCore
+from robot_agent.core.spatial import TaskGrid
+
+
+class InterestIndex:
+    def __init__(self, tasks: Iterable[Task]) -> None:
+        items = list(tasks)
+        # Coarse cells (about NEAR_TASKS / 2 tasks each): a robot's disc overlaps a few of
+        # them, so the rebuild stays cheap; `wants` sorts out the candidates exactly.
+        self.grid = TaskGrid(items, per_cell=NEAR_TASKS / 2)
+        # the cells a broadcast about a task concerns: its own, and its dependents' (a
+        # completion unblocks them)
+        self.task_cells: dict[str, set[tuple[int, int]]] = {
+            t.id: {self.grid.where[t.id]} for t in items
+        }
+        for t in items:
+            for d in {*t.hard_deps, *t.soft_deps}:
+                if d in self.task_cells:
+                    self.task_cells[d].add(self.grid.where[t.id])
+        self.by_cell: dict[tuple[int, int], list[str]] = {}
+        self.by_task: dict[str, list[str]] = {}
+        self.everywhere: list[str] = []
+
+    def rebuild(self, cores: Mapping[str, RobotCore], alive: set[str]) -> None:
+        g = self.grid
+        by_cell: dict[tuple[int, int], list[str]] = {}
+        by_task: dict[str, list[str]] = {}
+        everywhere: list[str] = []
+        for rid in sorted(alive):
+            core = cores[rid]
+            for t in core.involved():
+                by_task.setdefault(t, []).append(rid)
+            r = core.near_radius
+            if math.isinf(r):
+                everywhere.append(rid)
+                continue
+            x, y = core.position
+            i0, j0 = g.cell_of(x - r, y - r)
+            i1, j1 = g.cell_of(x + r, y + r)
+            for i in range(i0, i1 + 1):
+                for j in range(j0, j1 + 1):
+                    by_cell.setdefault((i, j), []).append(rid)
+        self.by_cell, self.by_task, self.everywhere = by_cell, by_task, everywhere
+
+    def candidates(self, task_id: str) -> set[str]:
+        out = set(self.everywhere)
+        out.update(self.by_task.get(task_id, ()))
+        for cell in self.task_cells.get(task_id, ()):
+            out.update(self.by_cell.get(cell, ()))
+        return out

@@ -1,0 +1,222 @@
+"""The large-team protocol: targeted statuses with gossip, scoped broadcasts, bounded
+knowledge gossip, the simulator's routing index, and rumours that are not passed on."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import random
+
+import pytest
+
+from robot_agent.core.gossip import Gossip
+from robot_agent.core.messages import (
+    Achieved,
+    Award,
+    Cancel,
+    Message,
+    Observation,
+    Offer,
+    Status,
+    Terminate,
+    Warning,
+)
+from robot_agent.core.model import RobotSpec, Task
+from robot_agent.core.robot import SCOPED_BROADCASTS, RobotCore
+from robot_agent.sim.runner import SimConfig, Simulation, run_sim
+from services.bench_deploy import generated_mission
+from services.mission import parse_mission
+from services.validator import validate
+
+PUSH = frozenset({"push"})
+
+
+def _grid_tasks(n: int = 100) -> list[Task]:
+    """n single-robot tasks on a 10 x 10 lattice, 10 apart; t{i+10} depends on t{i} for the
+    tasks of the first row."""
+    out = []
+    for i in range(n):
+        deps = (f"t{i - 10}",) if 10 <= i < 20 else ()
+        out.append(Task(f"t{i}", "push", PUSH, 1, (10.0 * (i % 10), 10.0 * (i // 10)), 3, deps))
+    return out
+
+
+def _core(rid: str = "r0", team: int = 20, pos: tuple[float, float] = (0.0, 0.0)) -> RobotCore:
+    roster = {f"r{i}": PUSH for i in range(team)}
+    return RobotCore(RobotSpec(rid, PUSH, 1.0, pos), _grid_tasks(), random.Random(1), roster=roster)
+
+
+def _statuses(out: list[Message]) -> list[Status]:
+    return [m for m in out if isinstance(m, Status)]
+
+
+# --- Status: broadcast in a small team, targeted + gossip in a large one ---------------
+
+
+def test_a_small_team_broadcasts_one_status_per_step() -> None:
+    core = _core(team=9)
+    out = core.step(0, [Observation((0.0, 0.0), None, 0, False, True)]).messages
+    st = _statuses(out)
+    assert len(st) == 1 and st[0].dst is None
+    assert not core.scoped
+
+
+def test_a_large_team_sends_fanout_directed_statuses() -> None:
+    core = _core(team=40)
+    assert core.scoped
+    for now in range(5):
+        st = _statuses(core.step(now, [Observation((0.0, 0.0), None, 0, False, True)]).messages)
+        dsts = [m.dst for m in st]
+        assert None not in dsts and "r0" not in dsts
+        assert len(set(dsts)) == len(dsts) <= core.params.status_fanout
+
+
+def test_coalition_peers_get_every_status_of_a_large_team() -> None:
+    spec = parse_mission(generated_mission(30, 150, seed=2)).to_spec()
+    sim = Simulation(spec, SimConfig(seed=2, loss=0.0, record_trace=False))
+    sent: list[tuple[int, str, list[Message]]] = []
+    send = sim.network.send
+
+    def spy(step: int, src: str, messages: list[Message], *a: object) -> None:
+        sent.append((step, src, list(messages)))
+        send(step, src, messages, *a)  # type: ignore[arg-type]
+
+    sim.network.send = spy  # type: ignore[method-assign,assignment]
+    checked = 0
+    while sim.now < 80:
+        sent.clear()
+        sim.step()
+        for _, src, msgs in sent:
+            core = sim.cores[src]
+            dsts = {m.dst for m in msgs if isinstance(m, Status)}
+            if core.coalition is not None:
+                assert set(core.coalition.members) - {src} <= dsts
+                checked += 1
+            if core.membership is not None:
+                assert core.membership.leader in dsts
+    assert checked > 50
+
+
+# --- Gossip ---------------------------------------------------------------------------
+
+
+def test_gossip_is_everything_while_small() -> None:
+    g = Gossip(recent=4, cycle=2)
+    for i in range(5):
+        g.add(f"t{i}")
+    assert g.snapshot() == frozenset(f"t{i}" for i in range(5))
+
+
+def test_gossip_keeps_the_latest_and_cycles_through_the_rest() -> None:
+    g = Gossip(recent=4, cycle=3)
+    items = [f"t{i}" for i in range(20)]
+    for t in items:
+        g.add(t)
+    older = items[:-4]
+    seen: set[str] = set()
+    for _ in range(math.ceil(len(older) / 3)):
+        snap = g.snapshot()
+        assert set(items[-4:]) <= snap and len(snap) == 7
+        seen |= snap - set(items[-4:])
+    assert seen == set(older)  # every older fact came round once in 6 snapshots
+
+
+def test_gossip_rejects_empty_windows() -> None:
+    with pytest.raises(ValueError):
+        Gossip(recent=0)
+
+
+# --- scoped broadcasts ----------------------------------------------------------------
+
+
+def test_far_task_broadcasts_are_ignored_near_and_own_ones_taken() -> None:
+    core = _core(team=40, pos=(0.0, 0.0))
+    core.step(0, [Observation((0.0, 0.0), None, 0, False, True)])
+    assert 0 < core.near_radius < 90
+    far, near = "t99", "t0"  # (90, 90) and (0, 0)
+    assert not core.wants(Offer("r5", far, 5))
+    assert core.wants(Offer("r5", near, 5))
+    assert core.wants(Warning("r5", "r0", far, "executing", "r5"))  # directed: always
+    assert core.wants(
+        Status("r5", None, None, None, 0.0, False, True, (90.0, 90.0), frozenset(), frozenset())
+    )
+    core.pending_bids[far] = 10
+    assert core.wants(Award("r5", far, ("r5",), (1.0,)))  # involved: always
+
+
+def test_a_completion_is_taken_where_it_unblocks_a_near_task() -> None:
+    # r0 sits at t15 (50, 10), which depends on t5 (50, 0): t5's completion matters to it
+    # even when t5 itself were out of reach; t95 (50, 90) does not.
+    core = _core(team=40, pos=(50.0, 10.0))
+    core.step(0, [Observation((50.0, 10.0), None, 0, False, True)])
+    core.near_radius = 5.0  # only t15 itself is near
+    assert core.wants(Achieved("r5", "t5"))
+    assert not core.wants(Achieved("r5", "t95"))
+    assert not core.wants(Offer("r5", "t5", 3))
+
+
+def test_the_routing_index_reaches_every_robot_that_wants_a_broadcast() -> None:
+    spec = parse_mission(generated_mission(40, 200, seed=4)).to_spec()
+    sim = Simulation(spec, SimConfig(seed=4, loss=0.1, record_trace=False))
+    assert sim._interest is not None
+    for _ in range(40):
+        sim.step()  # the index is rebuilt after each step, from the state it leaves
+    index = sim._interest
+    for t in sorted(sim.tasks):
+        msgs: list[Message] = [
+            Offer("r1", t, 99),
+            Award("r1", t, ("r1",), (0.0,)),
+            Cancel("r1", t),
+            Achieved("r1", t),
+            Terminate("r1", t),
+        ]
+        assert {type(m) for m in msgs} == set(SCOPED_BROADCASTS)
+        for msg in msgs:
+            wanting = {r for r, c in sim.cores.items() if r in sim.alive and c.wants(msg)}
+            assert wanting <= index.candidates(t), (t, msg.kind)
+
+
+# --- rumours --------------------------------------------------------------------------
+
+
+def test_a_rumoured_coalition_is_not_passed_on_but_an_awarded_one_is() -> None:
+    obs = Observation((0.0, 0.0), None, 0, False, True)
+    rumoured = _core(team=5)
+    rumoured.step(0, [obs, Warning("r1", "r0", "t3", "executing", "r2")])
+    assert rumoured.task_state("t3").value == "others"  # acted on: not mine to auction
+    out = rumoured.step(1, [obs, Offer("r3", "t3", 5)]).messages
+    assert not [m for m in out if isinstance(m, Warning)]  # but not passed on
+
+    told = _core(team=5)
+    told.step(0, [obs, Award("r1", "t3", ("r2",), (1.0,))])
+    out = told.step(1, [obs, Offer("r3", "t3", 5)]).messages
+    warns = [m for m in out if isinstance(m, Warning)]
+    assert warns and warns[0].reason == "executing" and warns[0].detail == "r2"
+
+
+# --- whole runs -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("loss", "kills"), [(0.0, 0), (0.5, 2)])
+def test_a_large_team_completes_valid(loss: float, kills: int) -> None:
+    spec = parse_mission(generated_mission(30, 150, seed=1)).to_spec()
+    cfg = SimConfig(
+        seed=1,
+        loss=loss,
+        max_steps=4000,
+        kills=tuple((f"r{i + 1}", 60 + 30 * i) for i in range(kills)),
+    )
+    res = run_sim(spec, cfg)
+    assert res.completed
+    assert validate(spec, res.trace) == []
+
+
+def test_a_large_team_run_is_deterministic() -> None:
+    spec = parse_mission(generated_mission(30, 150, seed=5)).to_spec()
+
+    def digest() -> str:
+        res = run_sim(spec, SimConfig(seed=5, loss=0.3, max_steps=4000))
+        return hashlib.sha256(json.dumps(res.trace, sort_keys=True).encode()).hexdigest()
+
+    assert digest() == digest()
