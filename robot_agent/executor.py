@@ -6,7 +6,8 @@ this class with its own motion stack and perception, keeping the three methods.
 
 Rules (the same as the simulator's world, robot_agent/sim/runner.py):
 - a step either moves the robot toward its target or, if it starts the step at the
-  target and the command says so, executes there;
+  target and the command says so, executes there; a command with a target but no task
+  (a planner's standby) only moves the robot, it never executes;
 - the task's progress and completion come from what the robot perceives at the site (in
   a deployment: the world service's WorldState).
 """
@@ -54,12 +55,18 @@ class KinematicExecutor:
         """One step of the command: move toward the target, or execute if already there."""
         self.command = command
         self.executing = False
-        if command.task is None or command.target is None:
-            return
-        if self.at_site() is not None:
-            self.executing = command.execute
+        if command.target is None:
             return
         x, y = self.position
+        if command.task is None:  # standby: drive to the target, never execute
+            if (
+                abs(x - command.target[0]) <= AT_SITE_EPS
+                and abs(y - command.target[1]) <= AT_SITE_EPS
+            ):
+                return
+        elif self.at_site() is not None:
+            self.executing = command.execute
+            return
         dx, dy = command.target[0] - x, command.target[1] - y
         dist = math.hypot(dx, dy)
         if dist <= self.spec.speed:

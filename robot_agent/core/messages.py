@@ -186,7 +186,10 @@ class PeerLost:
 
 @dataclass(frozen=True, slots=True)
 class Command:
-    """The core's order to the executor: go to `target` and, once there, execute `task`."""
+    """The core's order to the executor: go to `target` and, once there, execute `task`.
+
+    With no `task` (a planner's standby), the robot only drives to `target`: it is never
+    at a site nor executing."""
 
     task: str | None = None
     target: tuple[float, float] | None = None

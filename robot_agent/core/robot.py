@@ -134,10 +134,17 @@ class Planner(Protocol):
     """A pluggable cost/planning strategy (e.g. `domains.mtsp.MtspPlanner`).
 
     When given, it replaces `cost_fn`: `cost(core, task)` may read the core's knowledge
-    (achieved, views, robots_last, positions, peer_task). A cost of `math.inf` means "not
-    mine": the task is then neither a candidate nor bid for. It must be deterministic."""
+    (achieved, views, robots_last, positions, peer_task, peer_role). A cost of `math.inf`
+    means "not mine": the task is then neither a candidate nor bid for. It must be
+    deterministic. `standby(core)` may send an idle robot (or an auctioneer) toward a
+    point, without executing: `Command(None, point)`."""
 
     def cost(self, core: RobotCore, task: Task) -> float: ...
+
+    def standby(self, core: RobotCore) -> tuple[float, float] | None:
+        """Where the robot should wait, without executing, while it holds no role or
+        auctions: e.g. its next planned task's site. None: stay where it is."""
+        ...
 
 
 INF = float("inf")
@@ -169,6 +176,7 @@ class RobotCore:
         # other robots' last known position and task (from their Status; planner only)
         self.positions: dict[str, tuple[float, float]] = {}
         self.peer_task: dict[str, str | None] = {}
+        self.peer_role: dict[str, str | None] = {}
         self.now = 0
         self.position: tuple[float, float] = spec.start
         self.healthy = True
@@ -369,6 +377,7 @@ class RobotCore:
         if self.planner is not None:
             self.positions[src] = m.position
             self.peer_task[src] = m.task
+            self.peer_role[src] = m.role
         a = self.auction
         if a is not None and m.role is not None and src in a.bids:
             del a.bids[src]  # the bidder took up another role since: its bid is void
@@ -867,6 +876,10 @@ class RobotCore:
         if self.role in (Role.LEADER, Role.MEMBER) and self.healthy and self.task is not None:
             task = self.tasks[self.task]
             return Command(task.id, task.location, execute=True)
+        if self.planner is not None and self.healthy and self.role in (None, Role.AUCTIONEER):
+            target = self.planner.standby(self)
+            if target is not None:
+                return Command(None, target, execute=False)
         return Command()
 
 

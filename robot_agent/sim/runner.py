@@ -6,10 +6,11 @@ Rules:
   messages enter the network (delivered `delay` steps later); then the world applies
   every robot's Command.
 - The world: a robot commanded to a task moves toward its location at its speed; a robot
-  that starts the step at the site executes instead of moving. A task's progress goes up
-  by one in a step when at least `reqno` of the robots executing it count: alive, healthy
-  (not malfunctioning) and holding its reqcap, and (joint-skill tasks) they jointly hold
-  its `jointcap`. At `work` it is achieved.
+  that starts the step at the site executes instead of moving. A robot commanded to a
+  target with no task (a planner's standby) moves toward it and never executes. A task's
+  progress goes up by one in a step when at least `reqno` of the robots executing it
+  count: alive, healthy (not malfunctioning) and holding its reqcap, and (joint-skill
+  tasks) they jointly hold its `jointcap`. At `work` it is achieved.
 - A killed robot is removed (crash-stop); a malfunctioning robot keeps running its core
   and talking, but its work no longer counts (its executor's self-check reports it).
 - All randomness: the network's `random.Random(f"net:{seed}")` and each robot's
@@ -222,14 +223,18 @@ class Simulation:
             if rid not in self.alive:
                 continue
             cmd = self.commands[rid]
-            if cmd.task is None or cmd.target is None:
-                continue
-            site = self._at_site(rid)
-            if site is not None:
-                if cmd.execute and site not in self.achieved:
-                    executing.setdefault(site, []).append(rid)
+            if cmd.target is None:
                 continue
             x, y = self.position[rid]
+            if cmd.task is None:  # standby: drive to the target, never execute
+                if abs(x - cmd.target[0]) <= AT_SITE_EPS and abs(y - cmd.target[1]) <= AT_SITE_EPS:
+                    continue
+            else:
+                site = self._at_site(rid)
+                if site is not None:
+                    if cmd.execute and site not in self.achieved:
+                        executing.setdefault(site, []).append(rid)
+                    continue
             dx, dy = cmd.target[0] - x, cmd.target[1] - y
             dist = math.hypot(dx, dy)
             speed = self.specs[rid].speed

@@ -84,6 +84,10 @@ class MtspPlanner:
         self._refresh(core)
         return self._cost.get(task.id, math.inf)
 
+    def standby(self, core: RobotCore) -> Point | None:
+        """An idle robot stays where it is."""
+        return None
+
     def observe(self, core: RobotCore) -> None:
         """Nothing to do eagerly: the plan is repaired lazily when a cost is asked."""
 
