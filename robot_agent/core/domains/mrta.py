@@ -1,0 +1,629 @@
+"""The MRTA cost strategy: robots follow one team schedule that minimises the makespan.
+
+Rules (multi-robot task allocation with coalitions and precedence, makespan objective):
+
+- Planning (`plan_makespan`, pure and deterministic): from the mission (robots with their
+  capabilities, start and speed; tasks with location, work, jointcap / reqcap, reqno,
+  hard and soft dependencies) and the end depot, every robot computes the same team
+  schedule. A serial schedule-generation scheme takes the tasks in a topological order;
+  each task in turn gets a coalition (exactly `reqno` capable robots that jointly cover
+  its jointcap) and the start
+      max(max over members (free time + travel time),
+          max(latest member free time, predecessors' finish) + overhead),
+  where `overhead` (steps) stands for the coordination of a task: auction window, award
+  and status delays. Time is in steps; travel time = ceil(distance / speed). The makespan
+  is the time all robots are back at the end depot. Orders (and coalitions) are searched
+  by an exact branch and bound when the mission is small (`exact_tasks`, with a node
+  budget), then by a deterministic local search (a fixed budget, its pseudo-random
+  sequence seeded from the inputs only). The result is cached (`functools.lru_cache`), so
+  the robots of one process compute it once.
+- Execution (`MrtaPlanner.cost`): a task costs `math.inf` ("not mine") unless it is the
+  first task of the robot's planned list not known achieved. That task is finite when
+  a planned coalition already works on it (then the cost is negative, so that a planned
+  member whose award was lost joins at once), when a planned member auctions it, or when
+  this robot is the task's opener (the planned member expected to be free last) and
+  every other planned member is ready: all the tasks before it in that member's list
+  are known achieved, and the member is idle, on this task, or on a task known achieved
+  as far as this robot knows (its Status). The finite cost is the travel time, so the
+  only bidders of an auction are the planned members and `select_covering` picks the
+  planned coalition. The robot's current task costs the travel time to it.
+- Pre-positioning (`MrtaPlanner.standby`): an idle robot (or the auctioneer of its next
+  task) drives to its next planned task's site while it waits, without executing.
+- Fallback, for good, to `cost.construction_cost` (no standby), so missions always
+  complete under loss and failures, only less efficiently: when no plan exists (a task
+  no coalition can do, cyclic dependencies); when a team robot has not been heard for
+  `dead_after` steps; when a robot auctions or leads a task it is not planned for (another
+  robot fell back: the fallback spreads); when the robot has been waiting (idle or
+  auctioning, with planned tasks left) for `stall_after` steps without the team's
+  progress (achievements, task progress, positions) changing.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from itertools import combinations
+from typing import TYPE_CHECKING
+
+from robot_agent.core.cost import construction_cost
+from robot_agent.core.model import RobotSpec, Task, covers
+from robot_agent.core.states import Role
+
+if TYPE_CHECKING:
+    from robot_agent.core.robot import RobotCore
+
+Point = tuple[float, float]
+
+EXACT_TASKS = 12
+NODE_BUDGET = 300_000
+POOL = 10  # robots considered per task (the earliest to arrive) when coalitions abound
+MAX_COALITIONS = 512  # more combinations than this: enumerate them per step from a pool
+
+
+@dataclass(frozen=True, slots=True)
+class TeamPlan:
+    """A team schedule: tasks in the order the scheme placed them."""
+
+    makespan: float
+    order: tuple[str, ...]
+    coalitions: tuple[tuple[str, ...], ...]  # per task of `order`, robot ids sorted
+    starts: tuple[float, ...]
+    finishes: tuple[float, ...]  # start + work: when the members are free again
+    routes: tuple[tuple[str, tuple[str, ...]], ...]  # robot id -> its tasks in order
+    exact: bool  # the branch and bound proved it optimal for the scheme's model
+
+    def route(self, robot: str) -> tuple[str, ...]:
+        for rid, tasks in self.routes:
+            if rid == robot:
+                return tasks
+        return ()
+
+
+# ---------------------------------------------------------------------------- planning
+
+
+class _Problem:
+    """Indices and travel tables of one planning problem."""
+
+    def __init__(
+        self,
+        robots: tuple[RobotSpec, ...],
+        tasks: tuple[Task, ...],
+        end: Point | None,
+        overhead: float,
+    ) -> None:
+        self.robots = robots
+        self.tasks = tasks
+        self.overhead = overhead
+        self.has_end = end is not None
+        n, m = len(tasks), len(robots)
+        self.n, self.m = n, m
+        index = {t.id: i for i, t in enumerate(tasks)}
+        self.index = index
+        self.work = [float(t.work) for t in tasks]
+        self.hard = [tuple(sorted({index[d] for d in t.hard_deps if d in index})) for t in tasks]
+        self.soft = [tuple(sorted({index[d] for d in t.soft_deps if d in index})) for t in tasks]
+        # places: tasks 0..n-1, then the robots' starts n..n+m-1
+        places = [t.location for t in tasks] + [r.start for r in robots]
+        e = end if end is not None else (0.0, 0.0)
+        # per robot: travel[r][place][task] (ceil steps), home[r][place] (to the end depot)
+        speeds = sorted({r.speed for r in robots})
+        by_speed: dict[float, tuple[list[list[float]], list[float]]] = {}
+        for s in speeds:
+            tt = [
+                [math.ceil(math.dist(p, q.location) / s - 1e-9) * 1.0 for q in tasks]
+                for p in places
+            ]
+            home = [math.dist(p, e) / s if end is not None else 0.0 for p in places]
+            by_speed[s] = (tt, home)
+        self.travel = [by_speed[r.speed][0] for r in robots]
+        self.home = [by_speed[r.speed][1] for r in robots]
+        self.capable = [tuple(k for k, r in enumerate(robots) if r.can_do(t)) for t in tasks]
+        self.static: list[list[tuple[int, ...]] | None] = []
+        for i, t in enumerate(tasks):
+            cap = self.capable[i]
+            if t.reqno > len(cap):
+                self.static.append([])
+            elif math.comb(len(cap), t.reqno) <= MAX_COALITIONS:
+                self.static.append([c for c in combinations(cap, t.reqno) if self._covers(i, c)])
+            else:
+                self.static.append(None)
+        # robots in every coalition of a task (for the lower bound)
+        self.forced: list[tuple[int, ...]] = []
+        for i in range(n):
+            cs = self.static[i]
+            if cs:
+                common = set(cs[0]).intersection(*cs[1:])
+                self.forced.append(tuple(sorted(common)))
+            else:
+                self.forced.append(())
+        self.min_home = [min(h[:n], default=0.0) for h in self.home]
+
+    def _covers(self, i: int, combo: tuple[int, ...]) -> bool:
+        return covers([self.robots[k].capabilities for k in combo], self.tasks[i].jointcap)
+
+    def feasible(self) -> bool:
+        for i in range(self.n):
+            cs = self.static[i]
+            if cs is not None and not cs:
+                return False
+            if cs is None and not self._covers(i, self.capable[i]):
+                return False
+        return self._topo() is not None
+
+    def _topo(self) -> list[int] | None:
+        indeg = [len(set(self.hard[i]) | set(self.soft[i])) for i in range(self.n)]
+        succ: list[list[int]] = [[] for _ in range(self.n)]
+        for i in range(self.n):
+            for p in set(self.hard[i]) | set(self.soft[i]):
+                succ[p].append(i)
+        ready = [i for i in range(self.n) if indeg[i] == 0]
+        out: list[int] = []
+        while ready:
+            i = ready.pop(0)
+            out.append(i)
+            for s in succ[i]:
+                indeg[s] -= 1
+                if indeg[s] == 0:
+                    ready.append(s)
+        return out if len(out) == self.n else None
+
+    def coalitions(self, i: int, free: list[float], pos: list[int]) -> list[tuple[int, ...]]:
+        cs = self.static[i]
+        if cs is not None:
+            return cs
+        tt = self.travel
+        cap = sorted(self.capable[i], key=lambda r: (free[r] + tt[r][pos[r]][i], r))[:POOL]
+        reqno = self.tasks[i].reqno
+        out = [c for c in combinations(sorted(cap), reqno) if self._covers(i, c)]
+        if not out:  # the pool missed a skill: complete it greedily with the holders
+            need = set(self.tasks[i].jointcap)
+            pick: list[int] = []
+            for r in sorted(self.capable[i], key=lambda r: (free[r] + tt[r][pos[r]][i], r)):
+                if need & self.robots[r].capabilities or len(pick) < reqno - len(need):
+                    pick.append(r)
+                    need -= self.robots[r].capabilities
+                if len(pick) == reqno:
+                    break
+            if len(pick) == reqno and self._covers(i, tuple(pick)):
+                out = [tuple(sorted(pick))]
+        return out
+
+    def timing(
+        self,
+        i: int,
+        c: tuple[int, ...],
+        free: list[float],
+        pos: list[int],
+        fin: list[float],
+        start: list[float],
+    ) -> float:
+        """Start of task i with coalition c in the current partial schedule."""
+        tt = self.travel
+        arrive = 0.0
+        rel = 0.0
+        for r in c:
+            f = free[r]
+            a = f + tt[r][pos[r]][i]
+            if a > arrive:
+                arrive = a
+            if f > rel:
+                rel = f
+        for p in self.hard[i]:
+            if fin[p] > rel:
+                rel = fin[p]
+        for p in self.soft[i]:
+            if start[p] + 1 > rel:
+                rel = start[p] + 1
+        rel += self.overhead
+        return arrive if arrive > rel else rel
+
+    def span(self, free: list[float], pos: list[int]) -> float:
+        home = self.home
+        return max(free[r] + home[r][pos[r]] for r in range(self.m))
+
+    def initial(self) -> tuple[list[float], list[int], list[float], list[float]]:
+        return [0.0] * self.m, [self.n + r for r in range(self.m)], [-1.0] * self.n, [0.0] * self.n
+
+    def sgs(self, order: Sequence[int]) -> tuple[float, list[tuple[int, ...]]]:
+        """The schedule of a task order: each task gets its earliest-finishing coalition."""
+        free, pos, fin, start = self.initial()
+        chosen: list[tuple[int, ...]] = []
+        for i in order:
+            best: tuple[float, tuple[int, ...]] | None = None
+            for c in self.coalitions(i, free, pos):
+                s = self.timing(i, c, free, pos, fin, start)
+                if best is None or (s, c) < best:
+                    best = (s, c)
+            assert best is not None
+            s, c = best
+            f = s + self.work[i]
+            start[i], fin[i] = s, f
+            for r in c:
+                free[r], pos[r] = f, i
+            chosen.append(c)
+        return self.span(free, pos), chosen
+
+    def greedy(self) -> tuple[float, list[int], list[tuple[int, ...]]]:
+        """Repeatedly the eligible task and coalition that finish first (ties: task index)."""
+        free, pos, fin, start = self.initial()
+        done = [False] * self.n
+        order: list[int] = []
+        chosen: list[tuple[int, ...]] = []
+        for _ in range(self.n):
+            best: tuple[float, int, tuple[int, ...]] | None = None
+            for i in range(self.n):
+                if done[i] or not self._eligible(i, done):
+                    continue
+                for c in self.coalitions(i, free, pos):
+                    f = self.timing(i, c, free, pos, fin, start) + self.work[i]
+                    if best is None or (f, i, c) < best:
+                        best = (f, i, c)
+            assert best is not None
+            f, i, c = best
+            start[i], fin[i], done[i] = f - self.work[i], f, True
+            for r in c:
+                free[r], pos[r] = f, i
+            order.append(i)
+            chosen.append(c)
+        return self.span(free, pos), order, chosen
+
+    def _eligible(self, i: int, done: list[bool]) -> bool:
+        return all(done[p] for p in self.hard[i]) and all(done[p] for p in self.soft[i])
+
+    def branch_and_bound(
+        self, incumbent: float, budget: int
+    ) -> tuple[float, list[int], list[tuple[int, ...]], bool]:
+        """Exhaustive search over (task, coalition) sequences, pruned by a lower bound and
+        by partial-order reduction (two adjacent independent placements commute, so only
+        the one with the lower task index first is explored). Returns the best sequence
+        strictly better than `incumbent` (empty when none) and whether it finished."""
+        n, m = self.n, self.m
+        free, pos, fin, start = self.initial()
+        done = [False] * n
+        oh = self.overhead
+        # forced work per robot: (work + overhead) of the undone tasks it must do
+        forced = [0.0] * m
+        for i in range(n):
+            for r in self.forced[i]:
+                forced[r] += self.work[i] + oh
+        best_val = incumbent
+        best_seq: list[tuple[int, tuple[int, ...]]] = []
+        seq: list[tuple[int, tuple[int, ...]]] = []
+        nodes = 0
+        finished = True
+        home, min_home = self.home, self.min_home
+
+        def bound() -> float:
+            lb = 0.0
+            for r in range(m):
+                b = free[r] + home[r][pos[r]]
+                if forced[r] > 0:
+                    b = max(b, free[r] + forced[r] + min_home[r])
+                if b > lb:
+                    lb = b
+            return lb
+
+        def dfs(prev: int, prev_c: tuple[int, ...]) -> None:
+            nonlocal best_val, best_seq, nodes, finished
+            nodes += 1
+            if nodes > budget:
+                finished = False
+                return
+            if len(seq) == n:
+                val = self.span(free, pos)
+                if val < best_val - 1e-9:
+                    best_val, best_seq = val, list(seq)
+                return
+            if bound() >= best_val - 1e-9:
+                return
+            moves: list[tuple[float, int, tuple[int, ...], float]] = []
+            for i in range(n):
+                if done[i] or not self._eligible(i, done):
+                    continue
+                indep_prev = prev >= 0 and prev not in self.hard[i] and prev not in self.soft[i]
+                for c in self.coalitions(i, free, pos):
+                    if indep_prev and i < prev and not set(c) & set(prev_c):
+                        continue  # the same as placing i first: explored there
+                    s = self.timing(i, c, free, pos, fin, start)
+                    moves.append((s + self.work[i], i, c, s))
+            moves.sort()
+            for f, i, c, s in moves:
+                saved = [(r, free[r], pos[r]) for r in c]
+                start[i], fin[i], done[i] = s, f, True
+                for r in c:
+                    free[r], pos[r] = f, i
+                for r in self.forced[i]:
+                    forced[r] -= self.work[i] + oh
+                seq.append((i, c))
+                dfs(i, c)
+                seq.pop()
+                for r in self.forced[i]:
+                    forced[r] += self.work[i] + oh
+                for r, fr, ps in saved:
+                    free[r], pos[r] = fr, ps
+                start[i], fin[i], done[i] = 0.0, -1.0, False
+                if not finished:
+                    return
+
+        dfs(-1, ())
+        return best_val, [i for i, _ in best_seq], [c for _, c in best_seq], finished
+
+    def local_search(
+        self, order: list[int], value: float, iterations: int, seed: int
+    ) -> tuple[float, list[int]]:
+        """Move one task to another place its dependencies allow; keep the move when the
+        makespan does not grow. A fixed number of moves, xorshift-driven."""
+        n = self.n
+        if n < 2:
+            return value, order
+        succ: list[set[int]] = [set() for _ in range(n)]
+        for i in range(n):
+            for p in (*self.hard[i], *self.soft[i]):
+                succ[p].add(i)
+        state = seed or 0x9E3779B97F4A7C15
+        best_val, best = value, list(order)
+        cur_val, cur = value, list(order)
+        for _ in range(iterations):
+            state ^= (state << 13) & 0xFFFFFFFFFFFFFFFF
+            state ^= state >> 7
+            state ^= (state << 17) & 0xFFFFFFFFFFFFFFFF
+            a = state % n
+            b = (state >> 20) % n
+            if a == b:
+                continue
+            task = cur[a]
+            rest = cur[:a] + cur[a + 1 :]
+            preds = {*self.hard[task], *self.soft[task]}
+            lo = max((k + 1 for k, t in enumerate(rest) if t in preds), default=0)
+            hi = min((k for k, t in enumerate(rest) if t in succ[task]), default=len(rest))
+            if hi < lo:
+                continue
+            b = lo + b % (hi - lo + 1)
+            cand = [*rest[:b], task, *rest[b:]]
+            val, _ = self.sgs(cand)
+            if val <= cur_val + 1e-9:
+                cur_val, cur = val, cand
+                if val < best_val - 1e-9:
+                    best_val, best = val, list(cand)
+        return best_val, best
+
+
+def _seed(robots: tuple[RobotSpec, ...], tasks: tuple[Task, ...]) -> int:
+    """FNV-1a over the inputs' text: the same seed in every process (no hash seed)."""
+    text = repr([(r.id, sorted(r.capabilities), r.start, r.speed) for r in robots]) + repr(
+        [(t.id, t.location, t.work, t.reqno, sorted(t.jointcap)) for t in tasks]
+    )
+    h = 0xCBF29CE484222325
+    for ch in text.encode():
+        h = ((h ^ ch) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+@lru_cache(maxsize=32)
+def plan_makespan(
+    robots: tuple[RobotSpec, ...],
+    tasks: tuple[Task, ...],
+    end: Point | None,
+    overhead: float = 6.0,
+    exact_tasks: int = EXACT_TASKS,
+    node_budget: int = NODE_BUDGET,
+    iterations: int | None = None,
+) -> TeamPlan | None:
+    """The team schedule of the module rules, or None when the mission has none."""
+    robots = tuple(sorted(robots, key=lambda r: r.id))
+    if not robots:
+        return None
+    prob = _Problem(robots, tasks, end, overhead)
+    if not prob.feasible():
+        return None
+    value, order, chosen = prob.greedy()
+    exact = False
+    if prob.n <= exact_tasks:
+        val, seq, cs, exact = prob.branch_and_bound(value + 1e-6, node_budget)
+        if seq:
+            value, order, chosen = val, seq, cs
+    if not exact:
+        budget = iterations if iterations is not None else max(200, 40_000 // max(1, prob.n))
+        val, better = prob.local_search(order, value, budget, _seed(robots, tasks))
+        if val < value - 1e-9:
+            value, order, chosen = val, better, prob.sgs(better)[1]
+    return _schedule(prob, order, chosen, exact)
+
+
+def _schedule(
+    prob: _Problem, order: list[int], chosen: list[tuple[int, ...]], exact: bool
+) -> TeamPlan:
+    """Replay a sequence of (task, coalition) placements through the scheme."""
+    free, pos, fin, start = prob.initial()
+    coals: list[tuple[str, ...]] = []
+    routes: dict[str, list[str]] = {r.id: [] for r in prob.robots}
+    for i, c in zip(order, chosen, strict=True):
+        s = prob.timing(i, c, free, pos, fin, start)
+        f = s + prob.work[i]
+        start[i], fin[i] = s, f
+        for r in c:
+            free[r], pos[r] = f, i
+            routes[prob.robots[r].id].append(prob.tasks[i].id)
+        coals.append(tuple(prob.robots[r].id for r in c))
+    return TeamPlan(
+        makespan=prob.span(free, pos),
+        order=tuple(prob.tasks[i].id for i in order),
+        coalitions=tuple(coals),
+        starts=tuple(start[i] for i in order),
+        finishes=tuple(fin[i] for i in order),
+        routes=tuple((rid, tuple(ts)) for rid, ts in routes.items()),
+        exact=exact,
+    )
+
+
+def greedy_makespan(
+    robots: Sequence[RobotSpec], tasks: Sequence[Task], end: Point | None, overhead: float = 6.0
+) -> float | None:
+    """The makespan of the plain greedy (earliest-finishing task first): a baseline."""
+    prob = _Problem(tuple(sorted(robots, key=lambda r: r.id)), tuple(tasks), end, overhead)
+    if not prob.feasible():
+        return None
+    return prob.greedy()[0]
+
+
+# ---------------------------------------------------------------------------- execution
+
+
+class MrtaPlanner:
+    """One robot's strategy over the team plan (give each RobotCore its own instance)."""
+
+    def __init__(
+        self,
+        me: str,
+        team: Sequence[RobotSpec],
+        tasks: Sequence[Task],
+        end: Point | None = None,
+        overhead: float = 6.0,
+        dead_after: int = 30,
+        stall_after: int = 40,
+    ) -> None:
+        self.me = me
+        self.dead_after = dead_after
+        self.stall_after = stall_after
+        self.team = tuple(sorted(r.id for r in team))
+        self.plan = plan_makespan(tuple(team), tuple(tasks), end, overhead)
+        self.fallback: str | None = None if self.plan is not None else "no plan"
+        self.fallback_at: int | None = None if self.plan is not None else 0
+        self.routes: dict[str, tuple[str, ...]] = {}
+        self.coalition: dict[str, tuple[str, ...]] = {}
+        self.opener: dict[str, str] = {}
+        if self.plan is not None:
+            self.routes = dict(self.plan.routes)
+            self.coalition = dict(zip(self.plan.order, self.plan.coalitions, strict=True))
+            fin = dict(zip(self.plan.order, self.plan.finishes, strict=True))
+            for tid, members in self.coalition.items():
+                # the member expected to be free last: it knows first that all are ready
+                def free_at(r: str, tid: str = tid) -> float:
+                    route = self.routes[r]
+                    k = route.index(tid)
+                    return fin[route[k - 1]] if k > 0 else 0.0
+
+                self.opener[tid] = max(members, key=lambda r: (free_at(r), r))
+        self.mine = self.routes.get(me, ())
+        self._checked = -1
+        self._ticked = -1
+        self._sig: object = None
+        self._still = 0
+
+    # -- the strategy API the core calls
+
+    def cost(self, core: RobotCore, task: Task) -> float:
+        self._check(core)
+        if self.fallback is not None:
+            return construction_cost(core.spec, core.position, task, core.progress.get(task.id, 0))
+        if core.task == task.id and core.role is not None:
+            return self._travel(core, task)
+        t = task.id
+        if t != self._next(core):
+            return math.inf
+        if t in core.awards:
+            return self._travel(core, task)
+        v = core.views.get(t)
+        if v is not None and v.leader is not None:
+            # my planned coalition runs without me (my award was lost): join it now
+            return -(core.params.join_margin + 1.0)
+        if v is not None and v.auctioneer is not None:
+            return self._travel(core, task)
+        if self.opener.get(t) == self.me and all(
+            self._ready(core, m, t) for m in self.coalition[t] if m != self.me
+        ):
+            return self._travel(core, task)
+        return math.inf
+
+    def standby(self, core: RobotCore) -> Point | None:
+        """Where to wait without executing: the site of my next planned task."""
+        self._check(core)
+        self._tick(core)
+        if self.fallback is not None:
+            return None
+        if core.role is Role.AUCTIONEER and core.task is not None:
+            return core.tasks[core.task].location
+        if core.role is not None:
+            return None
+        t = self._next(core)
+        return core.tasks[t].location if t is not None else None
+
+    # -- helpers
+
+    def _travel(self, core: RobotCore, task: Task) -> float:
+        return math.dist(core.position, task.location) / core.spec.speed
+
+    def _next(self, core: RobotCore) -> str | None:
+        achieved = core.achieved
+        for t in self.mine:
+            if t not in achieved:
+                return t
+        return None
+
+    def _ready(self, core: RobotCore, m: str, t: str) -> bool:
+        achieved = core.achieved
+        for before in self.routes[m]:
+            if before == t:
+                break
+            if before not in achieved:
+                return False
+        task = core.peer_task.get(m)
+        return core.peer_role.get(m) is None or task == t or task in achieved
+
+    def _fall_back(self, core: RobotCore, reason: str) -> None:
+        if self.fallback is None:
+            self.fallback, self.fallback_at = reason, core.now
+
+    def _check(self, core: RobotCore) -> None:
+        """Once a step: fall back when a robot is gone or does not follow the plan."""
+        if self.fallback is not None or self._checked == core.now:
+            return
+        self._checked = core.now
+        now, last = core.now, core.robots_last
+        for r in self.team:
+            if r != self.me and now - last.get(r, 0) > self.dead_after:
+                self._fall_back(core, f"{r} not heard for {self.dead_after} steps")
+                return
+        for t in sorted(core.views):
+            v = core.views[t]
+            members = self.coalition.get(t, ())
+            if v.auctioneer is not None and v.auctioneer != self.opener.get(t):
+                self._fall_back(core, f"{v.auctioneer} auctions {t} off plan")
+                return
+            if v.leader is not None and v.leader not in members:
+                self._fall_back(core, f"{v.leader} leads {t} off plan")
+                return
+        for r in sorted(core.peer_role):
+            role, peer_t = core.peer_role[r], core.peer_task.get(r)
+            if role is None or peer_t is None or peer_t in core.achieved:
+                continue
+            if peer_t not in self.coalition:
+                continue
+            if r not in self.coalition[peer_t] or (
+                role == Role.AUCTIONEER.value and r != self.opener.get(peer_t)
+            ):
+                self._fall_back(core, f"{r} is {role} of {peer_t} off plan")
+                return
+
+    def _tick(self, core: RobotCore) -> None:
+        """Once a step: count the steps spent waiting while the team makes no progress."""
+        if self.fallback is not None or self._ticked == core.now:
+            return
+        self._ticked = core.now
+        waiting = core.role in (None, Role.AUCTIONEER) and self._next(core) is not None
+        sig = (
+            len(core.achieved),
+            sum(core.progress.values()),
+            core.position,
+            tuple(sorted(core.positions.items())),
+        )
+        if waiting and sig == self._sig:
+            self._still += 1
+            if self._still >= self.stall_after:
+                self._fall_back(core, f"no progress for {self.stall_after} steps")
+        else:
+            self._still = 0
+        self._sig = sig
