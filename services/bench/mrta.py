@@ -10,6 +10,9 @@ Rules:
   after its last work step plus its travel time from there to the end depot (a robot that
   never worked goes straight there), the maximum over robots. Steps include mrcf's
   coordination overhead (auction windows, one-step message delay).
+- Each robot plans with `robot_agent.core.domains.mrta.MrtaPlanner`: the team schedule
+  minimising that makespan (robots pre-position at their next task's site); with
+  `planner="construction"` the robots use the plain construction cost instead.
 """
 
 from __future__ import annotations
@@ -19,8 +22,9 @@ import time
 from itertools import combinations
 from typing import Any
 
+from robot_agent.core.domains.mrta import MrtaPlanner
 from robot_agent.core.model import MissionSpec, RobotSpec, Task
-from robot_agent.sim.runner import SimConfig, run_sim
+from robot_agent.sim.runner import PlannerFactory, SimConfig, run_sim
 from services.bench.instances import MrtaInstance
 from services.validator import validate
 
@@ -58,10 +62,32 @@ def mrta_mission(inst: MrtaInstance) -> MissionSpec:
     return MissionSpec(inst.name, tasks, team)
 
 
-def run_mrta(inst: MrtaInstance, seed: int = 0, loss: float = 0.0) -> dict[str, Any]:
+def mrta_planner(inst: MrtaInstance, mission: MissionSpec) -> PlannerFactory:
+    """Each robot's `MrtaPlanner` over the whole team, to the end depot."""
+    end = inst.locations[-1]
+
+    def planner(spec: RobotSpec) -> MrtaPlanner:
+        return MrtaPlanner(spec.id, mission.team, mission.tasks, end)
+
+    return planner
+
+
+def run_mrta(
+    inst: MrtaInstance,
+    seed: int = 0,
+    loss: float = 0.0,
+    planner: str = "mrta",
+    kills: tuple[tuple[str, int], ...] = (),
+) -> dict[str, Any]:
+    """One simulated run; `planner="construction"` runs without the planner (the plain
+    construction cost), for comparison."""
+    if planner not in ("mrta", "construction"):
+        raise ValueError(f"unknown planner {planner!r}")
     mission = mrta_mission(inst)
+    factory = mrta_planner(inst, mission) if planner == "mrta" else None
     t0 = time.perf_counter()
-    res = run_sim(mission, SimConfig(seed=seed, loss=loss, max_steps=20000))
+    cfg = SimConfig(seed=seed, loss=loss, kills=kills, max_steps=20000)
+    res = run_sim(mission, cfg, planner=factory)
     wall = time.perf_counter() - t0
     violations = [str(v) for v in validate(mission, res.trace)]
     end = inst.locations[-1]
@@ -75,6 +101,7 @@ def run_mrta(inst: MrtaInstance, seed: int = 0, loss: float = 0.0) -> dict[str, 
     ref = inst.optimum
     return {
         "instance": inst.name,
+        "planner": planner,
         "seed": seed,
         "loss": loss,
         "makespan": round(makespan, 2),
