@@ -134,10 +134,10 @@ class Planner(Protocol):
     """A pluggable cost/planning strategy (e.g. `domains.mtsp.MtspPlanner`).
 
     When given, it replaces `cost_fn`: `cost(core, task)` may read the core's knowledge
-    (achieved, views, robots_last, positions, peer_task, peer_role). A cost of `math.inf`
-    means "not mine": the task is then neither a candidate nor bid for. It must be
-    deterministic. `standby(core)` may send an idle robot (or an auctioneer) toward a
-    point, without executing: `Command(None, point)`."""
+    (achieved, views, robots_last, positions, peer_task, peer_role, peer_healthy). A cost
+    of `math.inf` means "not mine": the task is then neither a candidate nor bid for. It
+    must be deterministic. `standby(core)` may send an idle robot (or an auctioneer)
+    toward a point, without executing: `Command(None, point)`."""
 
     def cost(self, core: RobotCore, task: Task) -> float: ...
 
@@ -173,10 +173,11 @@ class RobotCore:
         self.params = (params or CoreParams()).validate()
         self.cost_fn = cost_fn
         self.planner = planner
-        # other robots' last known position and task (from their Status; planner only)
+        # other robots' last known position, task, role, health (their Status; planner only)
         self.positions: dict[str, tuple[float, float]] = {}
         self.peer_task: dict[str, str | None] = {}
         self.peer_role: dict[str, str | None] = {}
+        self.peer_healthy: dict[str, bool] = {}
         self.now = 0
         self.position: tuple[float, float] = spec.start
         self.healthy = True
@@ -378,6 +379,7 @@ class RobotCore:
             self.positions[src] = m.position
             self.peer_task[src] = m.task
             self.peer_role[src] = m.role
+            self.peer_healthy[src] = m.healthy
         a = self.auction
         if a is not None and m.role is not None and src in a.bids:
             del a.bids[src]  # the bidder took up another role since: its bid is void

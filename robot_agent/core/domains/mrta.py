@@ -30,12 +30,20 @@ Rules (multi-robot task allocation with coalitions and precedence, makespan obje
 - Pre-positioning (`MrtaPlanner.standby`): an idle robot (or the auctioneer of its next
   task) drives to its next planned task's site while it waits, without executing.
 - Fallback, for good, to `cost.construction_cost` (no standby), so missions always
-  complete under loss and failures, only less efficiently: when no plan exists (a task
-  no coalition can do, cyclic dependencies); when a team robot has not been heard for
-  `dead_after` steps; when a robot auctions or leads a task it is not planned for (another
-  robot fell back: the fallback spreads); when the robot has been waiting (idle or
-  auctioning, with planned tasks left) for `stall_after` steps without the team's
-  progress (achievements, task progress, positions) changing.
+  complete under loss and failures, only less efficiently:
+  - no plan exists (a task no coalition can do, cyclic dependencies);
+  - a team robot has not been heard for `dead_after` steps, or its Status says it
+    malfunctions;
+  - a robot auctions or leads a task it is not planned for (it fell back: the fallback
+    spreads);
+  - the robot's auctions of its next task failed `max_failed` times, or it saw another
+    robot open more than `max_failed + 1` auctions of one task (a planned member never
+    bids; the opener fell back);
+  - the robot has been waiting (idle or auctioning, the mission not done) for
+    `stall_after` steps (at least the core's longest back-off plus an auction window)
+    without the team's progress changing: achievements, task progress, positions, and
+    the roles robots hold on their own next planned task and the offers of planned
+    openers (a retried auction is progress; a fallen-back robot's roles off plan are not).
 """
 
 from __future__ import annotations
@@ -484,10 +492,12 @@ class MrtaPlanner:
         overhead: float = 6.0,
         dead_after: int = 30,
         stall_after: int = 40,
+        max_failed: int = 12,
     ) -> None:
         self.me = me
         self.dead_after = dead_after
         self.stall_after = stall_after
+        self.max_failed = max_failed
         self.team = tuple(sorted(r.id for r in team))
         self.plan = plan_makespan(tuple(team), tuple(tasks), end, overhead)
         self.fallback: str | None = None if self.plan is not None else "no plan"
@@ -512,6 +522,11 @@ class MrtaPlanner:
         self._ticked = -1
         self._sig: object = None
         self._still = 0
+        self._was: tuple[Role | None, str | None] = (None, None)
+        self._failed = 0
+        self._failed_task: str | None = None
+        self._auctioned: set[str] = set()  # tasks seen auctioned by others at the last tick
+        self._openings: dict[str, int] = {}  # auctions of each task seen opened by others
 
     # -- the strategy API the core calls
 
@@ -564,14 +579,20 @@ class MrtaPlanner:
         return None
 
     def _ready(self, core: RobotCore, m: str, t: str) -> bool:
+        task = core.peer_task.get(m)
+        return self._done_before(core, m, t) and (
+            core.peer_role.get(m) is None or task == t or task in core.achieved
+        )
+
+    def _done_before(self, core: RobotCore, m: str, t: str) -> bool:
+        """Whether every task before t in m's planned list is known achieved."""
         achieved = core.achieved
-        for before in self.routes[m]:
+        for before in self.routes.get(m, ()):
             if before == t:
-                break
+                return True
             if before not in achieved:
                 return False
-        task = core.peer_task.get(m)
-        return core.peer_role.get(m) is None or task == t or task in achieved
+        return False
 
     def _fall_back(self, core: RobotCore, reason: str) -> None:
         if self.fallback is None:
@@ -586,6 +607,9 @@ class MrtaPlanner:
         for r in self.team:
             if r != self.me and now - last.get(r, 0) > self.dead_after:
                 self._fall_back(core, f"{r} not heard for {self.dead_after} steps")
+                return
+            if not core.peer_healthy.get(r, True):
+                self._fall_back(core, f"{r} malfunctions")
                 return
         for t in sorted(core.views):
             v = core.views[t]
@@ -609,21 +633,75 @@ class MrtaPlanner:
                 return
 
     def _tick(self, core: RobotCore) -> None:
-        """Once a step: count the steps spent waiting while the team makes no progress."""
+        """Once a step (while idle or auctioning): failed auctions and stalls."""
         if self.fallback is not None or self._ticked == core.now:
             return
         self._ticked = core.now
-        waiting = core.role in (None, Role.AUCTIONEER) and self._next(core) is not None
-        sig = (
+        reason = self._failures(core) or self._stall(core)
+        if reason is not None:
+            self._fall_back(core, reason)
+
+    def _failures(self, core: RobotCore) -> str | None:
+        """My auctions of my next task failed max_failed times; or another robot opened
+        more than max_failed + 1 auctions of one task (its opener gave up: it fell back,
+        or a member never bids)."""
+        nxt = self._next(core)
+        was_role, was_task = self._was
+        self._was = (core.role, core.task)
+        if nxt != self._failed_task:
+            self._failed_task, self._failed = nxt, 0
+        if was_role is Role.AUCTIONEER and core.role is None and was_task == nxt:
+            self._failed += 1  # my auction closed and I hold no role in the task
+            if self._failed >= self.max_failed:
+                return f"{self._failed} auctions of {nxt} failed"
+        auctioned = {t for t, v in core.views.items() if v.auctioneer is not None}
+        for t in sorted(auctioned - self._auctioned):
+            self._openings[t] = n = self._openings.get(t, 0) + 1
+            if n > self.max_failed + 1:
+                return f"{n} auctions of {t} seen"
+        self._auctioned = auctioned
+        return None
+
+    def _stall(self, core: RobotCore) -> str | None:
+        """Steps spent waiting while the team makes no progress."""
+        # Waiting: holding no role in an execution while the mission is not done (even
+        # with my own list done: a stuck teammate's tasks may need me after a fallback).
+        waiting = core.role in (None, Role.AUCTIONEER) and len(core.achieved) < len(core.tasks)
+        sig = self._signature(core)
+        if waiting and sig == self._sig:
+            self._still += 1
+        else:
+            self._still = 0
+        self._sig = sig
+        # never shorter than the core's longest back-off after cancelled auctions
+        # (1 + 16 * max_backoff) plus an auction: a retried auction is not a stall
+        p = core.params
+        limit = max(self.stall_after, 2 + 16 * p.max_backoff + p.auction_window)
+        return f"no progress for {limit} steps" if self._still >= limit else None
+
+    def _signature(self, core: RobotCore) -> object:
+        """The team's progress as this robot knows it. Roles held on one's next planned
+        task and planned openers' offers count (an auction retried after a cancel); roles
+        off plan do not, so a robot that fell back cannot hide a stall."""
+        roles = []
+        for r in sorted(core.peer_role):
+            pt = core.peer_task.get(r)
+            on_plan = pt is not None and self._done_before(core, r, pt)
+            roles.append((r, core.peer_role[r], pt) if on_plan else (r, None, None))
+        offers = tuple(
+            (t, v.auction_last)
+            for t, v in sorted(core.views.items())
+            if v.auctioneer is not None
+            and v.auctioneer == self.opener.get(t)
+            and self._done_before(core, v.auctioneer, t)
+        )
+        nxt = self._next(core)
+        return (
             len(core.achieved),
             sum(core.progress.values()),
             core.position,
             tuple(sorted(core.positions.items())),
+            tuple(roles),
+            offers,
+            (core.role, core.task) if core.task == nxt else (None, None),
         )
-        if waiting and sig == self._sig:
-            self._still += 1
-            if self._still >= self.stall_after:
-                self._fall_back(core, f"no progress for {self.stall_after} steps")
-        else:
-            self._still = 0
-        self._sig = sig
