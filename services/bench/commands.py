@@ -78,6 +78,7 @@ def bench_mrta(path: str, loss: float, seeds: int) -> dict[str, Any]:
     ref = inst.optimum
     out: dict[str, Any] = {
         "instance": inst.name,
+        "planner": runs[0]["planner"],
         "loss": loss,
         "makespan": med,
         "valid": all(r["valid"] for r in runs),
