@@ -105,11 +105,9 @@ class _Problem:
         self.robots = robots
         self.tasks = tasks
         self.overhead = overhead
-        self.has_end = end is not None
         n, m = len(tasks), len(robots)
         self.n, self.m = n, m
         index = {t.id: i for i, t in enumerate(tasks)}
-        self.index = index
         self.work = [float(t.work) for t in tasks]
         self.hard = [tuple(sorted({index[d] for d in t.hard_deps if d in index})) for t in tasks]
         self.soft = [tuple(sorted({index[d] for d in t.soft_deps if d in index})) for t in tasks]
@@ -148,6 +146,8 @@ class _Problem:
             else:
                 self.forced.append(())
         self.min_home = [min(h[:n], default=0.0) for h in self.home]
+        # every coalition enumerated: the branch and bound is exhaustive
+        self.complete = all(cs is not None for cs in self.static)
 
     def _covers(self, i: int, combo: tuple[int, ...]) -> bool:
         return covers([self.robots[k].capabilities for k in combo], self.tasks[i].jointcap)
@@ -186,15 +186,15 @@ class _Problem:
         cap = sorted(self.capable[i], key=lambda r: (free[r] + tt[r][pos[r]][i], r))[:POOL]
         reqno = self.tasks[i].reqno
         out = [c for c in combinations(sorted(cap), reqno) if self._covers(i, c)]
-        if not out:  # the pool missed a skill: complete it greedily with the holders
+        if not out:  # the pool misses a skill: the earliest holder of each, then the rest
+            ranked = sorted(self.capable[i], key=lambda r: (free[r] + tt[r][pos[r]][i], r))
             need = set(self.tasks[i].jointcap)
             pick: list[int] = []
-            for r in sorted(self.capable[i], key=lambda r: (free[r] + tt[r][pos[r]][i], r)):
-                if need & self.robots[r].capabilities or len(pick) < reqno - len(need):
+            for r in ranked:
+                if need & self.robots[r].capabilities:
                     pick.append(r)
                     need -= self.robots[r].capabilities
-                if len(pick) == reqno:
-                    break
+            pick += [r for r in ranked if r not in pick][: max(0, reqno - len(pick))]
             if len(pick) == reqno and self._covers(i, tuple(pick)):
                 out = [tuple(sorted(pick))]
         return out
@@ -236,7 +236,8 @@ class _Problem:
         return [0.0] * self.m, [self.n + r for r in range(self.m)], [-1.0] * self.n, [0.0] * self.n
 
     def sgs(self, order: Sequence[int]) -> tuple[float, list[tuple[int, ...]]]:
-        """The schedule of a task order: each task gets its earliest-finishing coalition."""
+        """The schedule of a task order: each task gets its earliest-finishing coalition
+        (makespan inf when a task finds none)."""
         free, pos, fin, start = self.initial()
         chosen: list[tuple[int, ...]] = []
         for i in order:
@@ -245,7 +246,8 @@ class _Problem:
                 s = self.timing(i, c, free, pos, fin, start)
                 if best is None or (s, c) < best:
                     best = (s, c)
-            assert best is not None
+            if best is None:
+                return math.inf, chosen
             s, c = best
             f = s + self.work[i]
             start[i], fin[i] = s, f
@@ -254,8 +256,9 @@ class _Problem:
             chosen.append(c)
         return self.span(free, pos), chosen
 
-    def greedy(self) -> tuple[float, list[int], list[tuple[int, ...]]]:
-        """Repeatedly the eligible task and coalition that finish first (ties: task index)."""
+    def greedy(self) -> tuple[float, list[int], list[tuple[int, ...]]] | None:
+        """Repeatedly the eligible task and coalition that finish first (ties: task index);
+        None when some task finds no coalition."""
         free, pos, fin, start = self.initial()
         done = [False] * self.n
         order: list[int] = []
@@ -269,7 +272,8 @@ class _Problem:
                     f = self.timing(i, c, free, pos, fin, start) + self.work[i]
                     if best is None or (f, i, c) < best:
                         best = (f, i, c)
-            assert best is not None
+            if best is None:
+                return None
             f, i, c = best
             start[i], fin[i], done[i] = f - self.work[i], f, True
             for r in c:
@@ -425,12 +429,14 @@ def plan_makespan(
     if not robots:
         return None
     prob = _Problem(robots, tasks, end, overhead)
-    if not prob.feasible():
+    greedy = prob.greedy() if prob.feasible() else None
+    if greedy is None:
         return None
-    value, order, chosen = prob.greedy()
+    value, order, chosen = greedy
     exact = False
     if prob.n <= exact_tasks:
-        val, seq, cs, exact = prob.branch_and_bound(value + 1e-6, node_budget)
+        val, seq, cs, finished = prob.branch_and_bound(value + 1e-6, node_budget)
+        exact = finished and prob.complete
         if seq:
             value, order, chosen = val, seq, cs
     if not exact:
@@ -472,9 +478,8 @@ def greedy_makespan(
 ) -> float | None:
     """The makespan of the plain greedy (earliest-finishing task first): a baseline."""
     prob = _Problem(tuple(sorted(robots, key=lambda r: r.id)), tuple(tasks), end, overhead)
-    if not prob.feasible():
-        return None
-    return prob.greedy()[0]
+    greedy = prob.greedy() if prob.feasible() else None
+    return greedy[0] if greedy is not None else None
 
 
 # ---------------------------------------------------------------------------- execution
