@@ -83,6 +83,7 @@ def bench_mrta(
     ref = inst.optimum
     out: dict[str, Any] = {
         "instance": inst.name,
+        "planner": runs[0]["planner"],
         "loss": loss,
         "makespan": med,
         "valid": all(r["valid"] for r in runs),
