@@ -27,8 +27,9 @@ Rules:
   protocol does not guarantee). A self-dependency is a cycle.
 - `team` is optional: in a deployment the live robots are the team. When it is given, every
   task must be staffable: at least `reqno` robots whose capabilities are a superset of
-  `reqcap`. When it is not, staffing is checked when the team becomes known
-  (`Mission.to_spec(team=...)`).
+  `reqcap` and, for a joint-skill task (`jointcap`), `reqno` of them that together hold
+  every skill of `jointcap`. When it is not, staffing is checked when the team becomes
+  known (`Mission.to_spec(team=...)`).
 - Every rejection is a pydantic validation error with a location (`tasks.3.reqno`) and a message
   naming the task (or robot) id and the reason, so a FastAPI endpoint answers 422 with both.
   `load_mission` / `parse_mission` wrap them in `MissionError`, one readable line per problem.
@@ -79,6 +80,7 @@ Coord = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Point = tuple[Coord, Coord]
 
 _MAX_LISTED = 6  # robot combinations listed per task by staffable_after_failures
+_MAX_EXACT_COVER = 16  # qualified robots up to which joint-skill cover is checked exactly
 
 
 class MissionError(Exception):
@@ -323,9 +325,9 @@ def _staffing_problems(
     """(task index, message) for each task fewer than reqno robots of `team` qualify for."""
     problems: list[tuple[int, str]] = []
     for i, t in enumerate(tasks):
-        able = [r.id for r in team if r.can_do(t)]
+        able = [r for r in team if r.can_do(t)]
         if len(able) < t.reqno:
-            who = ", ".join(able) if able else "none"
+            who = ", ".join(r.id for r in able) if able else "none"
             problems.append(
                 (
                     i,
@@ -333,7 +335,40 @@ def _staffing_problems(
                     f" {_fmt_set(t.reqcap)}, the team has {len(able)} ({who})",
                 )
             )
+        elif t.jointcap and not _covered(t, able):
+            held = frozenset().union(*(r.capabilities for r in able)) & t.jointcap
+            missing = t.jointcap - held
+            why = (
+                f"no robot holds {_fmt_set(missing)}"
+                if missing
+                else f"no {t.reqno} of them hold all of it together"
+            )
+            problems.append(
+                (
+                    i,
+                    f"task {t.id!r} cannot be staffed: needs {t.reqno} robot(s) that together hold"
+                    f" the skills {_fmt_set(t.jointcap)}; {why}",
+                )
+            )
     return problems
+
+
+def _covered(t: core.Task, able: Sequence[core.RobotSpec]) -> bool:
+    """Whether `reqno` of these robots together hold every skill of `t.jointcap`.
+
+    Exact over the combinations while there are at most _MAX_EXACT_COVER qualified robots;
+    beyond that only the skills' union is checked (a large team rarely fails that way)."""
+    need = t.jointcap
+    if not need:
+        return len(able) >= t.reqno
+    if len(able) < t.reqno or not need <= frozenset().union(*(r.capabilities for r in able)):
+        return False
+    if len(able) > _MAX_EXACT_COVER:
+        return True
+    return any(
+        core.covers([r.capabilities for r in combo], need)
+        for combo in itertools.combinations(able, t.reqno)
+    )
 
 
 def staffable_after_failures(spec: core.MissionSpec, k: int) -> list[str]:
@@ -348,18 +383,20 @@ def staffable_after_failures(spec: core.MissionSpec, k: int) -> list[str]:
     ids = [r.id for r in spec.team]
     problems: list[str] = []
     for t in spec.tasks:
-        able = {r.id for r in spec.team if r.can_do(t)}
+        qualified = [r for r in spec.team if r.can_do(t)]
+        able = {r.id for r in qualified}
+        skills = f", together {_fmt_set(t.jointcap)}" if t.jointcap else ""
         head = (
-            f"task {t.id!r} (needs {t.reqno} robot(s) with {_fmt_set(t.reqcap)};"
+            f"task {t.id!r} (needs {t.reqno} robot(s) with {_fmt_set(t.reqcap)}{skills};"
             f" {len(able)} qualify: {', '.join(sorted(able)) or 'none'})"
         )
-        if len(able) < t.reqno:
+        if not _covered(t, qualified):
             problems.append(f"{head} is unstaffable even with no failures")
             continue
         fatal: set[tuple[str, ...]] = set()
         for dead in itertools.combinations(ids, min(k, len(ids))):
             lost = able.intersection(dead)
-            if len(able) - len(lost) < t.reqno:
+            if not _covered(t, [r for r in qualified if r.id not in lost]):
                 fatal.add(tuple(sorted(lost)))
         if not fatal:
             continue

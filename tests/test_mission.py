@@ -454,3 +454,36 @@ def test_staffable_after_failures_unstaffable_spec() -> None:
         )
     with pytest.raises(ValueError):
         staffable_after_failures(spec, -1)
+
+
+# ---------------------------------------------------------------- joint-skill staffing
+
+
+def _joint(reqno: int, *skills: str) -> dict[str, Any]:
+    return task("j", reqcap=[], reqno=reqno, jointcap=list(skills))
+
+
+JOINT_TEAM = [robot("a", "weld"), robot("b", "lift"), robot("c", "weld", "scan")]
+
+
+def test_joint_skill_task_nobody_holds_is_unstaffable_with_its_location() -> None:
+    with pytest.raises(ValidationError) as exc:
+        Mission.model_validate(mission(_joint(2, "weld", "fly"), team=JOINT_TEAM))
+    (err,) = exc.value.errors()
+    assert err["type"] == "unstaffable" and err["loc"] == ("tasks", 0, "reqno")
+    assert "no robot holds [fly]" in err["msg"]
+
+
+def test_joint_skills_held_but_not_by_reqno_robots_together() -> None:
+    # one skill each: weld + lift + scan takes all three robots, not two
+    team = [robot("a", "weld"), robot("b", "lift"), robot("c", "scan")]
+    with pytest.raises(MissionError, match="no 2 of them hold all of it together"):
+        parse_mission(mission(_joint(2, "weld", "lift", "scan"), team=team))
+    assert parse_mission(mission(_joint(3, "weld", "lift", "scan"), team=team)).team
+
+
+def test_joint_skill_staffing_after_failures_counts_cover() -> None:
+    spec = parse_mission(mission(_joint(2, "weld", "lift"), team=JOINT_TEAM)).to_spec()
+    assert staffable_after_failures(spec, 0) == []
+    (line,) = staffable_after_failures(spec, 1)
+    assert "together [lift, weld]" in line and "{b}" in line  # b alone holds lift
