@@ -11,7 +11,7 @@ from __future__ import annotations
 
 
 class Gossip:
-    def __init__(self, recent: int = 16, cycle: int = 8) -> None:
+    def __init__(self, recent: int = 8, cycle: int = 4) -> None:
         if recent < 1 or cycle < 1:
             raise ValueError("recent and cycle must be >= 1")
         self.recent = recent

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, ClassVar, Protocol
 
 from robot_agent.core.auction import select_covering, select_winners
@@ -157,6 +158,13 @@ class Planner(Protocol):
 
 
 INF = float("inf")
+
+
+@lru_cache(maxsize=8)
+def _sorted_team(ids: frozenset[str]) -> tuple[str, ...]:
+    return tuple(sorted(ids))
+
+
 # The broadcasts a large team scopes to each robot's neighbourhood (`RobotCore.wants`).
 SCOPED_BROADCASTS = (Offer, Award, Cancel, Achieved, Terminate)
 # Above this many capable tasks, action selection searches a spatial grid (`spatial.py`).
@@ -190,7 +198,8 @@ class RobotCore:
             self.roster: Mapping[str, frozenset[str]] = roster
         else:
             self.roster = {**(roster or {}), spec.id: spec.capabilities}
-        self._team: tuple[str, ...] = tuple(sorted(r for r in self.roster if r != spec.id))
+        # The whole team, sorted (me included): one tuple shared by the cores of a run.
+        self._team = _sorted_team(frozenset(self.roster))
         self.rng = rng
         self.params = (params or CoreParams()).validate()
         self.cost_fn = cost_fn
@@ -245,7 +254,7 @@ class RobotCore:
         # tasks it is involved in or that lie in its neighbourhood (the disc holding its
         # NEAR_TASKS nearest ready tasks); the rest of the team's progress reaches it by
         # the Status gossip. See `wants`.
-        self.large_team = len(self._team) >= self.params.broadcast_team
+        self.large_team = len(self._team) > self.params.broadcast_team
         self.scoped = self.large_team and self._grid is not None
         self.near_radius = INF
         self._near_key: tuple[int, tuple[int, int]] | None = None
@@ -533,8 +542,8 @@ class RobotCore:
 
     def _on_status(self, m: Status) -> None:
         src = m.src
-        self.robots_last[src] = self.now
-        if self.planner is not None:
+        if self.planner is not None:  # only planners read what peers do
+            self.robots_last[src] = self.now
             self.positions[src] = m.position
             self.peer_task[src] = m.task
             self.peer_role[src] = m.role
@@ -1077,7 +1086,7 @@ class RobotCore:
         while drawn < fanout and tries < 4 * fanout:
             tries += 1
             r = team[self.rng.randint(0, n - 1)]
-            if r not in targets:
+            if r not in targets and r != self.id:
                 targets.add(r)
                 drawn += 1
         return [Status(**fields, dst=r) for r in sorted(targets)]
