@@ -241,7 +241,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             from services.bench.scale import run as run_scale
 
             res = run_scale(Path(args.out), args.steps)
-            print(json.dumps(res, indent=2))
+            print(json.dumps({"fit": res["fit"]}))
             print(f"wrote {args.out}/scale.json, scale.png")
             return 0
         else:
@@ -279,5 +279,5 @@ def add_parsers(bsub: Any) -> None:
     bq.set_defaults(func=cmd_bench)
     bs = bsub.add_parser("scale", help="simulator cost vs team and mission size, with a plot")
     bs.add_argument("--out", default="out/scale")
-    bs.add_argument("--steps", type=int, default=60, help="simulated steps per size")
+    bs.add_argument("--steps", type=int, default=150, help="simulated steps per size")
     bs.set_defaults(func=cmd_bench)

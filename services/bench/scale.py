@@ -1,16 +1,19 @@
 """`mrcf bench scale`: how the simulator's cost grows with the team and the mission.
 
-Two series of generated missions (services.bench_deploy.generated_mission: three layers
-of push tasks needing 1 to 3 robots, bounded fan-in of dependencies): the team grows at a
-fixed 5 tasks per robot (10 to 200 robots, 50 to 1,000 tasks), and the mission grows at a
-fixed 50 robots (250 to 2,000 tasks). Each size runs in a fresh process for at most
-`steps` simulated steps and reports wall time per simulated step, messages sent and
-deliveries per task (a directed message is one delivery, a broadcast one per recipient),
-and the process's peak resident memory. The fit is the slope of log(wall time per step)
-against log(robots) (1 = linear), by least squares over the team series. Teams of more
-than 9 robots run the large-team protocol (targeted statuses with gossip, broadcasts
-scoped to each robot's neighbourhood: see robot_agent/core/robot.py). Timings are noisy
-on a shared machine: compare within one run.
+Generated missions (services.bench_deploy.generated_mission: three layers of push tasks
+needing 1 to 3 robots, bounded fan-in of dependencies), in three series:
+- team, constant density: 10 to 200 robots at 5 tasks per robot, on a field that grows
+  with the team (100 x 100 for 10 robots; side x sqrt(robots / 10)), so each robot has
+  as many robots and tasks around it at every size;
+- team, fixed field: the same teams and missions crowded on one 100 x 100 field;
+- mission: 50 robots, 250 to 2,000 tasks, on the 100 x 100 field.
+Each size runs in a fresh process for at most `steps` simulated steps and reports wall
+time per simulated step (and per robot-step), messages sent and deliveries per task and
+per robot-step (a directed message is one delivery, a broadcast one per recipient), and
+the process's peak resident memory. The fits are least-squares slopes of log(wall time
+per step) against log(robots) or log(tasks) (1 = linear). Teams of more than 9 robots run
+the large-team protocol (see robot_agent/core/robot.py). Timings are noisy on a shared
+machine: compare within one run.
 """
 
 from __future__ import annotations
@@ -29,11 +32,19 @@ from services.mission import parse_mission
 
 TEAM_SERIES = [(10, 50), (25, 125), (50, 250), (100, 500), (200, 1000)]
 TASK_SERIES = [(50, 250), (50, 500), (50, 1000), (50, 2000)]
+FIELD = 100.0  # side of the field of the fixed-field series, and of 10 robots
 
 
-def measure(robots: int, tasks: int, steps: int, seed: int = 1) -> dict[str, Any]:
+def dense_side(robots: int) -> float:
+    """The field side that keeps 10 robots per FIELD x FIELD."""
+    return round(FIELD * math.sqrt(robots / 10), 1)
+
+
+def measure(
+    robots: int, tasks: int, steps: int, seed: int = 1, side: float = FIELD
+) -> dict[str, Any]:
     """One size, in the calling process (run it in a fresh one for the memory figure)."""
-    spec = parse_mission(generated_mission(robots, tasks, seed)).to_spec()
+    spec = parse_mission(generated_mission(robots, tasks, seed, side=side)).to_spec()
     sim = Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
     start = time.perf_counter()
     while not sim.done and sim.now < steps:
@@ -41,15 +52,19 @@ def measure(robots: int, tasks: int, steps: int, seed: int = 1) -> dict[str, Any
     wall = time.perf_counter() - start
     result = sim.result()
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    robot_steps = max(sim.now, 1) * robots
     return {
         "robots": robots,
         "tasks": tasks,
+        "side": side,
         "steps": sim.now,
         "completed": result.completed,
         "wall_s": round(wall, 3),
         "ms_per_step": round(wall / max(sim.now, 1) * 1e3, 3),
+        "us_per_robot_step": round(wall / robot_steps * 1e6, 1),
         "messages_per_task": round(result.messages / tasks, 1),
         "deliveries_per_task": round(result.delivered / tasks, 1),
+        "deliveries_per_robot_step": round(result.delivered / robot_steps, 2),
         "peak_rss_mib": round(peak_kib / 1024, 1),
     }
 
@@ -65,25 +80,29 @@ def _slope(points: list[tuple[float, float]]) -> float:
 
 def run(out: Path, steps: int) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
-    sizes = [*TEAM_SERIES, *TASK_SERIES]
-    rows: list[dict[str, Any]] = []
-    for robots, tasks in sizes:  # one fresh process per size: honest peak memory
-        with ProcessPoolExecutor(max_workers=1) as pool:
-            rows.append(pool.submit(measure, robots, tasks, steps).result())
-    team = [r for r in rows[: len(TEAM_SERIES)]]
-    mission = [r for r in rows[len(TEAM_SERIES) :]]
-    report = {
-        "steps_per_size": steps,
-        "team_series": team,
-        "task_series": mission,
-        "fit": {
-            "ms_per_step_vs_robots_loglog_slope": round(
-                _slope([(r["robots"], r["ms_per_step"]) for r in team]), 2
-            ),
-            "ms_per_step_vs_tasks_loglog_slope": round(
-                _slope([(r["tasks"], r["ms_per_step"]) for r in mission]), 2
-            ),
-        },
+    plan = {
+        "team_series": [(r, t, dense_side(r)) for r, t in TEAM_SERIES],
+        "team_series_fixed_field": [(r, t, FIELD) for r, t in TEAM_SERIES],
+        "task_series": [(r, t, FIELD) for r, t in TASK_SERIES],
+    }
+    report: dict[str, Any] = {"steps_per_size": steps}
+    for name, sizes in plan.items():
+        rows = []
+        for robots, tasks, side in sizes:  # one fresh process per size: honest peak memory
+            with ProcessPoolExecutor(max_workers=1) as pool:
+                rows.append(pool.submit(measure, robots, tasks, steps, 1, side).result())
+            print(json.dumps(rows[-1]), flush=True)
+        report[name] = rows
+
+    def fit(rows: list[dict[str, Any]], x: str) -> float:
+        return round(_slope([(r[x], r["ms_per_step"]) for r in rows]), 2)
+
+    report["fit"] = {
+        "ms_per_step_vs_robots_loglog_slope": fit(report["team_series"], "robots"),
+        "ms_per_step_vs_robots_fixed_field_loglog_slope": fit(
+            report["team_series_fixed_field"], "robots"
+        ),
+        "ms_per_step_vs_tasks_loglog_slope": fit(report["task_series"], "tasks"),
     }
     (out / "scale.json").write_text(json.dumps(report, indent=2) + "\n")
     _plot(report, out / "scale.png")
@@ -96,37 +115,38 @@ def _plot(report: dict[str, Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    team, mission = report["team_series"], report["task_series"]
+    dense, crowded = report["team_series"], report["team_series_fixed_field"]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    for ax, key, label in zip(
-        axes,
-        ("ms_per_step", "deliveries_per_task", "peak_rss_mib"),
-        ("wall time per step (ms)", "deliveries per task", "peak memory (MiB)"),
-        strict=True,
-    ):
-        ax.plot([r["robots"] for r in team], [r[key] for r in team], "o-", label="5 tasks/robot")
+    xs = [r["robots"] for r in dense]
+    panels = (
+        ("ms_per_step", "wall time per step (ms)"),
+        ("deliveries_per_robot_step", "deliveries per robot per step"),
+        ("peak_rss_mib", "peak memory (MiB)"),
+    )
+    for ax, (key, label) in zip(axes, panels, strict=True):
+        ax.plot(xs, [r[key] for r in dense], "o-", label="constant density")
+        ax.plot(xs, [r[key] for r in crowded], "s-", label="fixed 100 x 100 field")
         ax.set_xlabel("robots (5 tasks per robot)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-        if key == "ms_per_step":
-            ax.set_xscale("log")
-            ax.set_yscale("log")
-            r0 = team[0]
-            xs = [r["robots"] for r in team]
-            ax.plot(xs, [r0["ms_per_step"] * x / r0["robots"] for x in xs], "--", label="linear")
-            ax.plot(
-                xs,
-                [r0["ms_per_step"] * (x / r0["robots"]) ** 2 for x in xs],
-                ":",
-                label="quadratic",
-            )
-            ax.legend(fontsize=8)
-    axes[0].set_title(
-        f"slope {report['fit']['ms_per_step_vs_robots_loglog_slope']} (log-log)", fontsize=9
+    ax = axes[0]
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    r0 = dense[0]
+    ax.plot(xs, [r0["ms_per_step"] * x / r0["robots"] for x in xs], "--", label="linear")
+    ax.plot(xs, [r0["ms_per_step"] * (x / r0["robots"]) ** 2 for x in xs], ":", label="quadratic")
+    ax.legend(fontsize=8)
+    f = report["fit"]
+    ax.set_title(
+        f"log-log slope {f['ms_per_step_vs_robots_loglog_slope']} (constant density), "
+        f"{f['ms_per_step_vs_robots_fixed_field_loglog_slope']} (fixed field)",
+        fontsize=8,
     )
+    mission = report["task_series"]
     fig.suptitle(
-        f"simulator scaling, first {report['steps_per_size']} steps; at 50 robots, "
-        f"2,000 tasks: {mission[-1]['ms_per_step']} ms/step",
+        f"simulator scaling, first {report['steps_per_size']} steps; 50 robots with 250 to "
+        f"2,000 tasks: {mission[0]['ms_per_step']} to {mission[-1]['ms_per_step']} ms/step "
+        f"(slope {f['ms_per_step_vs_tasks_loglog_slope']})",
         fontsize=10,
     )
     fig.tight_layout()
