@@ -22,6 +22,25 @@ Rules (the paper's framework, DESIGN.md sections 3-5; mrcf's decisions are marke
   1 invalid_offer, 2 duplicate_coalition / duplicate_auction, 3 missed_update,
   4 leader_silent, 5 member_silent / terminated, 6 auctioneer_silent / award_unclaimed,
   7 malfunction.
+- (*) A coalition a robot only heard of from another robot's Warning (a rumour) keeps
+  it from auctioning the task, but is never passed on: robots that kept auctioning a
+  task re-told each other of a coalition none of them had seen, forever (100 robots).
+- (*) The large-team protocol, for teams of more than `CoreParams.broadcast_team`
+  robots run without a planner (a planner needs everyone's Status): deliveries per robot
+  and step stay constant as the team grows, where the paper's broadcasts grow with it.
+  - Status goes to the coalition peers, the auctioneers one bid to, and
+    `status_fanout` robots drawn at random each step (gossip), instead of everyone.
+  - Task broadcasts (offer, award, cancel, termination, completion: `SCOPED_BROADCASTS`)
+    are taken in (`wants`) only for tasks the robot is involved in, or capable tasks
+    within `near_radius` (the disc holding its NEAR_TASKS nearest ready tasks); a
+    completion also where it unblocks such a task. Directed messages always are.
+  - A Status re-broadcasts a bounded gossip of the robot's knowledge (`gossip.py`), and
+    a robot learns only facts about tasks that matter to it (`_matters`): a large team's
+    robots know their part of the mission, not all of it. Missing knowledge is what lost
+    messages cause anyway: precaution 1 corrects a robot that offers a task done.
+  - Action selection searches a grid of the ready capable tasks (`spatial.py`) and
+    stops at the first ring that cannot hold a cheaper task: the same choice as ranking
+    every task (any mission of more than GRID_MIN_TASKS tasks, team size aside).
 - Sets are always iterated sorted: the trace must not depend on the hash seed.
 """
 
@@ -254,7 +273,9 @@ class RobotCore:
         # tasks it is involved in or that lie in its neighbourhood (the disc holding its
         # NEAR_TASKS nearest ready tasks); the rest of the team's progress reaches it by
         # the Status gossip. See `wants`.
-        self.large_team = len(self._team) > self.params.broadcast_team
+        # A planner reads every peer's Status (positions, roles, liveness): a team run by
+        # a planner keeps the broadcast protocol at any size.
+        self.large_team = len(self._team) > self.params.broadcast_team and planner is None
         self.scoped = self.large_team and self._grid is not None
         self.near_radius = INF
         self._near_key: tuple[int, tuple[int, int]] | None = None
