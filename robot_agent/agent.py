@@ -401,6 +401,7 @@ class Agent:
             received=self.counters.received,
             dropped=self.counters.dropped,
             malformed=self.counters.malformed + core.dropped,
+            ignored=core.ignored,
             warnings=core.warnings,
             tick_overruns=self.counters.overruns,
             ticks=self.counters.ticks,

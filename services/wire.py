@@ -305,6 +305,8 @@ class RobotState(WireModel):
     received: int = 0
     dropped: int = 0
     malformed: int = 0
+    # large teams: task broadcasts the core did not take in (not near this robot)
+    ignored: int = 0
     warnings: int = 0
     tick_overruns: int = 0
     ticks: int = 0

@@ -14,8 +14,9 @@ from pathlib import Path
 import pytest
 
 from services import keys
+from services.bench_deploy import generated_mission
 from services.deploy_trace import merge
-from services.mission import load_mission
+from services.mission import load_mission, parse_mission
 from services.testbed import ROOT, Testbed, Watch, wait_for
 from services.validator import validate
 
@@ -46,6 +47,26 @@ def test_agents_complete_a_mission_and_the_trace_is_valid(bed: Testbed) -> None:
     assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True
     assert any(e["ev"] == "role" and e["role"] == "leader" for e in trace)
     assert validate(spec, trace) == []
+
+
+def test_a_large_team_completes_over_zenoh_with_the_large_team_protocol(bed: Testbed) -> None:
+    """12 agents, 80 tasks: targeted statuses with gossip and neighbourhood-scoped task
+    broadcasts, filtered by each agent's core (Zenoh delivers every broadcast)."""
+    mission = generated_mission(12, 80, seed=3)
+    spec = parse_mission(mission).to_spec()
+    bed.start_team(spec)
+    watch = Watch(bed.zsession)
+    try:
+        bed.distribute_and_start(mission, spec, "m-large", 0.05)
+        wait_for("the world to report the large mission complete", watch.completed, 240, 0.5)
+        watch.pump()
+    finally:
+        watch.close()
+    trace = merge(spec, bed.data / "traces" / "m-large")
+    assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True
+    assert validate(spec, trace) == []
+    # the agents' cores left out the task broadcasts of tasks far from them
+    assert sum(st.ignored for st in watch.robots.values()) > 0
 
 
 def test_agent_counts_and_drops_garbage_and_exits_cleanly_on_sigterm(bed: Testbed) -> None:
