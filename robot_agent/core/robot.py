@@ -278,7 +278,15 @@ class RobotCore:
         self.large_team = len(self._team) > self.params.broadcast_team and planner is None
         self.scoped = self.large_team and self._grid is not None
         self.near_radius = INF
-        self._near_key: tuple[int, tuple[int, int]] | None = None
+        # Late in a mission few tasks are ready and the disc holding NEAR_TASKS of them
+        # grows to the whole field (every robot wanting every broadcast again): a busy
+        # robot's is capped where the mission's task density would put twice as many.
+        self._radius_cap = INF
+        if self._grid is not None:
+            g = self._grid
+            area = g.nx * g.ny * g.cell * g.cell
+            self._radius_cap = math.sqrt(2 * NEAR_TASKS * area / (math.pi * len(self.capable)))
+        self._near_key: tuple[int, tuple[int, int], bool] | None = None
         self._not_worth: set[str] = set()  # gossiped facts judged not worth knowing
         self._not_worth_key: tuple[float, tuple[int, int]] | None = None
         # Set by a driver that routes scoped broadcasts itself (the simulator): the inbox
@@ -377,23 +385,31 @@ class RobotCore:
         return out
 
     def _update_neighbourhood(self) -> None:
-        """`near_radius`: the distance from here that holds NEAR_TASKS ready tasks."""
+        """`near_radius`: the distance from here to the NEAR_TASKS-th nearest ready task;
+        while busy at most `_radius_cap` (where the mission's density would put twice as
+        many tasks): a busy robot bids for nothing, so it need not hear of far tasks."""
         grid = self._grid
         assert grid is not None
         x, y = self.position
-        # The bound depends only on the cell I am in and the grid's contents.
-        key = (grid.version, grid.cell_of(x, y))
+        # It changes only with the cell I am in, the grid's contents and my being idle.
+        key = (grid.version, grid.cell_of(x, y), self.role is None)
         if key == self._near_key:
             return
         self._near_key = key
-        seen = 0
+        dists: list[float] = []
         radius = INF
-        for k, (_, ring) in enumerate(grid.rings(x, y)):
-            seen += len(ring)
-            if seen >= NEAR_TASKS:
-                # every task of rings 0..k lies within (k + 1) cells in x and y
-                radius = (k + 1) * grid.cell * math.sqrt(2)
-                break
+        for bound, ring in grid.rings(x, y):
+            if len(dists) >= NEAR_TASKS:
+                dists.sort()
+                del dists[NEAR_TASKS:]
+                if bound > dists[-1]:
+                    break  # no task further out can be among the nearest
+            dists.extend(math.hypot(t.location[0] - x, t.location[1] - y) for t in ring)
+        if len(dists) >= NEAR_TASKS:
+            dists.sort()
+            radius = dists[NEAR_TASKS - 1]
+        if self.role is not None:
+            radius = min(radius, self._radius_cap)
         if (radius, key[1]) != self._not_worth_key:
             self._not_worth_key = (radius, key[1])
             self._not_worth.clear()  # what was not worth knowing may be now
