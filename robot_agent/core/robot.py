@@ -410,9 +410,12 @@ class RobotCore:
             radius = dists[NEAR_TASKS - 1]
         if self.role is not None:
             radius = min(radius, self._radius_cap)
-        if (radius, key[1]) != self._not_worth_key:
+        ref = self._not_worth_key
+        if ref is None or ref[1] != key[1] or radius > ref[0]:
+            # I changed cell or my neighbourhood grew: what was not worth knowing may be
+            # now (a shrinking neighbourhood keeps it not worth knowing)
             self._not_worth_key = (radius, key[1])
-            self._not_worth.clear()  # what was not worth knowing may be now
+            self._not_worth.clear()
         self.near_radius = radius
 
     def next_deadline(self) -> int:
