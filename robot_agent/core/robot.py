@@ -40,7 +40,7 @@ Rules (the paper's framework, DESIGN.md sections 3-5; mrcf's decisions are marke
     messages cause anyway: precaution 1 corrects a robot that offers a task done.
   - Action selection searches a grid of the ready capable tasks (`spatial.py`) and
     stops at the first ring that cannot hold a cheaper task: the same choice as ranking
-    every task (any mission of more than GRID_MIN_TASKS tasks, team size aside).
+    every task (any mission of more than GRID_MIN_TASKS tasks, and any large team's).
 - Sets are always iterated sorted: the trace must not depend on the hash seed.
 """
 
@@ -231,7 +231,14 @@ class RobotCore:
         self._grid: TaskGrid | None = None
         self._capable_ids = view.ids
         self._dependents = view.dependents
-        if planner is None and cost_fn is construction_cost and len(self.capable) > GRID_MIN_TASKS:
+        # A large team needs the grid for its neighbourhood, whatever the mission's size.
+        large = len(self.roster) > self.params.broadcast_team and planner is None
+        if (
+            planner is None
+            and cost_fn is construction_cost
+            and self.capable
+            and (len(self.capable) > GRID_MIN_TASKS or large)
+        ):
             self._grid = TaskGrid(self.capable, ready=view.roots)
         # other robots' last known position, task, role, health (their Status; planner only)
         self.positions: dict[str, tuple[float, float]] = {}
