@@ -259,6 +259,9 @@ class RobotCore:
         self._started_snap: frozenset[str] = frozenset()
         self._gossip_achieved = Gossip()
         self._gossip_started = Gossip()
+        # Starts matter only to soft dependencies: without any, a large team's gossip
+        # leaves them out altogether.
+        self._starts_matter = tables.has_soft_deps
         self.views: dict[str, _View] = {}
         self.robots_last: dict[str, int] = {}
         self.progress: dict[str, int] = {}
@@ -604,7 +607,7 @@ class RobotCore:
                 unknown = self._worth_knowing(unknown)
             for done in sorted(unknown):
                 self._learn_achieved(done, via="rebroadcast")
-        if not m.started <= self.started:
+        if m.started and not m.started <= self.started:
             new: set[str] = set(m.started & self.tasks.keys()) - self.started
             if self.scoped:
                 new = set(self._worth_knowing(frozenset(new)))
@@ -1178,7 +1181,9 @@ class RobotCore:
             healthy=self.healthy,
             position=self.position,
             achieved=self._gossip_achieved.snapshot() if self.scoped else self._achieved_snap,
-            started=self._gossip_started.snapshot() if self.scoped else self._started_snap,
+            started=(self._gossip_started.snapshot() if self._starts_matter else frozenset())
+            if self.scoped
+            else self._started_snap,
             progress=progress,
             members=members,
             maxcost=maxcost,

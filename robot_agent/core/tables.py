@@ -32,6 +32,8 @@ class CapableTasks:
 class MissionTables:
     def __init__(self, tasks: Iterable[Task]) -> None:
         self.tasks: dict[str, Task] = {t.id: t for t in tasks}
+        # whether anything waits for a task to have *started* (a soft dependency)
+        self.has_soft_deps = any(t.soft_deps for t in self.tasks.values())
         self._capable: dict[frozenset[str], CapableTasks] = {}
 
     def capable(self, spec: RobotSpec) -> CapableTasks:
