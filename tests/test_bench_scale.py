@@ -17,3 +17,19 @@ def test_measure_reports_every_figure_for_a_small_size() -> None:
     assert row["robots"] == 6 and row["tasks"] == 20
     assert 0 < row["steps"] <= 15
     assert row["ms_per_step"] > 0 and row["messages_per_task"] > 0 and row["peak_rss_mib"] > 0
+
+
+def test_measure_reports_per_robot_step_figures_and_the_field() -> None:
+    row = measure(robots=12, tasks=40, steps=10, side=200.0)
+    assert row["side"] == 200.0 and row["steps"] == 10
+    assert row["us_per_robot_step"] > 0
+    # every robot sends at least its own Status each step, so it hears some
+    assert row["deliveries_per_robot_step"] > 1
+    assert row["deliveries_per_task"] > 0 and row["messages_per_task"] > 0
+
+
+def test_dense_side_keeps_ten_robots_per_field() -> None:
+    from services.bench.scale import FIELD, dense_side
+
+    assert dense_side(10) == FIELD
+    assert math.isclose(dense_side(40), 2 * FIELD)
