@@ -190,6 +190,9 @@ SCOPED_BROADCASTS = (Offer, Award, Cancel, Achieved, Terminate)
 GRID_MIN_TASKS = 64
 # A large team's neighbourhood: the disc around a robot holding this many ready tasks.
 NEAR_TASKS = 24
+# A large team's memory of gossip not worth knowing is started afresh when the robot's
+# neighbourhood has grown by this factor (or the robot has moved a grid cell's width).
+NOT_WORTH_GROWTH = 1.25
 
 
 class RobotCore:
@@ -298,7 +301,7 @@ class RobotCore:
             self._radius_cap = math.sqrt(2 * NEAR_TASKS * area / (math.pi * len(self.capable)))
         self._near_key: tuple[int, tuple[int, int], bool] | None = None
         self._not_worth: set[str] = set()  # gossiped facts judged not worth knowing
-        self._not_worth_key: tuple[float, tuple[int, int]] | None = None
+        self._not_worth_key: tuple[float, float, float] | None = None  # radius, x, y
         # Set by a driver that routes scoped broadcasts itself (the simulator): the inbox
         # then holds only what `wants` accepted, and is not filtered twice.
         self.prefiltered = False
@@ -421,10 +424,16 @@ class RobotCore:
         if self.role is not None:
             radius = min(radius, self._radius_cap)
         ref = self._not_worth_key
-        if ref is None or ref[1] != key[1] or radius > ref[0]:
-            # I changed cell or my neighbourhood grew: what was not worth knowing may be
-            # now (a shrinking neighbourhood keeps it not worth knowing)
-            self._not_worth_key = (radius, key[1])
+        if (
+            ref is None
+            or math.hypot(x - ref[1], y - ref[2]) > grid.cell
+            or radius > ref[0] * NOT_WORTH_GROWTH
+        ):
+            # I moved a cell's width or my neighbourhood grew by a quarter since: what was
+            # not worth knowing may be now. Meanwhile a fact that came within reach is
+            # missed, as if its gossip had been lost (a shrinking neighbourhood misses
+            # nothing).
+            self._not_worth_key = (radius, x, y)
             self._not_worth.clear()
         self.near_radius = radius
 
