@@ -7,8 +7,8 @@ needing 1 to 3 robots, bounded fan-in of dependencies), in three series:
   as many robots and tasks around it at every size;
 - team, fixed field: the same teams and missions crowded on one 100 x 100 field;
 - mission: 50 robots, 250 to 2,000 tasks, on the 100 x 100 field.
-Each size runs in a fresh process for at most `steps` simulated steps and reports wall
-time per simulated step (and per robot-step), messages sent and deliveries per task and
+Each size runs in a fresh process for at most `steps` simulated steps, timed REPEATS
+times (the fastest counts), and reports wall time per simulated step (and per robot-step), messages sent and deliveries per task and
 per robot-step (a directed message is one delivery, a broadcast one per recipient), and
 the process's peak resident memory. The fits are least-squares slopes of log(wall time
 per step) against log(robots) or log(tasks) (1 = linear). Teams of more than 9 robots run
@@ -33,6 +33,7 @@ from services.mission import parse_mission
 TEAM_SERIES = [(10, 50), (25, 125), (50, 250), (100, 500), (200, 1000)]
 TASK_SERIES = [(50, 250), (50, 500), (50, 1000), (50, 2000)]
 FIELD = 100.0  # side of the field of the fixed-field series, and of 10 robots
+REPEATS = 3  # timed runs per size; the fastest counts
 
 
 def dense_side(robots: int) -> float:
@@ -41,15 +42,26 @@ def dense_side(robots: int) -> float:
 
 
 def measure(
-    robots: int, tasks: int, steps: int, seed: int = 1, side: float = FIELD
+    robots: int,
+    tasks: int,
+    steps: int,
+    seed: int = 1,
+    side: float = FIELD,
+    repeats: int = REPEATS,
 ) -> dict[str, Any]:
-    """One size, in the calling process (run it in a fresh one for the memory figure)."""
+    """One size, in the calling process (run it in a fresh one for the memory figure).
+
+    The same seeded run is timed `repeats` times and the fastest counts: a shared
+    machine only ever adds time, and a small size's 0.1 s run is at its mercy."""
     spec = parse_mission(generated_mission(robots, tasks, seed, side=side)).to_spec()
-    sim = Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
-    start = time.perf_counter()
-    while not sim.done and sim.now < steps:
-        sim.step()
-    wall = time.perf_counter() - start
+    walls = []
+    for _ in range(max(1, repeats)):
+        sim = Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
+        start = time.perf_counter()
+        while not sim.done and sim.now < steps:
+            sim.step()
+        walls.append(time.perf_counter() - start)
+    wall = min(walls)
     result = sim.result()
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     robot_steps = max(sim.now, 1) * robots
