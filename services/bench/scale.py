@@ -8,9 +8,10 @@ needing 1 to 3 robots, bounded fan-in of dependencies), in three series:
 - team, fixed field: the same teams and missions crowded on one 100 x 100 field;
 - mission: 50 robots, 250 to 2,000 tasks, on the 100 x 100 field.
 Each size runs in a fresh process for at most `steps` simulated steps, timed REPEATS
-times (the fastest counts), and reports wall time per simulated step (and per robot-step), messages sent and deliveries per task and
-per robot-step (a directed message is one delivery, a broadcast one per recipient), and
-the process's peak resident memory. The fits are least-squares slopes of log(wall time
+times (the fastest counts), and reports wall time per simulated step (and per
+robot-step), messages sent and deliveries per task and per robot-step (a directed
+message is one delivery, a broadcast one per recipient), and the process's peak
+resident memory. The fits are least-squares slopes of log(wall time
 per step) against log(robots) or log(tasks) (1 = linear). Teams of more than 9 robots run
 the large-team protocol (see robot_agent/core/robot.py). Timings are noisy on a shared
 machine: compare within one run.
