@@ -234,13 +234,16 @@ class RobotCore:
         self._grid: TaskGrid | None = None
         self._capable_ids = view.ids
         self._dependents = view.dependents
+        # A large team (more than broadcast_team robots) runs the large-team protocol;
+        # a planner reads every peer's Status (positions, roles, liveness), so a team run
+        # by a planner keeps the broadcast protocol at any size.
+        self.large_team = len(self._team) > self.params.broadcast_team and planner is None
         # A large team needs the grid for its neighbourhood, whatever the mission's size.
-        large = len(self.roster) > self.params.broadcast_team and planner is None
         if (
             planner is None
             and cost_fn is construction_cost
             and self.capable
-            and (len(self.capable) > GRID_MIN_TASKS or large)
+            and (len(self.capable) > GRID_MIN_TASKS or self.large_team)
         ):
             self._grid = TaskGrid(self.capable, ready=view.roots)
         # other robots' last known position, task, role, health (their Status; planner only)
@@ -281,14 +284,10 @@ class RobotCore:
         self.cooldown: dict[str, int] = {}
         self.announced: set[str] = set()
         self.cancelled_in_a_row = 0
-        # A large team (more than broadcast_team robots) scopes task broadcasts: this
-        # robot takes in offers, awards, cancels, terminations and completions only for
-        # tasks it is involved in or that lie in its neighbourhood (the disc holding its
-        # NEAR_TASKS nearest ready tasks); the rest of the team's progress reaches it by
-        # the Status gossip. See `wants`.
-        # A planner reads every peer's Status (positions, roles, liveness): a team run by
-        # a planner keeps the broadcast protocol at any size.
-        self.large_team = len(self._team) > self.params.broadcast_team and planner is None
+        # A large team scopes task broadcasts: this robot takes in offers, awards,
+        # cancels, terminations and completions only for tasks it is involved in or that
+        # lie in its neighbourhood (the disc holding its NEAR_TASKS nearest ready tasks);
+        # the rest of the team's progress reaches it by the Status gossip. See `wants`.
         self.scoped = self.large_team and self._grid is not None
         self.near_radius = INF
         # Late in a mission few tasks are ready and the disc holding NEAR_TASKS of them
@@ -617,16 +616,11 @@ class RobotCore:
             for done in sorted(unknown):
                 self._learn_achieved(done, via="rebroadcast")
         if m.started and not m.started <= self.started:
-            new: set[str] = set(m.started & self.tasks.keys()) - self.started
+            new = frozenset(m.started & self.tasks.keys()) - self.started
             if self.scoped:
-                new = set(self._worth_knowing(frozenset(new)))
-                for x in sorted(new):
-                    self._gossip_started.add(x)
-            self.started |= new
-            if not self.scoped:
-                self._started_snap = frozenset(self.started)
-            for x in new:
-                self._unblock(x)
+                new = self._worth_knowing(new)
+            for x in sorted(new):
+                self._learn_started(x)
         ms = self.membership
         if ms is not None and src == ms.leader and ms.leader_seen:
             if m.task == ms.task and m.role == Role.MEMBER.value and m.leader not in (None, src):
@@ -688,6 +682,14 @@ class RobotCore:
                 if t not in self.awards:
                     self._warn("missed_update", t, f"{src} follows me as leader: award lost")
                 self.awards[t] = _AwardInfo(src, (self.id, src), (m.cost, m.cost), self.now + 1)
+
+    def _auction_stale(self, v: _View) -> bool:
+        """An auctioneer is known for the view's task, but not heard for too long."""
+        return v.auctioneer is not None and self.now - v.auction_last > self.params.auction_timeout
+
+    def _coalition_lapsed(self, v: _View) -> bool:
+        """A coalition is known for the view's task, but no sign of it is recent enough."""
+        return v.leader is not None and not self._view_alive(v)
 
     def _view_alive(self, v: _View) -> bool:
         p, now = self.params, self.now
@@ -982,21 +984,18 @@ class RobotCore:
     # ------------------------------------------------------------------ expiry
 
     def _expire(self) -> None:
-        now, p = self.now, self.params
+        now = self.now
         due = [
-            t
-            for t, v in self.views.items()
-            if (v.auctioneer is not None and now - v.auction_last > p.auction_timeout)
-            or (v.leader is not None and not self._view_alive(v))
+            t for t, v in self.views.items() if self._auction_stale(v) or self._coalition_lapsed(v)
         ]
         for t in sorted(due):
             v = self.views[t]
-            if v.auctioneer is not None and now - v.auction_last > p.auction_timeout:
+            if self._auction_stale(v):
                 v.auctioneer = None
                 if v.bid:
                     v.bid = False
                     self._warn("auctioneer_silent", t, "auction never closed: task free again")
-            if v.leader is not None and not self._view_alive(v):
+            if self._coalition_lapsed(v):
                 v.leader, v.members = None, None
                 self._warn("award_unclaimed", t, "no coalition heard: task free again")
         for t in [t for t, a in self.awards.items() if a.expires < now]:
