@@ -4,7 +4,8 @@ This is the simulated kinematic executor of a deployment: the robot moves toward
 target at `speed` world units per step and, once there, executes. A real robot replaces
 this class with its own motion stack and perception, keeping the three methods.
 
-Rules (the same as the simulator's world, robot_agent/sim/runner.py):
+Rules (the same as the simulator's world, robot_agent/sim/runner.py; both move by
+robot_agent/kinematics.py):
 - a step either moves the robot toward its target or, if it starts the step at the
   target and the command says so, executes there; a command with a target but no task
   (a planner's standby) only moves the robot, it never executes;
@@ -14,12 +15,9 @@ Rules (the same as the simulator's world, robot_agent/sim/runner.py):
 
 from __future__ import annotations
 
-import math
-
 from robot_agent.core.messages import Command, Observation
 from robot_agent.core.model import RobotSpec
-
-AT_SITE_EPS = 1e-9
+from robot_agent.kinematics import reached, step_toward
 
 
 class KinematicExecutor:
@@ -33,11 +31,7 @@ class KinematicExecutor:
         cmd = self.command
         if cmd.task is None or cmd.target is None:
             return None
-        x, y = self.position
-        tx, ty = cmd.target
-        if abs(x - tx) <= AT_SITE_EPS and abs(y - ty) <= AT_SITE_EPS:
-            return cmd.task
-        return None
+        return cmd.task if reached(self.position, cmd.target) else None
 
     def observe(
         self, progress: dict[str, int], achieved: set[str], effective: bool = True
@@ -57,20 +51,10 @@ class KinematicExecutor:
         self.executing = False
         if command.target is None:
             return
-        x, y = self.position
         if command.task is None:  # standby: drive to the target, never execute
-            if (
-                abs(x - command.target[0]) <= AT_SITE_EPS
-                and abs(y - command.target[1]) <= AT_SITE_EPS
-            ):
+            if reached(self.position, command.target):
                 return
         elif self.at_site() is not None:
             self.executing = command.execute
             return
-        dx, dy = command.target[0] - x, command.target[1] - y
-        dist = math.hypot(dx, dy)
-        if dist <= self.spec.speed:
-            self.position = command.target
-        else:
-            k = self.spec.speed / dist
-            self.position = (x + dx * k, y + dy * k)
+        self.position = step_toward(self.position, command.target, self.spec.speed)

@@ -21,7 +21,6 @@ Rules:
 
 from __future__ import annotations
 
-import math
 import random
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,14 +31,13 @@ from robot_agent.core.model import MissionSpec, RobotSpec
 from robot_agent.core.params import CoreParams
 from robot_agent.core.robot import SCOPED_BROADCASTS, Planner, RobotCore
 from robot_agent.core.tables import MissionTables
+from robot_agent.kinematics import reached, step_toward
 from robot_agent.sim.interest import InterestIndex
 from robot_agent.sim.network import Network
 from robot_agent.sim.physics import tally_work
 from services.trace import Event
 
 PlannerFactory = Callable[[RobotSpec], Planner]
-
-AT_SITE_EPS = 1e-9
 
 
 @dataclass(frozen=True)
@@ -165,10 +163,7 @@ class Simulation:
         cmd = self.commands[robot]
         if cmd.task is None or cmd.target is None:
             return None
-        x, y = self.position[robot]
-        if abs(x - cmd.target[0]) <= AT_SITE_EPS and abs(y - cmd.target[1]) <= AT_SITE_EPS:
-            return cmd.task
-        return None
+        return cmd.task if reached(self.position[robot], cmd.target) else None
 
     def step(self) -> None:
         s = self.now
@@ -245,9 +240,8 @@ class Simulation:
             cmd = self.commands[rid]
             if cmd.target is None:
                 continue
-            x, y = self.position[rid]
             if cmd.task is None:  # standby: drive to the target, never execute
-                if abs(x - cmd.target[0]) <= AT_SITE_EPS and abs(y - cmd.target[1]) <= AT_SITE_EPS:
+                if reached(self.position[rid], cmd.target):
                     continue
             else:
                 site = self._at_site(rid)
@@ -255,13 +249,7 @@ class Simulation:
                     if cmd.execute and site not in self.achieved:
                         executing.setdefault(site, []).append(rid)
                     continue
-            dx, dy = cmd.target[0] - x, cmd.target[1] - y
-            dist = math.hypot(dx, dy)
-            speed = self.specs[rid].speed
-            if dist <= speed:
-                self.position[rid] = cmd.target
-            else:
-                self.position[rid] = (x + dx / dist * speed, y + dy / dist * speed)
+            self.position[rid] = step_toward(self.position[rid], cmd.target, self.specs[rid].speed)
             if self.config.record_poses:
                 nx, ny = self.position[rid]
                 self._record({"ev": "pose", "step": s, "robot": rid, "x": nx, "y": ny})
