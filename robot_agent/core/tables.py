@@ -34,6 +34,12 @@ class MissionTables:
         self.tasks: dict[str, Task] = {t.id: t for t in tasks}
         # whether anything waits for a task to have *started* (a soft dependency)
         self.has_soft_deps = any(t.soft_deps for t in self.tasks.values())
+        # task id -> the tasks that depend on it (hard or soft), in mission order
+        deps: dict[str, list[Task]] = {}
+        for task in self.tasks.values():
+            for d in {*task.hard_deps, *task.soft_deps}:
+                deps.setdefault(d, []).append(task)
+        self.dependents: dict[str, tuple[Task, ...]] = {d: tuple(ts) for d, ts in deps.items()}
         self._capable: dict[frozenset[str], CapableTasks] = {}
 
     def capable(self, spec: RobotSpec) -> CapableTasks:
@@ -41,14 +47,12 @@ class MissionTables:
         view = self._capable.get(spec.capabilities)
         if view is None:
             tasks = tuple(t for t in self.tasks.values() if spec.can_do(t))
-            deps: dict[str, list[Task]] = {}
-            for task in tasks:
-                for d in sorted({*task.hard_deps, *task.soft_deps}):
-                    deps.setdefault(d, []).append(task)
+            ids = frozenset(t.id for t in tasks)
+            mine = {d: tuple(t for t in ts if t.id in ids) for d, ts in self.dependents.items()}
             view = CapableTasks(
                 tasks,
-                frozenset(t.id for t in tasks),
-                {d: tuple(ts) for d, ts in deps.items()},
+                ids,
+                {d: ts for d, ts in mine.items() if ts},
                 tuple(t for t in tasks if not t.hard_deps and not t.soft_deps),
             )
             self._capable[spec.capabilities] = view

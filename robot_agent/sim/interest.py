@@ -13,28 +13,25 @@ broadcast and the core drops what it does not want).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 
-from robot_agent.core.model import Task
 from robot_agent.core.robot import NEAR_TASKS, RobotCore
 from robot_agent.core.spatial import TaskGrid
+from robot_agent.core.tables import MissionTables
 
 
 class InterestIndex:
-    def __init__(self, tasks: Iterable[Task]) -> None:
-        items = list(tasks)
+    def __init__(self, tables: MissionTables) -> None:
         # Coarse cells (about NEAR_TASKS / 2 tasks each): a robot's disc overlaps a few of
         # them, so the rebuild stays cheap; `wants` sorts out the candidates exactly.
-        self.grid = TaskGrid(items, per_cell=NEAR_TASKS / 2)
+        self.grid = TaskGrid(tables.tasks.values(), per_cell=NEAR_TASKS / 2)
+        where = self.grid.where
         # the cells a broadcast about a task concerns: its own, and its dependents' (a
         # completion unblocks them)
         self.task_cells: dict[str, set[tuple[int, int]]] = {
-            t.id: {self.grid.where[t.id]} for t in items
+            t: {where[t], *(where[d.id] for d in tables.dependents.get(t, ()))}
+            for t in tables.tasks
         }
-        for t in items:
-            for d in {*t.hard_deps, *t.soft_deps}:
-                if d in self.task_cells:
-                    self.task_cells[d].add(self.grid.where[t.id])
         self.by_cell: dict[tuple[int, int], list[str]] = {}
         self.by_task: dict[str, list[str]] = {}
         self.everywhere: list[str] = []

@@ -108,7 +108,7 @@ class Simulation:
         # Only a large team scopes broadcasts; a small one sends them to everyone.
         self._interest: InterestIndex | None = None
         if any(c.scoped for c in self.cores.values()):
-            self._interest = InterestIndex(mission.tasks)
+            self._interest = InterestIndex(tables)
             for c in self.cores.values():
                 c.prefiltered = True
             self._interest.rebuild(self.cores, self.alive)
