@@ -19,22 +19,22 @@ from __future__ import annotations
 
 import math
 import time
-from itertools import combinations
 from typing import Any
 
 from robot_agent.core.domains.mrta import MrtaPlanner
 from robot_agent.core.model import MissionSpec, RobotSpec, Task
 from robot_agent.sim.runner import PlannerFactory, SimConfig, run_sim
 from services.bench.instances import MrtaInstance
+from services.bench.mrta_solvers import minimal_covers
 from services.validator import validate
 
 
 def min_cover(inst: MrtaInstance, need: frozenset[int]) -> int:
-    for k in range(1, inst.n_robots + 1):
-        for combo in combinations(inst.skills, k):
-            if need <= frozenset().union(*combo):
-                return k
-    raise ValueError(f"skills {sorted(need)} cannot be covered by the team")
+    """The size of the smallest sub-team that jointly holds `need`."""
+    covers = minimal_covers(inst, need)
+    if not covers:
+        raise ValueError(f"skills {sorted(need)} cannot be covered by the team")
+    return min(len(c) for c in covers)
 
 
 def mrta_mission(inst: MrtaInstance) -> MissionSpec:
