@@ -61,7 +61,7 @@ def bench_mtsp(path: str, m: int, objective: str, loss: float, seeds: int) -> di
         "tours": runs[0].tours,
         "wall_s": round(time.perf_counter() - t0, 3),
         "reference": ref,
-        "ratio": round(med / ref, 4) if ref else None,
+        "ratio": _ratio(med, ref),
     }
     if seeds > 1:
         out["seeds"] = [r.as_dict() | {"tours": None} for r in runs]
@@ -88,7 +88,7 @@ def bench_mrta(
         "makespan": med,
         "valid": all(r["valid"] for r in runs),
         "reference": ref,
-        "ratio": round(med / ref, 4) if ref else None,
+        "ratio": _ratio(med, ref),
     }
     # the centralised yardsticks (services/bench/mrta_solvers.py)
     ssi = ssi_mrta(inst)
@@ -136,10 +136,10 @@ def quality(out_dir: Path, seeds: int, time_limit: float, ms: list[int]) -> dict
                     row[f"valid_loss{loss:g}"] = r["valid"]
                 a = ssi_auction(inst, m, objective)
                 assert not tours_problems(inst, a, m)
-                row["ssi_auction"] = round(tours_cost(inst, a, objective) / ref, 4) if ref else None
+                row["ssi_auction"] = _ratio(tours_cost(inst, a, objective), ref)
                 try:
                     o = ortools_mtsp(inst, m, objective, time_limit)
-                    row["ortools"] = round(tours_cost(inst, o, objective) / ref, 4) if ref else None
+                    row["ortools"] = _ratio(tours_cost(inst, o, objective), ref)
                 except SolverUnavailable as exc:
                     row["ortools"] = None
                     row["ortools_error"] = str(exc)
