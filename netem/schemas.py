@@ -57,32 +57,30 @@ def _explicit(targets: list[str], what: str) -> list[str]:
     return targets
 
 
-class DropRequest(_Request):
+class _MessageFault(_Request):
+    """A fault on the messages of some kinds (None: every kind), for a while or for good."""
+
+    kinds: list[str] | None = None
+    duration_s: Duration | None = None
+
+    @field_validator("kinds")
+    @classmethod
+    def _kinds(cls, kinds: list[str] | None) -> list[str] | None:
+        return _check_kinds(kinds)
+
+
+class DropRequest(_MessageFault):
     """Lose each matching delivery with probability `rate` (0..1)."""
 
     type: Literal["drop"]
     rate: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
-    kinds: list[str] | None = None
-    duration_s: Duration | None = None
-
-    @field_validator("kinds")
-    @classmethod
-    def _kinds(cls, kinds: list[str] | None) -> list[str] | None:
-        return _check_kinds(kinds)
 
 
-class DelayRequest(_Request):
+class DelayRequest(_MessageFault):
     """Each targeted robot holds every matching message it sends for `ms` milliseconds."""
 
     type: Literal["delay"]
     ms: Annotated[int, Field(ge=1, le=60_000)]
-    kinds: list[str] | None = None
-    duration_s: Duration | None = None
-
-    @field_validator("kinds")
-    @classmethod
-    def _kinds(cls, kinds: list[str] | None) -> list[str] | None:
-        return _check_kinds(kinds)
 
 
 class PartitionRequest(_Request):
