@@ -54,6 +54,7 @@ from services.wire import (
     RobotState,
     WireError,
     WorldState,
+    control_reply,
     decode,
     decode_message,
     encode,
@@ -250,23 +251,14 @@ class Agent:
                 robot=self.spec.id, mission_id="unknown", op="start", ok=False, detail=str(exc)
             )
         run = self.run
-        if control.op == "abort" and (run is None or run.package.mission_id != control.mission_id):
-            # Idempotent: a repeated abort (or one for a mission never received) is done.
-            return Ack(robot=self.spec.id, mission_id=control.mission_id, op="abort")
-        if run is None or run.package.mission_id != control.mission_id:
-            return Ack(
-                robot=self.spec.id,
-                mission_id=control.mission_id,
-                op=control.op,
-                ok=False,
-                detail="mission not received",
-            )
-        if control.op == "start":
-            if run.start_at is None:
-                run.start_at = control.start_at
-        else:
-            self.run = None
-        return Ack(robot=self.spec.id, mission_id=control.mission_id, op=control.op)
+        mine = run is not None and run.package.mission_id == control.mission_id
+        if mine and run is not None:
+            if control.op == "start":
+                if run.start_at is None:
+                    run.start_at = control.start_at
+            else:
+                self.run = None
+        return control_reply(self.spec.id, control, mine)
 
     # ------------------------------------------------------------------ coordination
 

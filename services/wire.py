@@ -353,6 +353,23 @@ class Ack(WireModel):
     detail: str = ""
 
 
+def control_reply(holder: str, control: Control, mine: bool) -> Ack:
+    """How every holder of a mission package (an agent, the world) answers a Control.
+
+    `mine`: the control names the mission the holder has (the holder then acts on it:
+    keeps its first start time, or drops the mission on abort). An abort of a mission it
+    does not have is done already (idempotent); a start of one is refused."""
+    if mine or control.op == "abort":
+        return Ack(robot=holder, mission_id=control.mission_id, op=control.op)
+    return Ack(
+        robot=holder,
+        mission_id=control.mission_id,
+        op=control.op,
+        ok=False,
+        detail="mission not received",
+    )
+
+
 class Effort(WireModel):
     """An agent's executor to the world, every tick: where I am and what I execute."""
 

@@ -46,6 +46,7 @@ from services.wire import (
     WireError,
     WorldEvents,
     WorldState,
+    control_reply,
     decode,
     encode,
 )
@@ -213,22 +214,13 @@ class WorldService:
     def _control(self, payload: bytes) -> Ack:
         control = decode(Control, payload)
         mine = self.package is not None and self.package.mission_id == control.mission_id
-        if control.op == "abort" and not mine:
-            return Ack(robot="world", mission_id=control.mission_id, op="abort")  # idempotent
-        if not mine:
-            return Ack(
-                robot="world",
-                mission_id=control.mission_id,
-                op=control.op,
-                ok=False,
-                detail="mission not received",
-            )
-        if control.op == "start":
-            if self.start_at is None:
-                self.start_at = control.start_at
-        else:
-            self.model, self.package, self.start_at = None, None, None
-        return Ack(robot="world", mission_id=control.mission_id, op=control.op)
+        if mine:
+            if control.op == "start":
+                if self.start_at is None:
+                    self.start_at = control.start_at
+            else:
+                self.model, self.package, self.start_at = None, None, None
+        return control_reply("world", control, mine)
 
     def _tick(self, inbox: ChannelInbox, pubs: Publishers) -> None:
         model, start_at = self.model, self.start_at
