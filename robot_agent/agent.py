@@ -207,21 +207,13 @@ class Agent:
             package = decode(MissionPackage, payload)
         except WireError as exc:
             self.counters.malformed += 1
-            return Ack(
-                robot=self.spec.id, mission_id="unknown", op="mission", ok=False, detail=str(exc)
-            )
+            return self._nack("unknown", "mission", str(exc))
         if self.run is not None and self.run.package.mission_id == package.mission_id:
             return Ack(robot=self.spec.id, mission_id=package.mission_id, op="mission")
         try:
             mission = parse_mission(package.mission)
         except MissionError as exc:
-            return Ack(
-                robot=self.spec.id,
-                mission_id=package.mission_id,
-                op="mission",
-                ok=False,
-                detail="; ".join(exc.errors),
-            )
+            return self._nack(package.mission_id, "mission", "; ".join(exc.errors))
         tasks = [t.to_core() for t in mission.tasks]
         me = next((r for r in package.roster if r.id == self.spec.id), None)
         spec = self.spec
@@ -247,9 +239,7 @@ class Agent:
             control = decode(Control, payload)
         except WireError as exc:
             self.counters.malformed += 1
-            return Ack(
-                robot=self.spec.id, mission_id="unknown", op="start", ok=False, detail=str(exc)
-            )
+            return self._nack("unknown", "start", str(exc))
         run = self.run
         mine = run is not None and run.package.mission_id == control.mission_id
         if mine and run is not None:

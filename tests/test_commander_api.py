@@ -13,13 +13,12 @@ import json
 import math
 import queue
 import random
-import socket
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import httpx
 import pytest
@@ -30,6 +29,7 @@ from mission_commander.config import CommanderSettings
 from mission_commander.main import create_app
 from services import keys
 from services.fabric import Publishers, session_config
+from services.testbed import free_port, wait_for
 from services.wire import (
     Ack,
     Control,
@@ -42,28 +42,9 @@ from services.wire import (
     encode,
 )
 
-T = TypeVar("T")
 TOKEN = "s3cret"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 TICK_S = 0.1
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-def wait_for(what: str, check: Callable[[], T | None], timeout: float = 60.0) -> T:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = check()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(0.05)
 
 
 def task(tid: str, caps: list[str], reqno: int = 1, **kw: Any) -> dict[str, Any]:
@@ -365,6 +346,7 @@ class Commander:
             wait_for(
                 "the commander to start",
                 lambda: self.server.started or not self.thread.is_alive(),
+                60,
             )
             assert self.server.started, "the commander did not start (see the log above)"
         except BaseException:
@@ -398,7 +380,7 @@ class Commander:
             ready = {r["id"] for r in rows if r["alive"] and r["speed"] is not None}
             return rows if ready >= set(ids) else None
 
-        return wait_for(f"robots {ids} to be live and announced", check)
+        return wait_for(f"robots {ids} to be live and announced", check, 60)
 
 
 @contextmanager
@@ -455,7 +437,7 @@ def test_health_robots_auth_and_rejections(
             body: dict[str, Any] = c.http.get("/health").json()
             return body if body["zenoh"] else None
 
-        health = wait_for("the health check to report zenoh connected", connected)
+        health = wait_for("the health check to report zenoh connected", connected, 60)
         assert health["status"] == "ok" and health["robots_alive"] >= 3
 
         r = c.http.post("/missions", json=MISSION)
@@ -539,7 +521,7 @@ def test_distribute_run_complete_and_restart(
             rows: list[dict[str, Any]] = c.http.get("/coalitions").json()
             return rows or None
 
-        (co,) = wait_for("the lift coalition", coalition)
+        (co,) = wait_for("the lift coalition", coalition, 60)
         assert co == {
             "task": "lift",
             "leader": "r1",
@@ -554,7 +536,7 @@ def test_distribute_run_complete_and_restart(
             tasks = {t["id"]: t for t in m["tasks"]}
             return m if tasks["lift"]["state"] == "executing" else None
 
-        m = wait_for("lift to show as executing", lifting)
+        m = wait_for("lift to show as executing", lifting, 60)
         tasks = {t["id"]: t for t in m["tasks"]}
         assert tasks["scan"]["state"] == "achieved" and tasks["scan"]["progress"] == 5
         assert tasks["lift"]["leader"] == "r1" and tasks["lift"]["members"] == ["r1", "r2"]
@@ -615,7 +597,7 @@ def test_abort_reaches_everyone(
             ]
             return all(with_abort) and world.package is None
 
-        wait_for("every robot and the world to get the abort", aborted_everywhere)
+        wait_for("every robot and the world to get the abort", aborted_everywhere, 60)
         assert c.mission(mid)["state"] == "aborted"
 
 
@@ -643,6 +625,7 @@ def test_fails_when_the_live_team_cannot_staff_it(
             failed = wait_for(
                 "the mission to fail",
                 lambda: (m := c.mission(mid))["state"] == "failed" and m,
+                60,
             )
             assert "cannot be staffed" in failed["reason"] and "w1" in failed["reason"]
             assert failed["finished_at"] is not None

@@ -33,19 +33,13 @@ from netem.schedule import parse_schedule
 from services import keys
 from services.config import DeploymentSettings
 from services.fabric import Inbox, Publishers, session_config
+from services.testbed import free_port
 from services.wire import KillOrder, MissionAnnounce, RobotAnnounce, decode, encode
 
 ROOT = Path(__file__).resolve().parent.parent
 TOKEN = "test-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 T = TypeVar("T")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def until(check: Callable[[], T | None], what: str, timeout: float = 10.0) -> T:
