@@ -174,7 +174,7 @@ def test_the_routing_index_reaches_every_robot_that_wants_a_broadcast() -> None:
         assert {type(m) for m in msgs} == set(SCOPED_BROADCASTS)
         for msg in msgs:
             wanting = {r for r, c in sim.cores.items() if r in sim.alive and c.wants(msg)}
-            assert wanting <= index.candidates(t), (t, msg.kind)
+            assert wanting <= index.candidates(t, type(msg) is Achieved), (t, msg.kind)
 
 
 # --- rumours --------------------------------------------------------------------------

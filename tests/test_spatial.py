@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from robot_agent.core.model import Task
 from robot_agent.core.robot import GRID_MIN_TASKS
 from robot_agent.core.selection import select
-from robot_agent.core.spatial import TaskGrid
+from robot_agent.core.spatial import GridLayout, TaskGrid
 from robot_agent.sim.runner import SimConfig, Simulation
 from services.bench_deploy import generated_mission
 from services.mission import parse_mission
@@ -24,17 +24,17 @@ def _task(i: int, x: float, y: float) -> Task:
 
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(coord, coord), min_size=1, max_size=80), coord, coord)
-def test_rings_yield_every_task_once_with_a_valid_distance_bound(
+def test_nearby_yields_every_task_once_with_a_valid_distance_bound(
     points: list[tuple[float, float]], x: float, y: float
 ) -> None:
     tasks = [_task(i, px, py) for i, (px, py) in enumerate(points)]
-    grid = TaskGrid(tasks)
+    grid = TaskGrid(GridLayout(tasks), holds=lambda t: True)
     seen: list[str] = []
     last = -1.0
-    for bound, ring in grid.rings(x, y):
+    for bound, group in grid.nearby(x, y):
         assert bound >= last  # bounds never decrease outwards
         last = bound
-        for t in ring:
+        for t in group:
             assert math.hypot(t.location[0] - x, t.location[1] - y) >= bound - 1e-9
             seen.append(t.id)
     assert sorted(seen) == sorted(t.id for t in tasks)
@@ -42,12 +42,53 @@ def test_rings_yield_every_task_once_with_a_valid_distance_bound(
 
 def test_removed_tasks_are_not_yielded() -> None:
     tasks = [_task(i, float(i), float(i % 7)) for i in range(30)]
-    grid = TaskGrid(tasks)
+    grid = TaskGrid(GridLayout(tasks), holds=lambda t: True)
+    assert len(grid.held()) == 30
     grid.remove("t3")
     grid.remove("t3")  # twice is harmless
-    got = {t.id for _, ring in grid.rings(0.0, 0.0) for t in ring}
+    got = {t.id for _, group in grid.nearby(0.0, 0.0) for t in group}
     assert got == {t.id for t in tasks} - {"t3"}
-    assert len(grid) == 29
+    assert len(grid.held()) == 29
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.tuples(coord, coord), min_size=1, max_size=60),
+    st.lists(st.tuples(st.booleans(), st.integers(0, 59), coord, coord), max_size=40),
+)
+def test_a_lazily_filled_grid_holds_what_its_rule_says_whenever_a_cell_is_seen(
+    points: list[tuple[float, float]], ops: list[tuple[bool, int, float, float]]
+) -> None:
+    """Adds, removes and visits in any order: a cell first seen late is filled from the
+    holding rule, and agrees with the cells kept up to date all along."""
+    tasks = [_task(i, px, py) for i, (px, py) in enumerate(points)]
+    held = {t.id for t in tasks if int(t.id[1:]) % 2 == 0}
+    layout = GridLayout(tasks)
+    lazy = TaskGrid(layout, holds=lambda t: t.id in held)
+    for add, i, x, y in ops:
+        task = tasks[i % len(tasks)]
+        if add:
+            held.add(task.id)
+            lazy.add(task)
+        else:
+            held.discard(task.id)
+            lazy.remove(task.id)
+        next(lazy.nearby(x, y))  # visits the cells around (x, y) only
+    assert sorted(t.id for t in lazy.held()) == sorted(held)
+
+
+def test_a_robot_of_a_large_team_fills_only_the_cells_near_its_path() -> None:
+    spec = parse_mission(generated_mission(100, 500, seed=2, side=300.0)).to_spec()
+    sim = Simulation(spec, SimConfig(seed=2, loss=0.0, record_trace=False))
+    for _ in range(60):
+        sim.step()
+    grids = [c._grid for c in sim.cores.values() if c._grid is not None]
+    assert len(grids) == 100
+    filled = sorted(len(g._cells) for g in grids)
+    cells = max(len(g.layout.cells) for g in grids)
+    # measured: median 50 and at most 82 of 225 after 60 steps
+    assert filled[len(filled) // 2] < cells / 3, (filled, cells)
+    assert filled[-1] < cells / 2, (filled, cells)
 
 
 def test_grid_choice_equals_the_full_ranking_along_a_run() -> None:

@@ -39,7 +39,7 @@ Rules (the paper's framework, DESIGN.md sections 3-5; mrcf's decisions are marke
     robots know their part of the mission, not all of it. Missing knowledge is what lost
     messages cause anyway: precaution 1 corrects a robot that offers a task done.
   - Action selection searches a grid of the ready capable tasks (`spatial.py`) and
-    stops at the first ring that cannot hold a cheaper task: the same choice as ranking
+    stops at the first group of cells that cannot hold a cheaper task: the same choice as ranking
     every task (any mission of more than GRID_MIN_TASKS tasks, and any large team's).
 - Sets are always iterated sorted: the trace must not depend on the hash seed.
 """
@@ -190,9 +190,10 @@ SCOPED_BROADCASTS = (Offer, Award, Cancel, Achieved, Terminate)
 GRID_MIN_TASKS = 64
 # A large team's neighbourhood: the disc around a robot holding this many ready tasks.
 NEAR_TASKS = 24
-# A large team's memory of gossip not worth knowing is started afresh when the robot's
-# neighbourhood has grown by this factor (or the robot has moved a grid cell's width).
-NOT_WORTH_GROWTH = 1.25
+# A large team's robot sorts gossip through the tasks that may matter to it (`_may_matter`),
+# drawn for its neighbourhood grown by this factor plus a grid cell's width, and drawn
+# afresh when its neighbourhood has grown more or it has moved further.
+MAY_MATTER_GROWTH = 1.25
 
 
 class RobotCore:
@@ -245,7 +246,7 @@ class RobotCore:
             and self.capable
             and (len(self.capable) > GRID_MIN_TASKS or self.large_team)
         ):
-            self._grid = TaskGrid(self.capable, ready=view.roots)
+            self._grid = TaskGrid(tables.layout(spec), holds=self._holds)
         # other robots' last known position, task, role, health (their Status; planner only)
         self.positions: dict[str, tuple[float, float]] = {}
         self.peer_task: dict[str, str | None] = {}
@@ -298,14 +299,21 @@ class RobotCore:
             g = self._grid
             area = g.nx * g.ny * g.cell * g.cell
             self._radius_cap = math.sqrt(2 * NEAR_TASKS * area / (math.pi * len(self.capable)))
-        self._near_key: tuple[int, tuple[int, int], bool] | None = None
-        self._not_worth: set[str] = set()  # gossiped facts judged not worth knowing
-        self._not_worth_key: tuple[float, float, float] | None = None  # radius, x, y
+        self._near_key: tuple[tuple[int, int], bool] | None = None  # cell, idle
+        self._near_at: tuple[float, float, float] = (0.0, 0.0, INF)  # x, y, radius uncapped
+        self._near_dirty = True  # a ready task came or went within it since
+        # The tasks a fact about which may matter to me (`_matters` is false for any
+        # other), None for all; drawn for `_may_matter_key`: radius, x, y.
+        self._may_matter: frozenset[str] | None = None
+        self._may_matter_key: tuple[float, float, float] | None = None
+        # Facts among those judged not worth knowing since `_may_matter` was drawn.
+        self._not_worth: set[str] = set()
         # Set by a driver that routes scoped broadcasts itself (the simulator): the inbox
         # then holds only what `wants` accepted, and is not filtered twice.
         self.prefiltered = False
         if self.scoped:
             self._update_neighbourhood()
+            self._refresh_may_matter()
         # counters
         self.dropped = 0
         self.ignored = 0
@@ -322,6 +330,7 @@ class RobotCore:
         scoped = self.scoped
         if scoped:
             self._update_neighbourhood()
+            self._refresh_may_matter()
             scoped = not self.prefiltered
         for item in inbox:
             handler = self._handlers.get(type(item))
@@ -358,8 +367,22 @@ class RobotCore:
         return self._relevant(t)
 
     def _worth_knowing(self, facts: frozenset[str]) -> frozenset[str]:
-        """The facts of a gossip that `_matters`; the others are remembered as not worth
-        it until my neighbourhood changes, so a gossip costs set operations only."""
+        """The facts of a gossip that `_matters`, at the cost of set operations for most.
+
+        Only facts about tasks that may matter (or that I am involved in) and not
+        already judged are looked at one by one; those judged not worth it are
+        remembered until `_may_matter` is drawn afresh. Meanwhile a fact that came
+        within reach is missed, as if its gossip had been lost."""
+        maybe = self._may_matter
+        if maybe is not None:
+            near = facts & maybe
+            if self.task in facts:
+                near |= {self.task}
+            if self.pending_bids:
+                near |= facts.intersection(self.pending_bids)
+            if self.awards:
+                near |= facts.intersection(self.awards)
+            facts = near
         facts = facts - self._not_worth
         if not facts:
             return facts
@@ -403,38 +426,72 @@ class RobotCore:
         grid = self._grid
         assert grid is not None
         x, y = self.position
-        # It changes only with the cell I am in, the grid's contents and my being idle.
-        key = (grid.version, grid.cell_of(x, y), self.role is None)
-        if key == self._near_key:
+        # Drawn afresh only when I change cells or become idle or busy, or a ready task
+        # comes or goes within it: while in one cell, it is the radius where I entered.
+        key = (grid.cell_of(x, y), self.role is None)
+        if key == self._near_key and not self._near_dirty:
             return
-        self._near_key = key
+        self._near_key, self._near_dirty = key, False
         dists: list[float] = []
         radius = INF
-        for bound, ring in grid.rings(x, y):
+        for bound, group in grid.nearby(x, y):
             if len(dists) >= NEAR_TASKS:
                 dists.sort()
                 del dists[NEAR_TASKS:]
                 if bound > dists[-1]:
                     break  # no task further out can be among the nearest
-            dists.extend(math.hypot(t.location[0] - x, t.location[1] - y) for t in ring)
+            dists.extend(math.hypot(t.location[0] - x, t.location[1] - y) for t in group)
         if len(dists) >= NEAR_TASKS:
             dists.sort()
             radius = dists[NEAR_TASKS - 1]
+        self._near_at = (x, y, radius)
         if self.role is not None:
             radius = min(radius, self._radius_cap)
-        ref = self._not_worth_key
-        if (
-            ref is None
-            or math.hypot(x - ref[1], y - ref[2]) > grid.cell
-            or radius > ref[0] * NOT_WORTH_GROWTH
-        ):
-            # I moved a cell's width or my neighbourhood grew by a quarter since: what was
-            # not worth knowing may be now. Meanwhile a fact that came within reach is
-            # missed, as if its gossip had been lost (a shrinking neighbourhood misses
-            # nothing).
-            self._not_worth_key = (radius, x, y)
-            self._not_worth.clear()
         self.near_radius = radius
+
+    def _grid_changed(self, task: Task) -> None:
+        """A ready task came or went: the neighbourhood is stale if it lay within it."""
+        if self.scoped and not self._near_dirty:
+            x, y, radius = self._near_at
+            if math.hypot(task.location[0] - x, task.location[1] - y) <= radius:
+                self._near_dirty = True
+
+    def _refresh_may_matter(self) -> None:
+        """Keep `_may_matter` a superset of what `_matters` (run every step).
+
+        Drawn at (x0, y0) for radius r0 it holds the capable tasks, and their
+        prerequisites, within r0 * MAY_MATTER_GROWTH + cell of (x0, y0). While I am
+        within a cell's width of (x0, y0) and my radius below r0 * MAY_MATTER_GROWTH,
+        every task site within my radius lies in that disc, so it stays a superset."""
+        grid = self._grid
+        assert grid is not None
+        x, y = self.position
+        radius = self.near_radius
+        ref = self._may_matter_key
+        if (
+            ref is not None
+            and radius <= ref[0] * MAY_MATTER_GROWTH
+            and math.hypot(x - ref[1], y - ref[2]) <= grid.cell
+        ):
+            return
+        self._may_matter_key = (radius, x, y)
+        self._not_worth.clear()
+        if math.isinf(radius):
+            self._may_matter = None
+            return
+        reach = radius * MAY_MATTER_GROWTH + grid.cell
+        layout = grid.layout
+        i0, j0 = layout.cell_of(x - reach, y - reach)
+        i1, j1 = layout.cell_of(x + reach, y + reach)
+        cells = layout.cells
+        out: set[str] = set()
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                for t in cells.get((i, j), ()):
+                    out.add(t.id)
+                    out.update(t.hard_deps)
+                    out.update(t.soft_deps)
+        self._may_matter = frozenset(out)
 
     def next_deadline(self) -> int:
         """The step at which the core must run again even if nothing arrives."""
@@ -508,14 +565,18 @@ class RobotCore:
                 self._started_snap = frozenset(self.started)
             self._unblock(task_id)
 
+    def _holds(self, task: Task) -> bool:
+        """What the grid holds: a capable task ready to be taken up, by my knowledge."""
+        return task.id not in self.achieved and self._deps_ok(task)
+
     def _unblock(self, task_id: str) -> None:
         """Add the tasks that `task_id`'s start or completion made ready to the grid."""
         grid = self._grid
         if grid is None:
             return
         for task in self._dependents.get(task_id, ()):
-            if task.id not in self.achieved and self._deps_ok(task):
-                grid.add(task)
+            if task.id not in self.achieved and self._deps_ok(task) and grid.add(task):
+                self._grid_changed(task)
 
     def _learn_achieved(self, task_id: str, via: str) -> None:
         if task_id in self.achieved or task_id not in self.tasks:
@@ -526,7 +587,8 @@ class RobotCore:
         else:
             self._achieved_snap = frozenset(self.achieved)
         if self._grid is not None:
-            self._grid.remove(task_id)
+            if self._grid.remove(task_id):
+                self._grid_changed(self.tasks[task_id])
             self._unblock(task_id)
         self._learn_started(task_id)
         if via == "rebroadcast" and not self.scoped:  # scoped: gossip is the normal way
@@ -1020,7 +1082,7 @@ class RobotCore:
         """`select(self.candidates())`, without ranking every task of a large mission.
 
         With the construction cost (never below the travel time) and many tasks, tasks are
-        visited ring by ring outwards on a grid, and the search stops at the first ring
+        visited outwards on a grid, group by group, and the search stops at the first group
         whose distance bound exceeds the best cost found: the choice is the same."""
         grid = self._grid
         if grid is None:
@@ -1036,10 +1098,10 @@ class RobotCore:
         best_key: tuple[float, int, int, int, int, str] | None = None
         x, y = self.position
         speed = self.spec.speed
-        for bound, ring in grid.rings(x, y):
+        for bound, group in grid.nearby(x, y):
             if best is not None and bound / speed > best.cost:
                 break
-            for task in ring:
+            for task in group:
                 c = self._candidate(task, allow_free)
                 if c is not None:
                     k = rank_key(c)

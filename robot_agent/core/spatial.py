@@ -1,30 +1,57 @@
 """A uniform grid over task sites: ranks tasks by distance without scanning them all.
 
 Rules:
-- The grid's box and cells are laid out once over a set of tasks (a robot's capable
-  tasks); it holds a subset of them (those ready to be taken up), added and removed as
-  the robot learns of starts and completions.
-- `rings(x, y)` yields, for k = 0, 1, 2, ..., the tasks of the cells at Chebyshev distance
-  k from the cell holding (x, y), with a lower bound on the Euclidean distance from (x, y)
-  to any of them: (k - 1) * cell for k >= 1, 0 for k = 0. It ends when every cell is seen.
-- Cell order within a ring and task order within a cell are fixed (row-major, then the
-  build order), so iteration is deterministic. The caller keeps the search exact by
-  stopping only when a ring's bound exceeds its best cost (any cost >= travel distance).
+- The grid's box and cells are laid out once over a set of tasks (`GridLayout`, read-only,
+  shared by every robot with the same capable tasks). A `TaskGrid` holds a subset of them
+  (a robot's: those ready to be taken up), added and removed as the robot learns of
+  starts and completions.
+- A cell's content is made from the holding rule (`holds`) the first time the cell is
+  visited; until then adds and removes in it are no-ops. A robot so keeps only the cells
+  it has been near, and its grid's memory does not grow with the mission (in a
+  simulator holding every robot, robots x tasks of it would slow every step down).
+- `add` and `remove` say whether a visited cell's content changed: what a visit saw
+  stays true until one of them says so.
+- `nearby(x, y)` yields groups of tasks, each with a lower bound on the Euclidean
+  distance from (x, y) to any of them, bounds never decreasing; it ends when every cell
+  is seen. Near (x, y), a group is the cells at the same offset bound from the cell
+  holding (x, y): a cell `a` columns and `b` rows away is at least
+  cell * hypot(max(a - 1, 0), max(b - 1, 0)) away, so cells are seen about in order of
+  distance (a disc, not a square: half the cells of Chebyshev rings for the same
+  radius). Beyond SHELL_CELLS cells, whole Chebyshev rings follow, bound (k - 1) * cell.
+- Group order, cell order within a group and task order within a cell are fixed, so
+  iteration is deterministic. The caller keeps the search exact by stopping only when a
+  group's bound exceeds its best cost (any cost >= travel distance).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 
 from robot_agent.core.model import Task
 
+Cell = tuple[int, int]
+# Offsets up to this many cells away are visited by offset bound, further ones by rings.
+SHELL_CELLS = 12
 
-class TaskGrid:
-    def __init__(
-        self, tasks: Iterable[Task], ready: Iterable[Task] | None = None, per_cell: float = 2.0
-    ) -> None:
-        """Lay the grid out over `tasks` and hold `ready` (default: all of them)."""
+
+def _shells(reach: int, cell: float) -> list[tuple[float, tuple[Cell, ...]]]:
+    """The offsets within Chebyshev distance `reach`, grouped by bound, nearest first.
+
+    Bounds are capped at `reach * cell`, the bound of the ring that follows: cells of the
+    square's corners are further away than that, but must not be yielded after it."""
+    groups: dict[int, list[Cell]] = {}
+    for di in range(-reach, reach + 1):
+        for dj in range(-reach, reach + 1):
+            a, b = max(abs(di) - 1, 0), max(abs(dj) - 1, 0)
+            groups.setdefault(a * a + b * b, []).append((di, dj))
+    return [(min(math.sqrt(d2), reach) * cell, tuple(groups[d2])) for d2 in sorted(groups)]
+
+
+class GridLayout:
+    """Cells over a set of tasks' sites, about `per_cell` tasks each (read-only)."""
+
+    def __init__(self, tasks: Iterable[Task], per_cell: float = 2.0) -> None:
         items = list(tasks)
         if not items:
             raise ValueError("a task grid needs at least one task")
@@ -36,59 +63,100 @@ class TaskGrid:
         self.cell = max(side, w / 512, h / 512, 1e-6)
         self.nx = int(w / self.cell) + 1
         self.ny = int(h / self.cell) + 1
-        self.cells: dict[tuple[int, int], list[Task]] = {}
-        self.where: dict[str, tuple[int, int]] = {}
-        self.version = 0  # bumped by every add and remove
-        for t in items if ready is None else ready:
-            self.add(t)
+        cells: dict[Cell, list[Task]] = {}
+        self.where: dict[str, Cell] = {}
+        for t in items:
+            c = self.cell_of(t.location[0], t.location[1])
+            cells.setdefault(c, []).append(t)
+            self.where[t.id] = c
+        self.cells: dict[Cell, tuple[Task, ...]] = {c: tuple(ts) for c, ts in cells.items()}
+        self.reach = min(max(self.nx, self.ny) - 1, SHELL_CELLS)  # of the shells
+        self.shells = _shells(self.reach, self.cell)
 
-    def add(self, task: Task) -> None:
-        if task.id in self.where:
-            return
-        c = self.cell_of(task.location[0], task.location[1])
-        self.cells.setdefault(c, []).append(task)
-        self.where[task.id] = c
-        self.version += 1
-
-    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+    def cell_of(self, x: float, y: float) -> Cell:
         i = min(max(int((x - self.x0) / self.cell), 0), self.nx - 1)
         j = min(max(int((y - self.y0) / self.cell), 0), self.ny - 1)
         return i, j
 
-    def remove(self, task_id: str) -> None:
-        c = self.where.pop(task_id, None)
-        if c is None:
-            return
-        bucket = self.cells[c]
-        bucket[:] = [t for t in bucket if t.id != task_id]
+
+class TaskGrid:
+    def __init__(self, layout: GridLayout, holds: Callable[[Task], bool]) -> None:
+        """Hold the layout's tasks for which `holds` is true when their cell is first
+        visited, then as `add` and `remove` say (the caller keeps the two consistent)."""
+        self.layout = layout
+        self.cell = layout.cell
+        self.nx, self.ny = layout.nx, layout.ny
+        self._holds = holds
+        self._cells: dict[Cell, list[Task]] = {}  # the visited cells
+
+    def cell_of(self, x: float, y: float) -> Cell:
+        return self.layout.cell_of(x, y)
+
+    def _visit(self, c: Cell) -> list[Task]:
+        bucket = self._cells.get(c)
+        if bucket is None:
+            holds = self._holds
+            bucket = self._cells[c] = [t for t in self.layout.cells.get(c, ()) if holds(t)]
+        return bucket
+
+    def add(self, task: Task) -> bool:
+        """Hold `task`; whether a visited cell changed."""
+        bucket = self._cells.get(self.layout.where[task.id])
+        if bucket is None or task in bucket:
+            return False
+        bucket.append(task)
+        return True
+
+    def remove(self, task_id: str) -> bool:
+        """Stop holding `task_id`; whether a visited cell changed."""
+        c = self.layout.where.get(task_id)
+        bucket = self._cells.get(c) if c is not None else None
         if not bucket:
-            del self.cells[c]
-        self.version += 1
+            return False
+        kept = [t for t in bucket if t.id != task_id]
+        if len(kept) == len(bucket):
+            return False
+        bucket[:] = kept
+        return True
 
-    def __len__(self) -> int:
-        return len(self.where)
+    def held(self) -> list[Task]:
+        """Every task held (visits every cell)."""
+        return [t for c in self.layout.cells for t in self._visit(c)]
 
-    def rings(self, x: float, y: float) -> Iterator[tuple[float, list[Task]]]:
+    def nearby(self, x: float, y: float) -> Iterator[tuple[float, list[Task]]]:
         ci, cj = self.cell_of(x, y)
         # A point outside the grid's box is clamped to its nearest cell: that only makes
         # the true distances larger, so the bounds stay valid.
-        reach = max(ci, self.nx - 1 - ci, cj, self.ny - 1 - cj)
-        cells = self.cells
-        for k in range(reach + 1):
+        nx, ny = self.nx, self.ny
+        cells, static, visit = self._cells, self.layout.cells, self._visit
+        for bound, offsets in self.layout.shells:
             found: list[Task] = []
-            if k == 0:
-                found.extend(cells.get((ci, cj), ()))
-            else:
-                for i in range(ci - k, ci + k + 1):
-                    if i < 0 or i >= self.nx:
-                        continue
-                    if i in (ci - k, ci + k):
-                        js: Iterable[int] = range(cj - k, cj + k + 1)
-                    else:
-                        js = (cj - k, cj + k)
-                    for j in js:
-                        bucket = cells.get((i, j))
-                        if bucket:
-                            found.extend(bucket)
-            bound = (k - 1) * self.cell if k else 0.0
+            for di, dj in offsets:
+                i, j = ci + di, cj + dj
+                if 0 <= i < nx and 0 <= j < ny:
+                    c = (i, j)
+                    bucket = cells.get(c)
+                    if bucket is None:
+                        if c not in static:
+                            continue
+                        bucket = visit(c)
+                    if bucket:
+                        found.extend(bucket)
             yield bound, found
+        for k in range(self.layout.reach + 1, max(ci, nx - 1 - ci, cj, ny - 1 - cj) + 1):
+            found = []
+            for i in range(max(ci - k, 0), min(ci + k, nx - 1) + 1):
+                if i in (ci - k, ci + k):
+                    js: Iterable[int] = range(max(cj - k, 0), min(cj + k, ny - 1) + 1)
+                else:
+                    js = [j for j in (cj - k, cj + k) if 0 <= j < ny]
+                for j in js:
+                    c = (i, j)
+                    bucket = cells.get(c)
+                    if bucket is None:
+                        if c not in static:
+                            continue
+                        bucket = visit(c)
+                    if bucket:
+                        found.extend(bucket)
+            yield (k - 1) * self.cell, found

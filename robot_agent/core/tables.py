@@ -5,7 +5,8 @@ tables (tasks by id, the tasks it can do, what depends on what) a large team's w
 set would grow as robots x tasks, and the step would slow down from cache misses alone
 (measured: a random dict lookup costs 3.6x more over 200 dicts of 1,000 tasks than over
 25 of 125). So the simulator builds one `MissionTables` and hands it to every core; the
-per-capability views are shared among robots with the same capabilities. A deployment's
+per-capability views (and their grid layouts) are shared among robots with the same
+capabilities. A deployment's
 agent holds its own. Nothing here is mutated after construction.
 """
 
@@ -15,6 +16,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from robot_agent.core.model import RobotSpec, Task
+from robot_agent.core.spatial import GridLayout
 
 
 @dataclass(frozen=True, slots=True)
@@ -25,8 +27,6 @@ class CapableTasks:
     ids: frozenset[str]
     # task id -> the capable tasks that depend on it (hard or soft)
     dependents: dict[str, tuple[Task, ...]]
-    # the capable tasks without dependencies
-    roots: tuple[Task, ...]
 
 
 class MissionTables:
@@ -41,6 +41,7 @@ class MissionTables:
                 deps.setdefault(d, []).append(task)
         self.dependents: dict[str, tuple[Task, ...]] = {d: tuple(ts) for d, ts in deps.items()}
         self._capable: dict[frozenset[str], CapableTasks] = {}
+        self._layouts: dict[frozenset[str], GridLayout] = {}
 
     def capable(self, spec: RobotSpec) -> CapableTasks:
         """The shared view for `spec`'s capabilities (can_do depends on nothing else)."""
@@ -53,7 +54,13 @@ class MissionTables:
                 tasks,
                 ids,
                 {d: ts for d, ts in mine.items() if ts},
-                tuple(t for t in tasks if not t.hard_deps and not t.soft_deps),
             )
             self._capable[spec.capabilities] = view
         return view
+
+    def layout(self, spec: RobotSpec) -> GridLayout:
+        """The spatial grid's cells over `spec`'s capable tasks (some must exist)."""
+        layout = self._layouts.get(spec.capabilities)
+        if layout is None:
+            layout = self._layouts[spec.capabilities] = GridLayout(self.capable(spec).tasks)
+        return layout

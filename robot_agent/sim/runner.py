@@ -26,7 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from robot_agent.core.cost import CostFn, construction_cost
-from robot_agent.core.messages import Command, Message, Observation
+from robot_agent.core.messages import Achieved, Command, Message, Observation
 from robot_agent.core.model import MissionSpec, RobotSpec
 from robot_agent.core.params import CoreParams
 from robot_agent.core.robot import SCOPED_BROADCASTS, Planner, RobotCore
@@ -230,7 +230,8 @@ class Simulation:
         if not isinstance(message, SCOPED_BROADCASTS) or self._interest is None:
             return self.network.robots
         cores = self.cores
-        return sorted(r for r in self._interest.candidates(message.task) if cores[r].wants(message))
+        found = self._interest.candidates(message.task, type(message) is Achieved)
+        return sorted(r for r in found if cores[r].wants(message))
 
     def _world(self, s: int) -> None:
         executing: dict[str, list[str]] = {}
