@@ -6,9 +6,12 @@ needing 1 to 3 robots, bounded fan-in of dependencies), in three series:
   with the team (100 x 100 for 10 robots; side x sqrt(robots / 10)), so each robot has
   as many robots and tasks around it at every size;
 - team, fixed field: the same teams and missions crowded on one 100 x 100 field;
-- mission: 50 robots, 250 to 2,000 tasks, on the 100 x 100 field.
-Each size runs in a fresh process for at most `steps` simulated steps, timed REPEATS
-times (the fastest counts), and reports wall time per simulated step (and per
+- mission: 50 robots, 250 to 2,000 tasks, on the 100 x 100 field;
+- team, constant density, whole missions: the first series run to completion (at most
+  WHOLE_MAX_STEPS), end game included, where few tasks are left for many robots.
+Each size runs in a fresh process, for at most `steps` simulated steps (the first three
+series) or to the end, timed REPEATS times (the fastest counts; once only when a run
+takes over REPEAT_BELOW_S), and reports wall time per simulated step (and per
 robot-step), messages sent and deliveries per task and per robot-step (a directed
 message is one delivery, a broadcast one per recipient), and the process's peak
 resident memory. The fits are least-squares slopes of log(wall time
@@ -35,6 +38,8 @@ TEAM_SERIES = [(10, 50), (25, 125), (50, 250), (100, 500), (200, 1000)]
 TASK_SERIES = [(50, 250), (50, 500), (50, 1000), (50, 2000)]
 FIELD = 100.0  # side of the field of the fixed-field series, and of 10 robots
 REPEATS = 3  # timed runs per size; the fastest counts
+REPEAT_BELOW_S = 3.0  # a run longer than this is timed once (noise matters less)
+WHOLE_MAX_STEPS = 5000
 
 
 def dense_side(robots: int) -> float:
@@ -53,10 +58,11 @@ def measure(
     """One size, in the calling process (run it in a fresh one for the memory figure).
 
     The same seeded run is timed `repeats` times and the fastest counts: a shared
-    machine only ever adds time, and a small size's 0.1 s run is at its mercy."""
+    machine only ever adds time, and a small size's 0.1 s run is at its mercy. A run
+    longer than REPEAT_BELOW_S is not repeated."""
     spec = parse_mission(generated_mission(robots, tasks, seed, side=side)).to_spec()
-    walls = []
-    for _ in range(max(1, repeats)):
+    walls: list[float] = []
+    while len(walls) < max(1, repeats) and not (walls and walls[-1] > REPEAT_BELOW_S):
         sim = Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
         start = time.perf_counter()
         while not sim.done and sim.now < steps:
@@ -97,13 +103,15 @@ def run(out: Path, steps: int) -> dict[str, Any]:
         "team_series": [(r, t, dense_side(r)) for r, t in TEAM_SERIES],
         "team_series_fixed_field": [(r, t, FIELD) for r, t in TEAM_SERIES],
         "task_series": [(r, t, FIELD) for r, t in TASK_SERIES],
+        "team_series_whole_mission": [(r, t, dense_side(r)) for r, t in TEAM_SERIES],
     }
-    report: dict[str, Any] = {"steps_per_size": steps}
+    report: dict[str, Any] = {"steps_per_size": steps, "whole_max_steps": WHOLE_MAX_STEPS}
     for name, sizes in plan.items():
+        limit = WHOLE_MAX_STEPS if name == "team_series_whole_mission" else steps
         rows = []
         for robots, tasks, side in sizes:  # one fresh process per size: honest peak memory
             with ProcessPoolExecutor(max_workers=1) as pool:
-                rows.append(pool.submit(measure, robots, tasks, steps, 1, side).result())
+                rows.append(pool.submit(measure, robots, tasks, limit, 1, side).result())
             print(json.dumps(rows[-1]), flush=True)
         report[name] = rows
 
@@ -116,6 +124,9 @@ def run(out: Path, steps: int) -> dict[str, Any]:
             report["team_series_fixed_field"], "robots"
         ),
         "ms_per_step_vs_tasks_loglog_slope": fit(report["task_series"], "tasks"),
+        "ms_per_step_vs_robots_whole_mission_loglog_slope": fit(
+            report["team_series_whole_mission"], "robots"
+        ),
     }
     (out / "scale.json").write_text(json.dumps(report, indent=2) + "\n")
     _plot(report, out / "scale.png")
@@ -129,6 +140,7 @@ def _plot(report: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     dense, crowded = report["team_series"], report["team_series_fixed_field"]
+    whole = report["team_series_whole_mission"]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     xs = [r["robots"] for r in dense]
     panels = (
@@ -139,6 +151,7 @@ def _plot(report: dict[str, Any], path: Path) -> None:
     for ax, (key, label) in zip(axes, panels, strict=True):
         ax.plot(xs, [r[key] for r in dense], "o-", label="constant density")
         ax.plot(xs, [r[key] for r in crowded], "s-", label="fixed 100 x 100 field")
+        ax.plot(xs, [r[key] for r in whole], "^-", label="constant density, whole mission")
         ax.set_xlabel("robots (5 tasks per robot)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -152,13 +165,15 @@ def _plot(report: dict[str, Any], path: Path) -> None:
     f = report["fit"]
     ax.set_title(
         f"log-log slope {f['ms_per_step_vs_robots_loglog_slope']} (constant density), "
-        f"{f['ms_per_step_vs_robots_fixed_field_loglog_slope']} (fixed field)",
+        f"{f['ms_per_step_vs_robots_fixed_field_loglog_slope']} (fixed field),\n"
+        f"{f['ms_per_step_vs_robots_whole_mission_loglog_slope']} (whole mission)",
         fontsize=8,
     )
     mission = report["task_series"]
     fig.suptitle(
-        f"simulator scaling, first {report['steps_per_size']} steps; 50 robots with 250 to "
-        f"2,000 tasks: {mission[0]['ms_per_step']} to {mission[-1]['ms_per_step']} ms/step "
+        f"simulator scaling, first {report['steps_per_size']} steps or whole missions; "
+        f"50 robots with 250 to 2,000 tasks: {mission[0]['ms_per_step']} to "
+        f"{mission[-1]['ms_per_step']} ms/step "
         f"(slope {f['ms_per_step_vs_tasks_loglog_slope']})",
         fontsize=10,
     )
