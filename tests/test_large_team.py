@@ -14,6 +14,7 @@ from robot_agent.core.gossip import Gossip
 from robot_agent.core.messages import (
     Achieved,
     Award,
+    Bid,
     Cancel,
     Message,
     Observation,
@@ -175,6 +176,56 @@ def test_the_routing_index_reaches_every_robot_that_wants_a_broadcast() -> None:
         for msg in msgs:
             wanting = {r for r, c in sim.cores.items() if r in sim.alive and c.wants(msg)}
             assert wanting <= index.candidates(t, type(msg) is Achieved), (t, msg.kind)
+
+
+def test_a_large_team_learns_every_completion_gossip_brings_but_only_starts_that_matter() -> None:
+    """A robot that knew only the completions near it later chose far tasks long done
+    (each such offer drew a warning from every robot near the task)."""
+    core = _core(team=40, pos=(0.0, 0.0))
+    obs = Observation((0.0, 0.0), None, 0, False, True)
+    core.step(0, [obs])
+    assert not core._relevant("t99") and not core._relevant("t98")  # (90, 90), (80, 90)
+    gossip = Status(
+        "r5", None, None, None, 0.0, False, True, (90.0, 90.0), frozenset({"t99"}),
+        frozenset({"t98"}),
+    )  # fmt: skip
+    core.step(1, [obs, gossip])
+    assert "t99" in core.achieved
+    assert "t98" not in core.started
+
+
+def _offers(out: list[Message]) -> list[Offer]:
+    return [m for m in out if isinstance(m, Offer) and m.dst is None]
+
+
+def test_a_far_robot_holds_off_auctioning_so_that_a_nearer_one_opens_first() -> None:
+    """50 steps away from the nearest free task (t0), r0 waits auction_hold of them."""
+    core = _core(team=40, pos=(-50.0, 0.0))
+    obs = Observation((-50.0, 0.0), None, 0, False, True)
+    hold = int(core.params.auction_hold * 50.0)
+    assert hold >= 2
+    for now in range(hold):
+        assert not _offers(core.step(now, [obs]).messages), now
+        assert core.role is None
+    assert [m.task for m in _offers(core.step(hold, [obs]).messages)] == ["t0"]
+
+
+def test_a_held_off_robot_bids_for_the_nearer_robots_offer() -> None:
+    core = _core(team=40, pos=(-50.0, 0.0))
+    obs = Observation((-50.0, 0.0), None, 0, False, True)
+    core.step(0, [obs])
+    out = core.step(1, [obs, Offer("r5", "t0", 4)]).messages
+    assert not _offers(out)
+    bids = [m for m in out if isinstance(m, Bid)]
+    assert [(b.dst, b.task) for b in bids] == [("r5", "t0")]
+    for now in range(2, 12):  # the auction's outcome is awaited, not pre-empted
+        assert not _offers(core.step(now, [obs]).messages)
+
+
+def test_a_robot_at_its_task_does_not_hold_off() -> None:
+    core = _core(team=40, pos=(0.0, 0.0))
+    out = core.step(0, [Observation((0.0, 0.0), None, 0, False, True)]).messages
+    assert [m.task for m in _offers(out)] == ["t0"]
 
 
 # --- rumours --------------------------------------------------------------------------

@@ -40,6 +40,53 @@ def test_nearby_yields_every_task_once_with_a_valid_distance_bound(
     assert sorted(seen) == sorted(t.id for t in tasks)
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.tuples(coord, coord), min_size=40, max_size=120),
+    st.sets(st.integers(0, 119), max_size=6),
+    coord,
+    coord,
+)
+def test_a_sparse_grid_yields_its_few_tasks_nearest_first_with_valid_bounds(
+    points: list[tuple[float, float]], keep: set[int], x: float, y: float
+) -> None:
+    """Late in a mission: every cell seen, few holding a task. The search goes by those
+    cells alone, and yields what the full search would, with bounds as valid."""
+    tasks = [_task(i, px, py) for i, (px, py) in enumerate(points)]
+    kept = {f"t{i}" for i in keep if i < len(tasks)}
+    grid = TaskGrid(GridLayout(tasks), holds=lambda t: True)
+    grid.held()  # visits every cell
+    for t in tasks:
+        if t.id not in kept:
+            grid.remove(t.id)
+    assert grid.sparse == (len({grid.layout.where[t] for t in kept}) * 4 < len(grid.layout.cells))
+    seen: list[str] = []
+    last = -1.0
+    for bound, group in grid.nearby(x, y):
+        assert bound >= last
+        last = bound
+        for t in group:
+            assert math.hypot(t.location[0] - x, t.location[1] - y) >= bound - 1e-9
+            seen.append(t.id)
+    assert sorted(seen) == sorted(kept)
+    grid.add(tasks[0])  # a task back: its cell is searched again
+    assert tasks[0].id in {t.id for _, group in grid.nearby(x, y) for t in group}
+
+
+def test_a_grid_is_searched_by_its_non_empty_cells_once_all_are_seen_and_few_hold_one() -> None:
+    tasks = [_task(i, float(i % 10) * 10, float(i // 10) * 10) for i in range(100)]
+    grid = TaskGrid(GridLayout(tasks), holds=lambda t: t.id in {"t5", "t77"})
+    next(grid.nearby(0.0, 0.0))
+    assert not grid.sparse  # cells not seen yet may hold tasks
+    grid.held()
+    assert grid.sparse
+    groups = list(grid.nearby(0.0, 0.0))
+    assert [[t.id for t in g] for _, g in groups] == [["t5"], ["t77"]]
+    grid.add(tasks[0])
+    assert grid.sparse
+    assert [t.id for _, g in grid.nearby(0.0, 0.0) for t in g] == ["t0", "t5", "t77"]
+
+
 def test_removed_tasks_are_not_yielded() -> None:
     tasks = [_task(i, float(i), float(i % 7)) for i in range(30)]
     grid = TaskGrid(GridLayout(tasks), holds=lambda t: True)
@@ -73,7 +120,7 @@ def test_a_lazily_filled_grid_holds_what_its_rule_says_whenever_a_cell_is_seen(
         else:
             held.discard(task.id)
             lazy.remove(task.id)
-        next(lazy.nearby(x, y))  # visits the cells around (x, y) only
+        next(lazy.nearby(x, y), None)  # visits the cells around (x, y) only
     assert sorted(t.id for t in lazy.held()) == sorted(held)
 
 

@@ -54,6 +54,13 @@ class CoreParams:
     broadcast_team: int = 9
     # Gossip recipients of a Status per step, in a large team. >= 1.
     status_fanout: int = 4
+    # In a large team, a robot holds off opening an auction for a free task for this
+    # fraction of its travel time to it: the nearest robots open first, and the others,
+    # hearing their offers, bid instead of opening auctions of their own. Without it
+    # every idle robot auctions the task that just became ready (a herd), and precaution
+    # 2 cancels all but one auction; late in a mission, with many robots idle and few
+    # tasks ready, that grew quadratically with the team. 0 disables. >= 0.
+    auction_hold: float = 0.15
 
     def validate(self) -> CoreParams:
         checks = {
@@ -71,6 +78,7 @@ class CoreParams:
             "released_memory": self.released_memory >= 1,
             "broadcast_team": self.broadcast_team >= 2,
             "status_fanout": self.status_fanout >= 1,
+            "auction_hold": self.auction_hold >= 0,
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:

@@ -34,10 +34,15 @@ Rules (the paper's framework, DESIGN.md sections 3-5; mrcf's decisions are marke
     are taken in (`wants`) only for tasks the robot is involved in, or capable tasks
     within `near_radius` (the disc holding its NEAR_TASKS nearest ready tasks); a
     completion also where it unblocks such a task. Directed messages always are.
-  - A Status re-broadcasts a bounded gossip of the robot's knowledge (`gossip.py`), and
-    a robot learns only facts about tasks that matter to it (`_matters`): a large team's
-    robots know their part of the mission, not all of it. Missing knowledge is what lost
-    messages cause anyway: precaution 1 corrects a robot that offers a task done.
+  - A Status re-broadcasts a bounded gossip of the robot's knowledge (`gossip.py`). A
+    robot learns every completion it hears of, but a start only where it matters to it
+    (`_matters`). Missing knowledge is what lost messages cause anyway: precaution 1
+    corrects a robot that offers a task done. (Robots that learnt only the completions
+    that mattered to them picked, late in a mission, far tasks long done: each such
+    offer drew a warning from every robot near the task, 2.6 of 13.9 deliveries per
+    robot and step at 200 robots, and the offers another 3.9.)
+  - A robot holds off opening an auction for `CoreParams.auction_hold` of its travel
+    time to the task: the nearest robots open first, the others bid.
   - Action selection searches a grid of the ready capable tasks (`spatial.py`) and
     stops at the first group of cells that cannot hold a cheaper task: the same choice as ranking
     every task (any mission of more than GRID_MIN_TASKS tasks, and any large team's).
@@ -194,6 +199,11 @@ NEAR_TASKS = 24
 # drawn for its neighbourhood grown by this factor plus a grid cell's width, and drawn
 # afresh when its neighbourhood has grown more or it has moved further.
 MAY_MATTER_GROWTH = 1.25
+# A neighbourhood a ready task's coming or going made stale is drawn afresh at most once
+# per this many steps (unless the robot changed cells or roles): late in a mission the
+# neighbourhood is wide, every completion heard falls within it, and drawing it anew
+# for each was a large team's largest cost.
+NEAR_REDRAW = 8
 
 
 class RobotCore:
@@ -302,12 +312,14 @@ class RobotCore:
         self._near_key: tuple[tuple[int, int], bool] | None = None  # cell, idle
         self._near_at: tuple[float, float, float] = (0.0, 0.0, INF)  # x, y, radius uncapped
         self._near_dirty = True  # a ready task came or went within it since
+        self._near_drawn = NEVER  # the step it was drawn at
         # The tasks a fact about which may matter to me (`_matters` is false for any
         # other), None for all; drawn for `_may_matter_key`: radius, x, y.
         self._may_matter: frozenset[str] | None = None
         self._may_matter_key: tuple[float, float, float] | None = None
         # Facts among those judged not worth knowing since `_may_matter` was drawn.
         self._not_worth: set[str] = set()
+        self._hold: tuple[str, int] | None = None  # see `_holding`
         # Set by a driver that routes scoped broadcasts itself (the simulator): the inbox
         # then holds only what `wants` accepted, and is not filtered twice.
         self.prefiltered = False
@@ -427,11 +439,14 @@ class RobotCore:
         assert grid is not None
         x, y = self.position
         # Drawn afresh only when I change cells or become idle or busy, or a ready task
-        # comes or goes within it: while in one cell, it is the radius where I entered.
+        # comes or goes within it (then at most every NEAR_REDRAW steps): while in one
+        # cell, it is the radius where I entered.
         key = (grid.cell_of(x, y), self.role is None)
-        if key == self._near_key and not self._near_dirty:
+        if key == self._near_key and (
+            not self._near_dirty or self.now < self._near_drawn + NEAR_REDRAW
+        ):
             return
-        self._near_key, self._near_dirty = key, False
+        self._near_key, self._near_dirty, self._near_drawn = key, False, self.now
         dists: list[float] = []
         radius = INF
         for bound, group in grid.nearby(x, y):
@@ -673,8 +688,6 @@ class RobotCore:
             del a.bids[src]  # the bidder took up another role since: its bid is void
         if not m.achieved <= self.achieved:
             unknown = m.achieved - self.achieved
-            if self.scoped:
-                unknown = self._worth_knowing(unknown)
             for done in sorted(unknown):
                 self._learn_achieved(done, via="rebroadcast")
         if m.started and not m.started <= self.started:
@@ -1151,11 +1164,29 @@ class RobotCore:
             )
         return None
 
+    def _holding(self, t: str) -> bool:
+        """Whether I still hold off auctioning free task `t` (`CoreParams.auction_hold`).
+
+        The hold runs from the step `t` first became my choice, for `auction_hold` of my
+        travel time to it; a nearer robot's offer heard meanwhile makes me a bidder."""
+        hold = self._hold
+        if hold is None or hold[0] != t:
+            hold = self._hold = (t, self.now)
+        loc = self.tasks[t].location
+        x, y = self.position
+        travel = math.hypot(loc[0] - x, loc[1] - y) / self.spec.speed
+        if self.now < hold[1] + int(self.params.auction_hold * travel):
+            return True
+        self._hold = None
+        return False
+
     def _select_action(self) -> None:
         choice = self.best_candidate()
         if choice is None:
             return
         t = choice.task
+        if choice.kind is Kind.FREE and self.scoped and self._holding(t):
+            return
         if choice.kind is Kind.FREE:
             self._set_role(RoleEvent.OPEN_AUCTION, t)
             self.auction = _Auction(

@@ -18,6 +18,10 @@ Rules:
   cell * hypot(max(a - 1, 0), max(b - 1, 0)) away, so cells are seen about in order of
   distance (a disc, not a square: half the cells of Chebyshev rings for the same
   radius). Beyond SHELL_CELLS cells, whole Chebyshev rings follow, bound (k - 1) * cell.
+- Once every cell has been visited and few hold a task (fewer than one in SPARSE), the
+  groups are those cells alone, one per group, by the same bound (late in a mission a
+  search went through hundreds of empty cells for a few ready tasks). The bounds hold
+  either way, so a caller's search finds the same.
 - Group order, cell order within a group and task order within a cell are fixed, so
   iteration is deterministic. The caller keeps the search exact by stopping only when a
   group's bound exceeds its best cost (any cost >= travel distance).
@@ -33,6 +37,9 @@ from robot_agent.core.model import Task
 Cell = tuple[int, int]
 # Offsets up to this many cells away are visited by offset bound, further ones by rings.
 SHELL_CELLS = 12
+# A visited grid with fewer than one cell in this many holding a task is searched by its
+# non-empty cells alone.
+SPARSE = 4
 
 
 def _shells(reach: int, cell: float) -> list[tuple[float, tuple[Cell, ...]]]:
@@ -88,6 +95,8 @@ class TaskGrid:
         self.nx, self.ny = layout.nx, layout.ny
         self._holds = holds
         self._cells: dict[Cell, list[Task]] = {}  # the visited cells
+        self._unvisited = len(layout.cells)  # cells of the layout not visited yet
+        self._nonempty: set[Cell] = set()  # visited cells holding a task
 
     def cell_of(self, x: float, y: float) -> Cell:
         return self.layout.cell_of(x, y)
@@ -97,34 +106,53 @@ class TaskGrid:
         if bucket is None:
             holds = self._holds
             bucket = self._cells[c] = [t for t in self.layout.cells.get(c, ()) if holds(t)]
+            if c in self.layout.cells:
+                self._unvisited -= 1
+            if bucket:
+                self._nonempty.add(c)
         return bucket
 
     def add(self, task: Task) -> bool:
         """Hold `task`; whether a visited cell changed."""
-        bucket = self._cells.get(self.layout.where[task.id])
+        c = self.layout.where[task.id]
+        bucket = self._cells.get(c)
         if bucket is None or task in bucket:
             return False
         bucket.append(task)
+        self._nonempty.add(c)
         return True
 
     def remove(self, task_id: str) -> bool:
         """Stop holding `task_id`; whether a visited cell changed."""
         c = self.layout.where.get(task_id)
-        bucket = self._cells.get(c) if c is not None else None
+        if c is None:
+            return False
+        bucket = self._cells.get(c)
         if not bucket:
             return False
         kept = [t for t in bucket if t.id != task_id]
         if len(kept) == len(bucket):
             return False
         bucket[:] = kept
+        if not kept:
+            self._nonempty.discard(c)
         return True
 
     def held(self) -> list[Task]:
         """Every task held (visits every cell)."""
         return [t for c in self.layout.cells for t in self._visit(c)]
 
+    @property
+    def sparse(self) -> bool:
+        """Every cell visited and fewer than one in SPARSE holding a task: `nearby` then
+        goes by the non-empty cells alone."""
+        return not self._unvisited and len(self._nonempty) * SPARSE < len(self.layout.cells)
+
     def nearby(self, x: float, y: float) -> Iterator[tuple[float, list[Task]]]:
         ci, cj = self.cell_of(x, y)
+        if self.sparse:
+            yield from self._sparse(ci, cj)
+            return
         # A point outside the grid's box is clamped to its nearest cell: that only makes
         # the true distances larger, so the bounds stay valid.
         nx, ny = self.nx, self.ny
@@ -160,3 +188,15 @@ class TaskGrid:
                     if bucket:
                         found.extend(bucket)
             yield (k - 1) * self.cell, found
+
+    def _sparse(self, ci: int, cj: int) -> Iterator[tuple[float, list[Task]]]:
+        """`nearby` for a visited grid with few cells holding a task: those cells, nearest
+        first, each with the offset bound of the shells (valid at any offset)."""
+        order: list[tuple[int, Cell]] = []
+        for c in self._nonempty:
+            a, b = max(abs(c[0] - ci) - 1, 0), max(abs(c[1] - cj) - 1, 0)
+            order.append((a * a + b * b, c))
+        order.sort()
+        cell, cells = self.cell, self._cells
+        for d2, c in order:
+            yield cell * math.sqrt(d2), list(cells[c])
