@@ -24,7 +24,7 @@ from robot_agent.core.messages import (
     Warning,
 )
 from robot_agent.core.model import RobotSpec, Task
-from robot_agent.core.robot import SCOPED_BROADCASTS, RobotCore
+from robot_agent.core.robot import IDLE_REACH, NEAR_REDRAW, SCOPED_BROADCASTS, RobotCore
 from robot_agent.sim.runner import SimConfig, Simulation, run_sim
 from services.bench_deploy import generated_mission
 from services.mission import parse_mission
@@ -199,10 +199,10 @@ def _offers(out: list[Message]) -> list[Offer]:
 
 
 def test_a_far_robot_holds_off_auctioning_so_that_a_nearer_one_opens_first() -> None:
-    """50 steps away from the nearest free task (t0), r0 waits auction_hold of them."""
-    core = _core(team=40, pos=(-50.0, 0.0))
-    obs = Observation((-50.0, 0.0), None, 0, False, True)
-    hold = int(core.params.auction_hold * 50.0)
+    """30 steps away from the nearest free task (t0), r0 waits auction_hold of them."""
+    core = _core(team=40, pos=(-30.0, 0.0))
+    obs = Observation((-30.0, 0.0), None, 0, False, True)
+    hold = int(core.params.auction_hold * 30.0)
     assert hold >= 2
     for now in range(hold):
         assert not _offers(core.step(now, [obs]).messages), now
@@ -211,15 +211,34 @@ def test_a_far_robot_holds_off_auctioning_so_that_a_nearer_one_opens_first() -> 
 
 
 def test_a_held_off_robot_bids_for_the_nearer_robots_offer() -> None:
-    core = _core(team=40, pos=(-50.0, 0.0))
-    obs = Observation((-50.0, 0.0), None, 0, False, True)
+    core = _core(team=40, pos=(-30.0, 0.0))
+    obs = Observation((-30.0, 0.0), None, 0, False, True)
     core.step(0, [obs])
+    assert core.near_radius > 30.0  # t0's offer is heard
     out = core.step(1, [obs, Offer("r5", "t0", 4)]).messages
     assert not _offers(out)
     bids = [m for m in out if isinstance(m, Bid)]
     assert [(b.dst, b.task) for b in bids] == [("r5", "t0")]
     for now in range(2, 12):  # the auction's outcome is awaited, not pre-empted
         assert not _offers(core.step(now, [obs]).messages)
+
+
+def test_an_idle_robot_hears_only_near_auctions_but_still_takes_up_a_far_task() -> None:
+    """The end game: one task left, far away. The neighbourhood stays at its cap (it
+    no longer spans the field, every idle robot bidding for every task offered), and
+    the robot still offers the task it knows ready, after holding off."""
+    core = _core(team=40, pos=(0.0, 0.0))
+    obs = Observation((0.0, 0.0), None, 0, False, True)
+    done = frozenset(f"t{i}" for i in range(99))
+    gossip = Status("r5", None, None, None, 0.0, False, True, (50.0, 50.0), done, done)
+    core.step(0, [obs, gossip])
+    assert core.achieved == done
+    offered = [n for n in range(1, NEAR_REDRAW + 1) if _offers(core.step(n, [obs]).messages)]
+    # drawn afresh NEAR_REDRAW steps after the last time
+    assert core.near_radius == core._radius_cap * IDLE_REACH < math.hypot(90.0, 90.0)
+    assert not core.wants(Offer("r5", "t99", 4))
+    offered += [n for n in range(NEAR_REDRAW + 1, 40) if _offers(core.step(n, [obs]).messages)]
+    assert offered[:1] == [int(core.params.auction_hold * math.hypot(90.0, 90.0))]  # from 0
 
 
 def test_a_robot_at_its_task_does_not_hold_off() -> None:

@@ -204,6 +204,11 @@ MAY_MATTER_GROWTH = 1.25
 # neighbourhood is wide, every completion heard falls within it, and drawing it anew
 # for each was a large team's largest cost.
 NEAR_REDRAW = 8
+# An idle robot's neighbourhood is capped this many times further out than a busy one's
+# (`_radius_cap`): it bids for tasks. At 1, missions of 30 to 120 robots took up to 14%
+# more steps than uncapped; at 1.5 about as many (within the seeds' spread), with up to
+# 19% fewer messages.
+IDLE_REACH = 1.5
 
 
 class RobotCore:
@@ -302,15 +307,19 @@ class RobotCore:
         self.scoped = self.large_team and self._grid is not None
         self.near_radius = INF
         # Late in a mission few tasks are ready and the disc holding NEAR_TASKS of them
-        # grows to the whole field (every robot wanting every broadcast again): a busy
-        # robot's is capped where the mission's task density would put twice as many.
+        # grew to the whole field: every robot wanted every broadcast again, and every
+        # idle one bid for every task offered. It is capped where the mission's task
+        # density would put twice as many (IDLE_REACH times further for an idle robot,
+        # which bids). An idle robot still chooses its next task from all it knows ready
+        # (selection is not bounded); it only no longer hears of auctions far away,
+        # which nearer robots win.
         self._radius_cap = INF
         if self._grid is not None:
             g = self._grid
             area = g.nx * g.ny * g.cell * g.cell
             self._radius_cap = math.sqrt(2 * NEAR_TASKS * area / (math.pi * len(self.capable)))
         self._near_key: tuple[tuple[int, int], bool] | None = None  # cell, idle
-        self._near_at: tuple[float, float, float] = (0.0, 0.0, INF)  # x, y, radius uncapped
+        self._near_at: tuple[float, float, float] = (0.0, 0.0, INF)  # x, y, radius
         self._near_dirty = True  # a ready task came or went within it since
         self._near_drawn = NEVER  # the step it was drawn at
         # The tasks a fact about which may matter to me (`_matters` is false for any
@@ -432,9 +441,9 @@ class RobotCore:
         return out
 
     def _update_neighbourhood(self) -> None:
-        """`near_radius`: the distance from here to the NEAR_TASKS-th nearest ready task;
-        while busy at most `_radius_cap` (where the mission's density would put twice as
-        many tasks): a busy robot bids for nothing, so it need not hear of far tasks."""
+        """`near_radius`: the distance from here to the NEAR_TASKS-th nearest ready task,
+        at most `_radius_cap` (where the mission's density would put twice as many), or
+        IDLE_REACH times that while idle."""
         grid = self._grid
         assert grid is not None
         x, y = self.position
@@ -448,8 +457,10 @@ class RobotCore:
             return
         self._near_key, self._near_dirty, self._near_drawn = key, False, self.now
         dists: list[float] = []
-        radius = INF
+        cap = radius = self._radius_cap * (IDLE_REACH if self.role is None else 1.0)
         for bound, group in grid.nearby(x, y):
+            if bound > cap:
+                break  # the cap is the radius unless NEAR_TASKS tasks lie within it
             if len(dists) >= NEAR_TASKS:
                 dists.sort()
                 del dists[NEAR_TASKS:]
@@ -458,10 +469,8 @@ class RobotCore:
             dists.extend(math.hypot(t.location[0] - x, t.location[1] - y) for t in group)
         if len(dists) >= NEAR_TASKS:
             dists.sort()
-            radius = dists[NEAR_TASKS - 1]
+            radius = min(dists[NEAR_TASKS - 1], cap)
         self._near_at = (x, y, radius)
-        if self.role is not None:
-            radius = min(radius, self._radius_cap)
         self.near_radius = radius
 
     def _grid_changed(self, task: Task) -> None:
