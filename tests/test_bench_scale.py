@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from services.bench.scale import _slope, measure
+from services.bench.scale import _slope, measure, measure_side_by_side
 
 
 def test_slope_of_a_power_law_is_its_exponent() -> None:
@@ -33,3 +33,9 @@ def test_dense_side_keeps_ten_robots_per_field() -> None:
 
     assert dense_side(10) == FIELD
     assert math.isclose(dense_side(40), 2 * FIELD)
+
+
+def test_the_control_steps_independent_ten_robot_missions_side_by_side() -> None:
+    row = measure_side_by_side(robots=20, steps=5, repeats=1)
+    assert row["teams"] == 2 and row["robots"] == 20 and row["tasks"] == 100
+    assert row["steps"] == 5 and row["us_per_robot_step"] > 0

@@ -8,7 +8,12 @@ needing 1 to 3 robots, bounded fan-in of dependencies), in three series:
 - team, fixed field: the same teams and missions crowded on one 100 x 100 field;
 - mission: 50 robots, 250 to 2,000 tasks, on the 100 x 100 field;
 - team, constant density, whole missions: the first series run to completion (at most
-  WHOLE_MAX_STEPS), end game included, where few tasks are left for many robots.
+  WHOLE_MAX_STEPS), end game included, where few tasks are left for many robots;
+- control: as many robots as the first series, but in independent 10-robot missions
+  (50 tasks on a 100 x 100 field each, seeds 1, 2, ...) stepped in turn in one process.
+  Each robot does the work of a 10-robot team at every size, so what growth this series
+  shows is the process's (a larger working set: memory caches, the allocator), not
+  coordination work growing with the team.
 Each size runs in a fresh process, for at most `steps` simulated steps (the first three
 series) or to the end, timed REPEATS times (the fastest counts; once only when a run
 takes over REPEAT_BELOW_S), and reports wall time per simulated step (and per
@@ -88,6 +93,40 @@ def measure(
     }
 
 
+def measure_side_by_side(robots: int, steps: int, repeats: int = REPEATS) -> dict[str, Any]:
+    """The control: robots / 10 independent 10-robot missions, stepped in turn."""
+    teams = max(1, robots // 10)
+    specs = [
+        parse_mission(generated_mission(10, 50, seed, side=FIELD)).to_spec()
+        for seed in range(1, teams + 1)
+    ]
+    walls: list[float] = []
+    while len(walls) < max(1, repeats) and not (walls and walls[-1] > REPEAT_BELOW_S):
+        sims = [
+            Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
+            for seed, spec in enumerate(specs, start=1)
+        ]
+        start = time.perf_counter()
+        for _ in range(steps):
+            for sim in sims:
+                if not sim.done:
+                    sim.step()
+        walls.append(time.perf_counter() - start)
+    wall = min(walls)
+    robot_steps = sum(sim.now for sim in sims) * 10
+    peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {
+        "robots": teams * 10,
+        "tasks": teams * 50,
+        "teams": teams,
+        "steps": steps,
+        "wall_s": round(wall, 3),
+        "ms_per_step": round(wall / steps * 1e3, 3),
+        "us_per_robot_step": round(wall / max(robot_steps, 1) * 1e6, 1),
+        "peak_rss_mib": round(peak_kib / 1024, 1),
+    }
+
+
 def _slope(points: list[tuple[float, float]]) -> float:
     xs = [math.log(x) for x, _ in points]
     ys = [math.log(y) for _, y in points]
@@ -114,6 +153,12 @@ def run(out: Path, steps: int) -> dict[str, Any]:
                 rows.append(pool.submit(measure, robots, tasks, limit, 1, side).result())
             print(json.dumps(rows[-1]), flush=True)
         report[name] = rows
+    control = []
+    for robots, _ in TEAM_SERIES:
+        with ProcessPoolExecutor(max_workers=1) as pool:
+            control.append(pool.submit(measure_side_by_side, robots, steps).result())
+        print(json.dumps(control[-1]), flush=True)
+    report["control_side_by_side"] = control
 
     def fit(rows: list[dict[str, Any]], x: str) -> float:
         return round(_slope([(r[x], r["ms_per_step"]) for r in rows]), 2)
@@ -127,6 +172,7 @@ def run(out: Path, steps: int) -> dict[str, Any]:
         "ms_per_step_vs_robots_whole_mission_loglog_slope": fit(
             report["team_series_whole_mission"], "robots"
         ),
+        "ms_per_step_vs_robots_control_side_by_side_loglog_slope": fit(control, "robots"),
     }
     (out / "scale.json").write_text(json.dumps(report, indent=2) + "\n")
     _plot(report, out / "scale.png")
@@ -141,6 +187,7 @@ def _plot(report: dict[str, Any], path: Path) -> None:
 
     dense, crowded = report["team_series"], report["team_series_fixed_field"]
     whole = report["team_series_whole_mission"]
+    control = report["control_side_by_side"]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
     xs = [r["robots"] for r in dense]
     panels = (
@@ -152,6 +199,8 @@ def _plot(report: dict[str, Any], path: Path) -> None:
         ax.plot(xs, [r[key] for r in dense], "o-", label="constant density")
         ax.plot(xs, [r[key] for r in crowded], "s-", label="fixed 100 x 100 field")
         ax.plot(xs, [r[key] for r in whole], "^-", label="constant density, whole mission")
+        if key in control[0]:
+            ax.plot(xs, [r[key] for r in control], "x--", label="control: 10-robot missions")
         ax.set_xlabel("robots (5 tasks per robot)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -166,7 +215,8 @@ def _plot(report: dict[str, Any], path: Path) -> None:
     ax.set_title(
         f"log-log slope {f['ms_per_step_vs_robots_loglog_slope']} (constant density), "
         f"{f['ms_per_step_vs_robots_fixed_field_loglog_slope']} (fixed field),\n"
-        f"{f['ms_per_step_vs_robots_whole_mission_loglog_slope']} (whole mission)",
+        f"{f['ms_per_step_vs_robots_whole_mission_loglog_slope']} (whole mission), "
+        f"{f['ms_per_step_vs_robots_control_side_by_side_loglog_slope']} (control)",
         fontsize=8,
     )
     mission = report["task_series"]
