@@ -191,7 +191,22 @@ def test_a_large_team_learns_every_completion_gossip_brings_but_only_starts_that
     )  # fmt: skip
     core.step(1, [obs, gossip])
     assert "t99" in core.achieved
-    assert "t98" not in core.started
+    assert not core.started  # no task has a soft dependency: no start is kept at all
+
+
+def test_where_tasks_wait_on_starts_a_large_team_learns_the_starts_near_it() -> None:
+    # t1 (10, 0) waits on t0's start (0, 0), t99 (90, 90) on t98's (80, 90)
+    soft = {"t1": ("t0",), "t99": ("t98",)}
+    tasks = [Task(t.id, t.kind, t.reqcap, t.reqno, t.location, t.work, t.hard_deps,
+                  soft.get(t.id, ())) for t in _grid_tasks()]  # fmt: skip
+    roster = {f"r{i}": PUSH for i in range(40)}
+    core = RobotCore(RobotSpec("r0", PUSH, 1.0, (0.0, 0.0)), tasks, random.Random(1), roster=roster)
+    obs = Observation((0.0, 0.0), None, 0, False, True)
+    core.step(0, [obs])
+    starts = frozenset({"t0", "t98"})
+    core.step(1, [obs, Status("r5", "leader", "t0", "r5", 0.0, True, True, (0.0, 0.0),
+                              frozenset(), starts)])  # fmt: skip
+    assert "t0" in core.started and "t98" not in core.started
 
 
 def _offers(out: list[Message]) -> list[Offer]:

@@ -322,8 +322,9 @@ class RobotCore:
         self._near_at: tuple[float, float, float] = (0.0, 0.0, INF)  # x, y, radius
         self._near_dirty = True  # a ready task came or went within it since
         self._near_drawn = NEVER  # the step it was drawn at
-        # The tasks a fact about which may matter to me (`_matters` is false for any
-        # other), None for all; drawn for `_may_matter_key`: radius, x, y.
+        # The tasks a start of which may matter to me (`_matters` is false for any
+        # other), None for all; drawn for `_may_matter_key`: radius, x, y (only when a
+        # task has soft dependencies: completions are all learnt).
         self._may_matter: frozenset[str] | None = None
         self._may_matter_key: tuple[float, float, float] | None = None
         # Facts among those judged not worth knowing since `_may_matter` was drawn.
@@ -334,7 +335,8 @@ class RobotCore:
         self.prefiltered = False
         if self.scoped:
             self._update_neighbourhood()
-            self._refresh_may_matter()
+            if self._starts_matter:
+                self._refresh_may_matter()
         # counters
         self.dropped = 0
         self.ignored = 0
@@ -351,7 +353,8 @@ class RobotCore:
         scoped = self.scoped
         if scoped:
             self._update_neighbourhood()
-            self._refresh_may_matter()
+            if self._starts_matter:  # gossip of starts is all `_worth_knowing` sorts
+                self._refresh_may_matter()
             scoped = not self.prefiltered
         for item in inbox:
             handler = self._handlers.get(type(item))
@@ -581,6 +584,10 @@ class RobotCore:
         )
 
     def _learn_started(self, task_id: str) -> None:
+        if self.scoped and not self._starts_matter:
+            # No task waits on a start (no soft dependency): a large team keeps none, as
+            # its Status gossips none (a set as large as `achieved` in every robot).
+            return
         if task_id not in self.started:
             self.started.add(task_id)
             if self.scoped:
