@@ -22,7 +22,7 @@ def test_measure_reports_every_figure_for_a_small_size() -> None:
 def test_measure_reports_per_robot_step_figures_and_the_field() -> None:
     row = measure(robots=12, tasks=40, steps=10, side=200.0)
     assert row["side"] == 200.0 and row["steps"] == 10
-    assert row["us_per_robot_step"] > 0
+    assert row["us_per_robot_step"] > 0 and row["cpu_us_per_robot_step"] > 0
     # every robot sends at least its own Status each step, so it hears some
     assert row["deliveries_per_robot_step"] > 1
     assert row["deliveries_per_task"] > 0 and row["messages_per_task"] > 0

@@ -1,7 +1,7 @@
 """`mrcf bench scale`: how the simulator's cost grows with the team and the mission.
 
 Generated missions (services.bench_deploy.generated_mission: three layers of push tasks
-needing 1 to 3 robots, bounded fan-in of dependencies), in three series:
+needing 1 to 3 robots, bounded fan-in of dependencies), in five series:
 - team, constant density: 10 to 200 robots at 5 tasks per robot, on a field that grows
   with the team (100 x 100 for 10 robots; side x sqrt(robots / 10)), so each robot has
   as many robots and tasks around it at every size;
@@ -15,14 +15,15 @@ needing 1 to 3 robots, bounded fan-in of dependencies), in three series:
   shows is the process's (a larger working set: memory caches, the allocator), not
   coordination work growing with the team.
 Each size runs in a fresh process, for at most `steps` simulated steps (the first three
-series) or to the end, timed REPEATS times (the fastest counts; once only when a run
-takes over REPEAT_BELOW_S), and reports wall time per simulated step (and per
-robot-step), messages sent and deliveries per task and per robot-step (a directed
-message is one delivery, a broadcast one per recipient), and the process's peak
-resident memory. The fits are least-squares slopes of log(wall time
-per step) against log(robots) or log(tasks) (1 = linear). Teams of more than 9 robots run
-the large-team protocol (see robot_agent/core/robot.py). Timings are noisy on a shared
-machine: compare within one run.
+series and the control) or to the end, timed REPEATS times (the fastest counts; once
+only when a run takes over REPEAT_BELOW_S). It reports wall time per simulated step and
+per robot-step, the process's CPU time per robot-step (which leaves out what other
+processes on a shared machine took), messages sent and deliveries per task and per
+robot-step (a directed message is one delivery, a broadcast one per recipient), and the
+process's peak resident memory. The fits are least-squares slopes of log(wall time per
+step) against log(robots) or log(tasks) (1 = linear); `fit_cpu` the same of CPU time.
+Teams of more than 9 robots run the large-team protocol (see robot_agent/core/robot.py).
+Timings are noisy on a shared machine: compare within one run.
 """
 
 from __future__ import annotations
@@ -31,9 +32,10 @@ import json
 import math
 import resource
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from robot_agent.sim.runner import SimConfig, Simulation
 from services.bench_deploy import generated_mission
@@ -43,7 +45,7 @@ TEAM_SERIES = [(10, 50), (25, 125), (50, 250), (100, 500), (200, 1000)]
 TASK_SERIES = [(50, 250), (50, 500), (50, 1000), (50, 2000)]
 FIELD = 100.0  # side of the field of the fixed-field series, and of 10 robots
 REPEATS = 3  # timed runs per size; the fastest counts
-REPEAT_BELOW_S = 3.0  # a run longer than this is timed once (noise matters less)
+REPEAT_BELOW_S = 15.0  # a run longer than this is timed once (noise matters less)
 WHOLE_MAX_STEPS = 5000
 
 
@@ -60,20 +62,16 @@ def measure(
     side: float = FIELD,
     repeats: int = REPEATS,
 ) -> dict[str, Any]:
-    """One size, in the calling process (run it in a fresh one for the memory figure).
-
-    The same seeded run is timed `repeats` times and the fastest counts: a shared
-    machine only ever adds time, and a small size's 0.1 s run is at its mercy. A run
-    longer than REPEAT_BELOW_S is not repeated."""
+    """One size, in the calling process (run it in a fresh one for the memory figure)."""
     spec = parse_mission(generated_mission(robots, tasks, seed, side=side)).to_spec()
-    walls: list[float] = []
-    while len(walls) < max(1, repeats) and not (walls and walls[-1] > REPEAT_BELOW_S):
+
+    def run() -> Simulation:
         sim = Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
-        start = time.perf_counter()
         while not sim.done and sim.now < steps:
             sim.step()
-        walls.append(time.perf_counter() - start)
-    wall = min(walls)
+        return sim
+
+    sim, wall, cpu = _timed(run, repeats)
     result = sim.result()
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     robot_steps = max(sim.now, 1) * robots
@@ -86,6 +84,7 @@ def measure(
         "wall_s": round(wall, 3),
         "ms_per_step": round(wall / max(sim.now, 1) * 1e3, 3),
         "us_per_robot_step": round(wall / robot_steps * 1e6, 1),
+        "cpu_us_per_robot_step": round(cpu / robot_steps * 1e6, 1),
         "messages_per_task": round(result.messages / tasks, 1),
         "deliveries_per_task": round(result.delivered / tasks, 1),
         "deliveries_per_robot_step": round(result.delivered / robot_steps, 2),
@@ -100,19 +99,19 @@ def measure_side_by_side(robots: int, steps: int, repeats: int = REPEATS) -> dic
         parse_mission(generated_mission(10, 50, seed, side=FIELD)).to_spec()
         for seed in range(1, teams + 1)
     ]
-    walls: list[float] = []
-    while len(walls) < max(1, repeats) and not (walls and walls[-1] > REPEAT_BELOW_S):
+
+    def run() -> list[Simulation]:
         sims = [
             Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
             for seed, spec in enumerate(specs, start=1)
         ]
-        start = time.perf_counter()
         for _ in range(steps):
             for sim in sims:
                 if not sim.done:
                     sim.step()
-        walls.append(time.perf_counter() - start)
-    wall = min(walls)
+        return sims
+
+    sims, wall, cpu = _timed(run, repeats)
     robot_steps = sum(sim.now for sim in sims) * 10
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {
@@ -123,8 +122,28 @@ def measure_side_by_side(robots: int, steps: int, repeats: int = REPEATS) -> dic
         "wall_s": round(wall, 3),
         "ms_per_step": round(wall / steps * 1e3, 3),
         "us_per_robot_step": round(wall / max(robot_steps, 1) * 1e6, 1),
+        "cpu_us_per_robot_step": round(cpu / max(robot_steps, 1) * 1e6, 1),
         "peak_rss_mib": round(peak_kib / 1024, 1),
     }
+
+
+T = TypeVar("T")
+
+
+def _timed(run: Callable[[], T], repeats: int) -> tuple[T, float, float]:
+    """`run()`'s result, and its wall and CPU seconds: the least of `repeats` runs.
+
+    A shared machine only ever adds time, and a small size's 0.1 s run is at its mercy;
+    the CPU time leaves out what other processes took (not what they did to the
+    caches). A run longer than REPEAT_BELOW_S is not repeated."""
+    walls: list[float] = []
+    cpus: list[float] = []
+    while len(walls) < max(1, repeats) and not (walls and walls[-1] > REPEAT_BELOW_S):
+        start, start_cpu = time.perf_counter(), time.process_time()
+        out = run()
+        walls.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - start_cpu)
+    return out, min(walls), min(cpus)
 
 
 def _slope(points: list[tuple[float, float]]) -> float:
@@ -160,7 +179,10 @@ def run(out: Path, steps: int) -> dict[str, Any]:
         print(json.dumps(control[-1]), flush=True)
     report["control_side_by_side"] = control
 
-    def fit(rows: list[dict[str, Any]], x: str) -> float:
+    def fit(rows: list[dict[str, Any]], x: str, cpu: bool = False) -> float:
+        if cpu:  # CPU time per step
+            points = [(r[x], r["cpu_us_per_robot_step"] * r["robots"]) for r in rows]
+            return round(_slope(points), 2)
         return round(_slope([(r[x], r["ms_per_step"]) for r in rows]), 2)
 
     report["fit"] = {
@@ -173,6 +195,17 @@ def run(out: Path, steps: int) -> dict[str, Any]:
             report["team_series_whole_mission"], "robots"
         ),
         "ms_per_step_vs_robots_control_side_by_side_loglog_slope": fit(control, "robots"),
+    }
+    report["fit_cpu"] = {
+        "cpu_per_step_vs_robots_loglog_slope": fit(report["team_series"], "robots", True),
+        "cpu_per_step_vs_robots_fixed_field_loglog_slope": fit(
+            report["team_series_fixed_field"], "robots", True
+        ),
+        "cpu_per_step_vs_tasks_loglog_slope": fit(report["task_series"], "tasks", True),
+        "cpu_per_step_vs_robots_whole_mission_loglog_slope": fit(
+            report["team_series_whole_mission"], "robots", True
+        ),
+        "cpu_per_step_vs_robots_control_side_by_side_loglog_slope": fit(control, "robots", True),
     }
     (out / "scale.json").write_text(json.dumps(report, indent=2) + "\n")
     _plot(report, out / "scale.png")
