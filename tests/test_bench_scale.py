@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
+
+import pytest
 
 from services.bench.scale import _slope, measure, measure_side_by_side
 
@@ -22,7 +25,7 @@ def test_measure_reports_every_figure_for_a_small_size() -> None:
 def test_measure_reports_per_robot_step_figures_and_the_field() -> None:
     row = measure(robots=12, tasks=40, steps=10, side=200.0)
     assert row["side"] == 200.0 and row["steps"] == 10
-    assert row["us_per_robot_step"] > 0 and row["cpu_us_per_robot_step"] > 0
+    assert row["us_per_robot_step"] > 0
     # every robot sends at least its own Status each step, so it hears some
     assert row["deliveries_per_robot_step"] > 1
     assert row["deliveries_per_task"] > 0 and row["messages_per_task"] > 0
@@ -36,6 +39,38 @@ def test_dense_side_keeps_ten_robots_per_field() -> None:
 
 
 def test_the_control_steps_independent_ten_robot_missions_side_by_side() -> None:
-    row = measure_side_by_side(robots=20, steps=5, repeats=1)
+    row = measure_side_by_side(robots=20, steps=5)
     assert row["teams"] == 2 and row["robots"] == 20 and row["tasks"] == 100
     assert row["steps"] == 5 and row["us_per_robot_step"] > 0
+
+
+def test_run_times_every_size_once_per_round_and_keeps_the_fastest(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from services.bench import scale
+
+    monkeypatch.setattr(scale, "TEAM_SERIES", [(10, 20), (20, 40)])
+    monkeypatch.setattr(scale, "TASK_SERIES", [(10, 20), (10, 40)])
+    monkeypatch.setattr(scale, "WHOLE_MAX_STEPS", 8)
+    report = scale.run(tmp_path, steps=4, rounds=2)
+    for name in (
+        "team_series",
+        "team_series_fixed_field",
+        "task_series",
+        "team_series_whole_mission",
+        "control_side_by_side",
+    ):
+        rows = report[name]
+        assert len(rows) == 2
+        for row in rows:
+            assert len(row["wall_s_rounds"]) == 2
+            assert row["wall_s"] == min(row["wall_s_rounds"])
+    assert report["team_series_whole_mission"][0]["steps"] == 8
+    assert set(report["fit"]) == {
+        "ms_per_step_vs_robots_loglog_slope",
+        "ms_per_step_vs_robots_fixed_field_loglog_slope",
+        "ms_per_step_vs_tasks_loglog_slope",
+        "ms_per_step_vs_robots_whole_mission_loglog_slope",
+        "ms_per_step_vs_robots_control_side_by_side_loglog_slope",
+    }
+    assert (tmp_path / "scale.json").exists() and (tmp_path / "scale.png").stat().st_size > 0

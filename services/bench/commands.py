@@ -240,8 +240,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         elif args.bench == "scale":
             from services.bench.scale import run as run_scale
 
-            res = run_scale(Path(args.out), args.steps)
-            print(json.dumps({"fit": res["fit"], "fit_cpu": res["fit_cpu"]}))
+            res = run_scale(Path(args.out), args.steps, args.rounds)
+            print(json.dumps({"fit": res["fit"]}))
             print(f"wrote {args.out}/scale.json, scale.png")
             return 0
         else:
@@ -280,4 +280,7 @@ def add_parsers(bsub: Any) -> None:
     bs = bsub.add_parser("scale", help="simulator cost vs team and mission size, with a plot")
     bs.add_argument("--out", default="out/scale")
     bs.add_argument("--steps", type=int, default=150, help="simulated steps per size")
+    bs.add_argument(
+        "--rounds", type=int, default=3, help="timed runs per size, one per round; fastest counts"
+    )
     bs.set_defaults(func=cmd_bench)

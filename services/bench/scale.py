@@ -14,14 +14,16 @@ needing 1 to 3 robots, bounded fan-in of dependencies), in five series:
   Each robot does the work of a 10-robot team at every size, so what growth this series
   shows is the process's (a larger working set: memory caches, the allocator), not
   coordination work growing with the team.
-Each size runs in a fresh process, for at most `steps` simulated steps (the first three
-series and the control) or to the end, timed REPEATS times (the fastest counts; once
-only when a run takes over REPEAT_BELOW_S). It reports wall time per simulated step and
-per robot-step, the process's CPU time per robot-step (which leaves out what other
-processes on a shared machine took), messages sent and deliveries per task and per
-robot-step (a directed message is one delivery, a broadcast one per recipient), and the
-process's peak resident memory. The fits are least-squares slopes of log(wall time per
-step) against log(robots) or log(tasks) (1 = linear); `fit_cpu` the same of CPU time.
+Each size runs for at most `steps` simulated steps (the first three series and the
+control) or to the end, once per round in a fresh process (an honest peak memory), in
+ROUNDS rounds over all sizes: the fastest round counts, and every round's wall time is
+kept (`wall_s_rounds`). A shared machine only ever adds time, in bursts that can last
+seconds: a size timed several times in a row can lose all its runs to one burst, rounds
+spread them. It reports wall time per simulated step and per robot-step, messages sent
+and deliveries per task and per robot-step (a directed message is one delivery, a
+broadcast one per recipient), and the process's peak resident memory. The fits are
+least-squares slopes of log(wall time per step) against log(robots) or log(tasks)
+(1 = linear).
 Teams of more than 9 robots run the large-team protocol (see robot_agent/core/robot.py).
 Timings are noisy on a shared machine: compare within one run.
 """
@@ -35,7 +37,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 from robot_agent.sim.runner import SimConfig, Simulation
 from services.bench_deploy import generated_mission
@@ -44,8 +46,7 @@ from services.mission import parse_mission
 TEAM_SERIES = [(10, 50), (25, 125), (50, 250), (100, 500), (200, 1000)]
 TASK_SERIES = [(50, 250), (50, 500), (50, 1000), (50, 2000)]
 FIELD = 100.0  # side of the field of the fixed-field series, and of 10 robots
-REPEATS = 3  # timed runs per size; the fastest counts
-REPEAT_BELOW_S = 15.0  # a run longer than this is timed once (noise matters less)
+ROUNDS = 3  # timed runs per size, one per round; the fastest counts
 WHOLE_MAX_STEPS = 5000
 
 
@@ -60,18 +61,15 @@ def measure(
     steps: int,
     seed: int = 1,
     side: float = FIELD,
-    repeats: int = REPEATS,
 ) -> dict[str, Any]:
     """One size, in the calling process (run it in a fresh one for the memory figure)."""
     spec = parse_mission(generated_mission(robots, tasks, seed, side=side)).to_spec()
 
-    def run() -> Simulation:
-        sim = Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
-        while not sim.done and sim.now < steps:
-            sim.step()
-        return sim
-
-    sim, wall, cpu = _timed(run, repeats)
+    sim = Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
+    start = time.perf_counter()
+    while not sim.done and sim.now < steps:
+        sim.step()
+    wall = time.perf_counter() - start
     result = sim.result()
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     robot_steps = max(sim.now, 1) * robots
@@ -84,7 +82,6 @@ def measure(
         "wall_s": round(wall, 3),
         "ms_per_step": round(wall / max(sim.now, 1) * 1e3, 3),
         "us_per_robot_step": round(wall / robot_steps * 1e6, 1),
-        "cpu_us_per_robot_step": round(cpu / robot_steps * 1e6, 1),
         "messages_per_task": round(result.messages / tasks, 1),
         "deliveries_per_task": round(result.delivered / tasks, 1),
         "deliveries_per_robot_step": round(result.delivered / robot_steps, 2),
@@ -92,26 +89,23 @@ def measure(
     }
 
 
-def measure_side_by_side(robots: int, steps: int, repeats: int = REPEATS) -> dict[str, Any]:
+def measure_side_by_side(robots: int, steps: int) -> dict[str, Any]:
     """The control: robots / 10 independent 10-robot missions, stepped in turn."""
     teams = max(1, robots // 10)
     specs = [
         parse_mission(generated_mission(10, 50, seed, side=FIELD)).to_spec()
         for seed in range(1, teams + 1)
     ]
-
-    def run() -> list[Simulation]:
-        sims = [
-            Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
-            for seed, spec in enumerate(specs, start=1)
-        ]
-        for _ in range(steps):
-            for sim in sims:
-                if not sim.done:
-                    sim.step()
-        return sims
-
-    sims, wall, cpu = _timed(run, repeats)
+    sims = [
+        Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
+        for seed, spec in enumerate(specs, start=1)
+    ]
+    start = time.perf_counter()
+    for _ in range(steps):
+        for sim in sims:
+            if not sim.done:
+                sim.step()
+    wall = time.perf_counter() - start
     robot_steps = sum(sim.now for sim in sims) * 10
     peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {
@@ -122,28 +116,8 @@ def measure_side_by_side(robots: int, steps: int, repeats: int = REPEATS) -> dic
         "wall_s": round(wall, 3),
         "ms_per_step": round(wall / steps * 1e3, 3),
         "us_per_robot_step": round(wall / max(robot_steps, 1) * 1e6, 1),
-        "cpu_us_per_robot_step": round(cpu / max(robot_steps, 1) * 1e6, 1),
         "peak_rss_mib": round(peak_kib / 1024, 1),
     }
-
-
-T = TypeVar("T")
-
-
-def _timed(run: Callable[[], T], repeats: int) -> tuple[T, float, float]:
-    """`run()`'s result, and its wall and CPU seconds: the least of `repeats` runs.
-
-    A shared machine only ever adds time, and a small size's 0.1 s run is at its mercy;
-    the CPU time leaves out what other processes took (not what they did to the
-    caches). A run longer than REPEAT_BELOW_S is not repeated."""
-    walls: list[float] = []
-    cpus: list[float] = []
-    while len(walls) < max(1, repeats) and not (walls and walls[-1] > REPEAT_BELOW_S):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        out = run()
-        walls.append(time.perf_counter() - start)
-        cpus.append(time.process_time() - start_cpu)
-    return out, min(walls), min(cpus)
 
 
 def _slope(points: list[tuple[float, float]]) -> float:
@@ -155,34 +129,41 @@ def _slope(points: list[tuple[float, float]]) -> float:
     )
 
 
-def run(out: Path, steps: int) -> dict[str, Any]:
+def run(out: Path, steps: int, rounds: int = ROUNDS) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
-    plan = {
-        "team_series": [(r, t, dense_side(r)) for r, t in TEAM_SERIES],
-        "team_series_fixed_field": [(r, t, FIELD) for r, t in TEAM_SERIES],
-        "task_series": [(r, t, FIELD) for r, t in TASK_SERIES],
-        "team_series_whole_mission": [(r, t, dense_side(r)) for r, t in TEAM_SERIES],
+    plan: dict[str, list[tuple[Callable[..., dict[str, Any]], tuple[Any, ...]]]] = {
+        "team_series": [(measure, (r, t, steps, 1, dense_side(r))) for r, t in TEAM_SERIES],
+        "team_series_fixed_field": [(measure, (r, t, steps, 1, FIELD)) for r, t in TEAM_SERIES],
+        "task_series": [(measure, (r, t, steps, 1, FIELD)) for r, t in TASK_SERIES],
+        "team_series_whole_mission": [
+            (measure, (r, t, WHOLE_MAX_STEPS, 1, dense_side(r))) for r, t in TEAM_SERIES
+        ],
+        "control_side_by_side": [(measure_side_by_side, (r, steps)) for r, _ in TEAM_SERIES],
     }
-    report: dict[str, Any] = {"steps_per_size": steps, "whole_max_steps": WHOLE_MAX_STEPS}
-    for name, sizes in plan.items():
-        limit = WHOLE_MAX_STEPS if name == "team_series_whole_mission" else steps
-        rows = []
-        for robots, tasks, side in sizes:  # one fresh process per size: honest peak memory
-            with ProcessPoolExecutor(max_workers=1) as pool:
-                rows.append(pool.submit(measure, robots, tasks, limit, 1, side).result())
-            print(json.dumps(rows[-1]), flush=True)
-        report[name] = rows
-    control = []
-    for robots, _ in TEAM_SERIES:
-        with ProcessPoolExecutor(max_workers=1) as pool:
-            control.append(pool.submit(measure_side_by_side, robots, steps).result())
-        print(json.dumps(control[-1]), flush=True)
-    report["control_side_by_side"] = control
+    best: dict[tuple[str, int], dict[str, Any]] = {}
+    walls: dict[tuple[str, int], list[float]] = {}
+    for n in range(1, max(1, rounds) + 1):
+        for name, jobs in plan.items():
+            for i, (fn, args) in enumerate(jobs):
+                with ProcessPoolExecutor(max_workers=1) as pool:  # fresh: honest peak memory
+                    row = pool.submit(fn, *args).result()
+                print(json.dumps({"round": n, "series": name, **row}), flush=True)
+                key = (name, i)
+                walls.setdefault(key, []).append(row["wall_s"])
+                if key not in best or row["wall_s"] < best[key]["wall_s"]:
+                    best[key] = row
+    report: dict[str, Any] = {
+        "steps_per_size": steps,
+        "whole_max_steps": WHOLE_MAX_STEPS,
+        "rounds": max(1, rounds),
+    }
+    for name, jobs in plan.items():
+        report[name] = [
+            {**best[(name, i)], "wall_s_rounds": walls[(name, i)]} for i in range(len(jobs))
+        ]
+    control = report["control_side_by_side"]
 
-    def fit(rows: list[dict[str, Any]], x: str, cpu: bool = False) -> float:
-        if cpu:  # CPU time per step
-            points = [(r[x], r["cpu_us_per_robot_step"] * r["robots"]) for r in rows]
-            return round(_slope(points), 2)
+    def fit(rows: list[dict[str, Any]], x: str) -> float:
         return round(_slope([(r[x], r["ms_per_step"]) for r in rows]), 2)
 
     report["fit"] = {
@@ -195,17 +176,6 @@ def run(out: Path, steps: int) -> dict[str, Any]:
             report["team_series_whole_mission"], "robots"
         ),
         "ms_per_step_vs_robots_control_side_by_side_loglog_slope": fit(control, "robots"),
-    }
-    report["fit_cpu"] = {
-        "cpu_per_step_vs_robots_loglog_slope": fit(report["team_series"], "robots", True),
-        "cpu_per_step_vs_robots_fixed_field_loglog_slope": fit(
-            report["team_series_fixed_field"], "robots", True
-        ),
-        "cpu_per_step_vs_tasks_loglog_slope": fit(report["task_series"], "tasks", True),
-        "cpu_per_step_vs_robots_whole_mission_loglog_slope": fit(
-            report["team_series_whole_mission"], "robots", True
-        ),
-        "cpu_per_step_vs_robots_control_side_by_side_loglog_slope": fit(control, "robots", True),
     }
     (out / "scale.json").write_text(json.dumps(report, indent=2) + "\n")
     _plot(report, out / "scale.png")
