@@ -202,8 +202,13 @@ def _plot(report: dict[str, Any], path: Path) -> None:
         ax.plot(xs, [r[key] for r in dense], "o-", label="constant density")
         ax.plot(xs, [r[key] for r in crowded], "s-", label="fixed 100 x 100 field")
         ax.plot(xs, [r[key] for r in whole], "^-", label="constant density, whole mission")
-        if key in control[0]:
-            ax.plot(xs, [r[key] for r in control], "x--", label="control: 10-robot missions")
+        if key in control[0]:  # its own sizes: whole 10-robot missions (20 for 25)
+            ax.plot(
+                [r["robots"] for r in control],
+                [r[key] for r in control],
+                "x--",
+                label="control: 10-robot missions",
+            )
         ax.set_xlabel("robots (5 tasks per robot)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
