@@ -237,6 +237,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
             res = bench_mtsp(args.instance, args.salesmen, args.objective, args.loss, args.seeds)
         elif args.bench == "mrta":
             res = bench_mrta(args.instance, args.loss, args.seeds)
+        elif args.bench == "teams":
+            from services.bench.teams import run as run_teams
+
+            rows = run_teams(args.robots, args.loss, args.seeds)
+            for row in rows:
+                print(json.dumps(row))
+            ok = all(r["completed"] == r["runs"] and r["violations"] == 0 for r in rows)
+            return 0 if ok else 1
         elif args.bench == "scale":
             from services.bench.scale import run as run_scale
 
@@ -254,6 +262,38 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return 1
     print(json.dumps(res) if args.json else json.dumps(res, indent=2))
     return 0 if res.get("valid", True) else 1
+
+
+def _team_sizes(text: str) -> list[int]:
+    """`--robots`: comma-separated team sizes, each more than 9 (a large team)."""
+    try:
+        sizes = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of integers: {text!r}") from None
+    if any(n < 10 for n in sizes):
+        raise argparse.ArgumentTypeError("team sizes must be at least 10 (a large team)")
+    return sizes
+
+
+def _losses(text: str) -> list[float]:
+    """`--loss`: comma-separated message loss rates in [0, 1)."""
+    try:
+        rates = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+    if any(not 0.0 <= p < 1.0 for p in rates):
+        raise argparse.ArgumentTypeError("loss rates must be in [0, 1)")
+    return rates
+
+
+def _positive(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError("must be at least 1")
+    return n
 
 
 def add_parsers(bsub: Any) -> None:
@@ -277,6 +317,11 @@ def add_parsers(bsub: Any) -> None:
     bq.add_argument("--time-limit", type=float, default=10.0, help="OR-Tools seconds")
     bq.add_argument("--m", default="2,3,5,7")
     bq.set_defaults(func=cmd_bench)
+    bt = bsub.add_parser("teams", help="large teams under loss and a kill: completion, steps")
+    bt.add_argument("--robots", type=_team_sizes, default=[30, 60, 120], help="e.g. 30,60,120")
+    bt.add_argument("--loss", type=_losses, default=[0.0, 0.3, 0.5], help="e.g. 0,0.3,0.5")
+    bt.add_argument("--seeds", type=_positive, default=4)
+    bt.set_defaults(func=cmd_bench)
     bs = bsub.add_parser("scale", help="simulator cost vs team and mission size, with a plot")
     bs.add_argument("--out", default="out/scale")
     bs.add_argument("--steps", type=int, default=150, help="simulated steps per size")
