@@ -30,6 +30,7 @@ from typing import Any, NoReturn
 import httpx
 
 from services import launcher
+from services.argtypes import floats, ints
 from services.mission import MissionError, load_mission
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -46,24 +47,6 @@ def _schedule(items: Sequence[str], what: str) -> tuple[tuple[str, int], ...]:
             raise argparse.ArgumentTypeError(f"--{what} expects ID@STEP (e.g. r7@40), got {item!r}")
         out.append((robot, int(step)))
     return tuple(out)
-
-
-def _floats(text: str) -> list[float]:
-    try:
-        return [float(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers, got {text!r}"
-        ) from None
-
-
-def _ints(text: str) -> list[int]:
-    try:
-        return [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated integers, got {text!r}"
-        ) from None
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
@@ -641,8 +624,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("experiment", help="run the paper's loss x failures grid")
     e.add_argument("--mission", required=True)
-    e.add_argument("--loss", type=_floats, default=[0, 0.1, 0.2, 0.3, 0.4, 0.5])
-    e.add_argument("--failures", type=_ints, default=[0, 1, 2])
+    e.add_argument("--loss", type=floats, default=[0, 0.1, 0.2, 0.3, 0.4, 0.5])
+    e.add_argument("--failures", type=ints, default=[0, 1, 2])
     e.add_argument("--seeds", type=int, default=100)
     e.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     e.add_argument("--out", required=True)

@@ -22,4 +22,4 @@ def test_the_teams_bench_refuses_bad_arguments(capsys: pytest.CaptureFixture[str
             main(["bench", "teams", *bad])
         assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert "not a list of integers" in err and "at least 10" in err and "[0, 1)" in err
+    assert "comma-separated integers" in err and "at least 10" in err and "[0, 1)" in err

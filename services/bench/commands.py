@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from services.argtypes import floats, ints
 from services.bench.instances import (
     BENCH_DIR,
     InstanceError,
@@ -266,10 +267,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def _team_sizes(text: str) -> list[int]:
     """`--robots`: comma-separated team sizes, each more than 9 (a large team)."""
-    try:
-        sizes = [int(x) for x in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a list of integers: {text!r}") from None
+    sizes = ints(text)
     if any(n < 10 for n in sizes):
         raise argparse.ArgumentTypeError("team sizes must be at least 10 (a large team)")
     return sizes
@@ -277,16 +275,14 @@ def _team_sizes(text: str) -> list[int]:
 
 def _losses(text: str) -> list[float]:
     """`--loss`: comma-separated message loss rates in [0, 1)."""
-    try:
-        rates = [float(x) for x in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from None
+    rates = floats(text)
     if any(not 0.0 <= p < 1.0 for p in rates):
         raise argparse.ArgumentTypeError("loss rates must be in [0, 1)")
     return rates
 
 
-def _positive(text: str) -> int:
+def _count(text: str) -> int:
+    """An integer of at least 1."""
     try:
         n = int(text)
     except ValueError:
@@ -320,7 +316,7 @@ def add_parsers(bsub: Any) -> None:
     bt = bsub.add_parser("teams", help="large teams under loss and a kill: completion, steps")
     bt.add_argument("--robots", type=_team_sizes, default=[30, 60, 120], help="e.g. 30,60,120")
     bt.add_argument("--loss", type=_losses, default=[0.0, 0.3, 0.5], help="e.g. 0,0.3,0.5")
-    bt.add_argument("--seeds", type=_positive, default=4)
+    bt.add_argument("--seeds", type=_count, default=4)
     bt.set_defaults(func=cmd_bench)
     bs = bsub.add_parser("scale", help="simulator cost vs team and mission size, with a plot")
     bs.add_argument("--out", default="out/scale")

@@ -92,13 +92,12 @@ def measure(
 def measure_side_by_side(robots: int, steps: int) -> dict[str, Any]:
     """The control: robots / 10 independent 10-robot missions, stepped in turn."""
     teams = max(1, robots // 10)
-    specs = [
-        parse_mission(generated_mission(10, 50, seed, side=FIELD)).to_spec()
-        for seed in range(1, teams + 1)
-    ]
     sims = [
-        Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
-        for seed, spec in enumerate(specs, start=1)
+        Simulation(
+            parse_mission(generated_mission(10, 50, seed, side=FIELD)).to_spec(),
+            SimConfig(seed=seed, loss=0.0, record_trace=False),
+        )
+        for seed in range(1, teams + 1)
     ]
     start = time.perf_counter()
     for _ in range(steps):
