@@ -194,6 +194,31 @@ def test_a_large_team_learns_every_completion_gossip_brings_but_only_starts_that
     assert not core.started  # no task has a soft dependency: no start is kept at all
 
 
+def test_a_far_completion_is_only_remembered_and_counts_once_its_cell_is_seen() -> None:
+    """Most completions a large team's robot hears of are far away: it remembers them and
+    passes them on without touching its grid; where it later looks, they count."""
+    core = _core(team=40, pos=(0.0, 0.0))
+    obs = Observation((0.0, 0.0), None, 0, False, True)
+    core.step(0, [obs])
+    grid = core._grid
+    assert grid is not None
+    seen = {c: list(b) for c, b in grid._cells.items()}
+    far = frozenset({"t9", "t99"})  # (90, 0), (90, 90); t19 (90, 10) waits on t9
+    assert core._far("t9") and core._far("t99")
+    core.step(1, [obs, Status("r5", None, None, None, 0.0, False, True, (90.0, 90.0), far,
+                              frozenset())])  # fmt: skip
+    assert far <= core.achieved
+    assert {c: list(b) for c, b in grid._cells.items()} == seen  # none visited or changed
+    assert far <= set(core._gossip_achieved.items)
+    held = {t.id for t in grid.held()}  # every cell seen now, filled from what it knows
+    assert "t19" in held and not held & far
+    assert "t10" not in held  # still waits on t0
+    assert not core._far("t0")  # (0, 0): near, and what waits on it is near too
+    core.step(2, [obs, Status("r5", None, None, None, 0.0, False, True, (0.0, 0.0),
+                              frozenset({"t0"}), frozenset())])  # fmt: skip
+    assert "t10" in {t.id for t in grid.held()} and "t0" not in {t.id for t in grid.held()}
+
+
 def test_where_tasks_wait_on_starts_a_large_team_learns_the_starts_near_it() -> None:
     # t1 (10, 0) waits on t0's start (0, 0), t99 (90, 90) on t98's (80, 90)
     soft = {"t1": ("t0",), "t99": ("t98",)}

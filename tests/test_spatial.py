@@ -16,6 +16,7 @@ from services.bench_deploy import generated_mission
 from services.mission import parse_mission
 
 coord = st.floats(min_value=-50, max_value=150, allow_nan=False)
+OPS = ["add", "remove", "search"]
 
 
 def _task(i: int, x: float, y: float) -> Task:
@@ -122,6 +123,65 @@ def test_a_lazily_filled_grid_holds_what_its_rule_says_whenever_a_cell_is_seen(
             lazy.remove(task.id)
         next(lazy.nearby(x, y), None)  # visits the cells around (x, y) only
     assert sorted(t.id for t in lazy.held()) == sorted(held)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.tuples(coord, coord), min_size=1, max_size=80),
+    st.lists(st.tuples(st.sampled_from(OPS), st.integers(0, 79), st.integers(0, 3)), max_size=40),
+    st.lists(st.tuples(coord, coord), min_size=1, max_size=3),
+)
+def test_searches_that_skip_groups_known_empty_find_what_a_fresh_grid_finds(
+    points: list[tuple[float, float]],
+    ops: list[tuple[str, int, int]],
+    origins: list[tuple[float, float]],
+) -> None:
+    """Searches from a few points, some stopped early, between adds and removes: each one
+    run to its end yields the held tasks, with valid bounds, as a grid never searched
+    before does (the groups a search skips as known empty hold nothing)."""
+    tasks = [_task(i, px, py) for i, (px, py) in enumerate(points)]
+    held = {t.id for t in tasks}
+    layout = GridLayout(tasks)
+    grid = TaskGrid(layout, holds=lambda t: t.id in held)
+    for op, i, k in ops:
+        task = tasks[i % len(tasks)]
+        x, y = origins[k % len(origins)]
+        if op == "add":
+            held.add(task.id)
+            grid.add(task)
+        elif op == "remove":
+            held.discard(task.id)
+            grid.remove(task.id)
+        else:
+            for n, _ in enumerate(grid.nearby(x, y)):
+                if n == i % 5:
+                    break  # a caller that found what it sought
+        seen: list[str] = []
+        last = -1.0
+        for bound, group in grid.nearby(x, y):
+            assert bound >= last
+            last = bound
+            for t in group:
+                assert math.hypot(t.location[0] - x, t.location[1] - y) >= bound - 1e-9
+                seen.append(t.id)
+        fresh = TaskGrid(layout, holds=lambda t: t.id in held)
+        assert sorted(seen) == sorted(t.id for _, g in fresh.nearby(x, y) for t in g)
+        assert sorted(seen) == sorted(held)
+
+
+def test_a_search_from_the_same_cell_skips_the_groups_found_empty_until_one_is_filled() -> None:
+    tasks = [_task(i, float(i % 10) * 10, float(i // 10) * 10) for i in range(100)]
+    far = {t.id for t in tasks if t.location[0] >= 60}  # the half away from (0, 0)
+    grid = TaskGrid(GridLayout(tasks), holds=lambda t: t.id in far)
+    first = [(b, [t.id for t in g]) for b, g in grid.nearby(0.0, 0.0)]
+    assert not grid.sparse  # searched group by group, not by its non-empty cells
+    again = [(b, [t.id for t in g]) for b, g in grid.nearby(0.0, 0.0)]
+    assert again == [(b, g) for b, g in first if g]  # the empty groups are skipped
+    grid.add(tasks[11])  # into a group skipped since
+    got = [t.id for _, g in grid.nearby(0.0, 0.0) for t in g]
+    assert got[0] == "t11" and sorted(got) == sorted(far | {"t11"})
+    # from another cell, every group is searched afresh
+    assert sorted(t.id for _, g in grid.nearby(50.0, 50.0) for t in g) == sorted(got)
 
 
 def test_a_robot_of_a_large_team_fills_only_the_cells_near_its_path() -> None:

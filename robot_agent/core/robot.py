@@ -262,6 +262,7 @@ class RobotCore:
             and (len(self.capable) > GRID_MIN_TASKS or self.large_team)
         ):
             self._grid = TaskGrid(tables.layout(spec), holds=self._holds)
+        self._footprints = tables.footprints(spec) if self._grid is not None else {}
         # other robots' last known position, task, role, health (their Status; planner only)
         self.positions: dict[str, tuple[float, float]] = {}
         self.peer_task: dict[str, str | None] = {}
@@ -606,8 +607,28 @@ class RobotCore:
         if grid is None:
             return
         for task in self._dependents.get(task_id, ()):
-            if task.id not in self.achieved and self._deps_ok(task) and grid.add(task):
+            # A cell not visited yet is filled by the holding rule when it is: nothing to do.
+            if (
+                grid.visited(task)
+                and task.id not in self.achieved
+                and self._deps_ok(task)
+                and grid.add(task)
+            ):
                 self._grid_changed(task)
+
+    def _far(self, task_id: str) -> bool:
+        """Nothing of mine hangs on `task_id`: I am not involved in it and neither it nor
+        a task depending on it lies in a grid cell I have visited (a cell not visited is
+        filled from what I know when it is)."""
+        grid = self._grid
+        assert grid is not None
+        return (
+            task_id != self.task
+            and task_id not in self.views
+            and task_id not in self.awards
+            and task_id not in self.pending_bids
+            and grid.untouched(self._footprints.get(task_id, ()))
+        )
 
     def _learn_achieved(self, task_id: str, via: str) -> None:
         if task_id in self.achieved or task_id not in self.tasks:
@@ -615,6 +636,13 @@ class RobotCore:
         self.achieved.add(task_id)
         if self.scoped:
             self._gossip_achieved.add(task_id)
+            if self._far(task_id):
+                # A large team hears of every completion, most of them far away: only
+                # remember it (and its start), as the full path below would.
+                if self._starts_matter and task_id not in self.started:
+                    self.started.add(task_id)
+                    self._gossip_started.add(task_id)
+                return
         else:
             self._achieved_snap = frozenset(self.achieved)
         if self._grid is not None:

@@ -18,6 +18,13 @@ Rules:
   cell * hypot(max(a - 1, 0), max(b - 1, 0)) away, so cells are seen about in order of
   distance (a disc, not a square: half the cells of Chebyshev rings for the same
   radius). Beyond SHELL_CELLS cells, whole Chebyshev rings follow, bound (k - 1) * cell.
+- A search remembers which of its groups held nothing (`_void`, from the cell it started
+  in): the next search from that cell skips them, until an `add` into one of them. Late
+  in a mission an idle robot stays put and searched, every step, through the same empty
+  cells out to the few tasks still ready; the cells are visited already and only an
+  `add` can fill one, so skipping them yields the same tasks (a caller can see no
+  difference: an empty group adds nothing, and any stop it would have caused the next
+  group, with a bound as large or larger, causes too).
 - Once every cell has been visited and few hold a task (fewer than one in SPARSE), the
   groups are those cells alone, one per group, by the same bound (late in a mission a
   search went through hundreds of empty cells for a few ready tasks). The bounds hold
@@ -79,6 +86,22 @@ class GridLayout:
         self.cells: dict[Cell, tuple[Task, ...]] = {c: tuple(ts) for c, ts in cells.items()}
         self.reach = min(max(self.nx, self.ny) - 1, SHELL_CELLS)  # of the shells
         self.shells = _shells(self.reach, self.cell)
+        # offset bound (a * a + b * b of `_shells`) -> the index of its group
+        self._shell_of: dict[int, int] = {}
+        for n, (_, offsets) in enumerate(self.shells):
+            di, dj = offsets[0]
+            a, b = max(abs(di) - 1, 0), max(abs(dj) - 1, 0)
+            self._shell_of[a * a + b * b] = n
+
+    def group_of(self, c: Cell, origin: Cell) -> int:
+        """The index of the group holding cell `c` in `TaskGrid.nearby` from `origin`:
+        the shells first, then one Chebyshev ring each."""
+        di, dj = abs(c[0] - origin[0]), abs(c[1] - origin[1])
+        k = max(di, dj)
+        if k > self.reach:
+            return len(self.shells) + k - self.reach - 1
+        a, b = max(di - 1, 0), max(dj - 1, 0)
+        return self._shell_of[a * a + b * b]
 
     def cell_of(self, x: float, y: float) -> Cell:
         i = min(max(int((x - self.x0) / self.cell), 0), self.nx - 1)
@@ -97,6 +120,10 @@ class TaskGrid:
         self._cells: dict[Cell, list[Task]] = {}  # the visited cells
         self._unvisited = len(layout.cells)  # cells of the layout not visited yet
         self._nonempty: set[Cell] = set()  # visited cells holding a task
+        # The groups of `nearby` from `_void_at` known to hold nothing: _void[n] is 1 for
+        # group n (`GridLayout.group_of`).
+        self._void_at: Cell | None = None
+        self._void = bytearray(len(layout.shells) + max(self.nx, self.ny) + 1)
 
     def cell_of(self, x: float, y: float) -> Cell:
         return self.layout.cell_of(x, y)
@@ -120,7 +147,18 @@ class TaskGrid:
             return False
         bucket.append(task)
         self._nonempty.add(c)
+        if self._void_at is not None:
+            self._void[self.layout.group_of(c, self._void_at)] = 0
         return True
+
+    def untouched(self, cells: Iterable[Cell]) -> bool:
+        """Whether none of `cells` has been visited."""
+        seen = self._cells
+        return not any(c in seen for c in cells)
+
+    def visited(self, task: Task) -> bool:
+        """Whether `task`'s cell has been visited (`add` and `remove` act there only)."""
+        return self.layout.where[task.id] in self._cells
 
     def remove(self, task_id: str) -> bool:
         """Stop holding `task_id`; whether a visited cell changed."""
@@ -155,9 +193,17 @@ class TaskGrid:
             return
         # A point outside the grid's box is clamped to its nearest cell: that only makes
         # the true distances larger, so the bounds stay valid.
+        void = self._void
+        if (ci, cj) != self._void_at:
+            self._void_at = (ci, cj)
+            void[:] = bytes(len(void))
         nx, ny = self.nx, self.ny
         cells, static, visit = self._cells, self.layout.cells, self._visit
-        for bound, offsets in self.layout.shells:
+        shells = self.layout.shells
+        for n in range(len(shells)):
+            if void[n]:
+                continue
+            bound, offsets = shells[n]
             found: list[Task] = []
             for di, dj in offsets:
                 i, j = ci + di, cj + dj
@@ -170,8 +216,14 @@ class TaskGrid:
                         bucket = visit(c)
                     if bucket:
                         found.extend(bucket)
+            if not found:
+                void[n] = 1
             yield bound, found
-        for k in range(self.layout.reach + 1, max(ci, nx - 1 - ci, cj, ny - 1 - cj) + 1):
+        reach, first_ring = self.layout.reach, len(shells)
+        for k in range(reach + 1, max(ci, nx - 1 - ci, cj, ny - 1 - cj) + 1):
+            n = first_ring + k - reach - 1
+            if void[n]:
+                continue
             found = []
             for i in range(max(ci - k, 0), min(ci + k, nx - 1) + 1):
                 if i in (ci - k, ci + k):
@@ -187,6 +239,8 @@ class TaskGrid:
                         bucket = visit(c)
                     if bucket:
                         found.extend(bucket)
+            if not found:
+                void[n] = 1
             yield (k - 1) * self.cell, found
 
     def _sparse(self, ci: int, cj: int) -> Iterator[tuple[float, list[Task]]]:

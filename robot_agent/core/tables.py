@@ -16,7 +16,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from robot_agent.core.model import RobotSpec, Task
-from robot_agent.core.spatial import GridLayout
+from robot_agent.core.spatial import Cell, GridLayout
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,6 +42,7 @@ class MissionTables:
         self.dependents: dict[str, tuple[Task, ...]] = {d: tuple(ts) for d, ts in deps.items()}
         self._capable: dict[frozenset[str], CapableTasks] = {}
         self._layouts: dict[frozenset[str], GridLayout] = {}
+        self._footprints: dict[frozenset[str], dict[str, tuple[Cell, ...]]] = {}
 
     def capable(self, spec: RobotSpec) -> CapableTasks:
         """The shared view for `spec`'s capabilities (can_do depends on nothing else)."""
@@ -64,3 +65,20 @@ class MissionTables:
         if layout is None:
             layout = self._layouts[spec.capabilities] = GridLayout(self.capable(spec).tasks)
         return layout
+
+    def footprints(self, spec: RobotSpec) -> dict[str, tuple[Cell, ...]]:
+        """Task id -> the grid cells (of `layout(spec)`) where learning of its completion
+        or start changes something: its own cell if capable, its capable dependents'.
+        A task with none is not a key."""
+        out = self._footprints.get(spec.capabilities)
+        if out is None:
+            layout, view = self.layout(spec), self.capable(spec)
+            out = {}
+            for t in self.tasks:
+                ids = [t] if t in view.ids else []
+                ids += [d.id for d in view.dependents.get(t, ())]
+                cells = tuple(dict.fromkeys(layout.where[i] for i in ids))
+                if cells:
+                    out[t] = cells
+            self._footprints[spec.capabilities] = out
+        return out
