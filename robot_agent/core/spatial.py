@@ -153,8 +153,7 @@ class TaskGrid:
 
     def untouched(self, cells: Iterable[Cell]) -> bool:
         """Whether none of `cells` has been visited."""
-        seen = self._cells
-        return not any(c in seen for c in cells)
+        return self._cells.keys().isdisjoint(cells)
 
     def visited(self, task: Task) -> bool:
         """Whether `task`'s cell has been visited (`add` and `remove` act there only)."""
