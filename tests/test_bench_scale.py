@@ -73,4 +73,6 @@ def test_run_times_every_size_once_per_round_and_keeps_the_fastest(
         "ms_per_step_vs_robots_whole_mission_loglog_slope",
         "ms_per_step_vs_robots_control_side_by_side_loglog_slope",
     }
+    assert set(report["fit_rounds"]) == set(report["fit"])
+    assert all(len(slopes) == 2 for slopes in report["fit_rounds"].values())
     assert (tmp_path / "scale.json").exists() and (tmp_path / "scale.png").stat().st_size > 0

@@ -250,7 +250,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             from services.bench.scale import run as run_scale
 
             res = run_scale(Path(args.out), args.steps, args.rounds)
-            print(json.dumps({"fit": res["fit"]}))
+            print(json.dumps({"fit": res["fit"], "fit_rounds": res["fit_rounds"]}))
             print(f"wrote {args.out}/scale.json, scale.png")
             return 0
         else:

@@ -23,7 +23,8 @@ spread them. It reports wall time per simulated step and per robot-step, message
 and deliveries per task and per robot-step (a directed message is one delivery, a
 broadcast one per recipient), and the process's peak resident memory. The fits are
 least-squares slopes of log(wall time per step) against log(robots) or log(tasks)
-(1 = linear).
+(1 = linear), from the fastest round of each size; `fit_rounds` holds the same fits
+from each round alone, whose spread shows the machine's noise.
 Teams of more than 9 robots run the large-team protocol (see robot_agent/core/robot.py).
 Timings are noisy on a shared machine: compare within one run.
 """
@@ -160,21 +161,33 @@ def run(out: Path, steps: int, rounds: int = ROUNDS) -> dict[str, Any]:
         report[name] = [
             {**best[(name, i)], "wall_s_rounds": walls[(name, i)]} for i in range(len(jobs))
         ]
-    control = report["control_side_by_side"]
 
     def fit(rows: list[dict[str, Any]], x: str) -> float:
         return round(_slope([(r[x], r["ms_per_step"]) for r in rows]), 2)
 
-    report["fit"] = {
-        "ms_per_step_vs_robots_loglog_slope": fit(report["team_series"], "robots"),
-        "ms_per_step_vs_robots_fixed_field_loglog_slope": fit(
-            report["team_series_fixed_field"], "robots"
+    def fit_round(rows: list[dict[str, Any]], x: str, n: int) -> float:
+        # steps are the same in every round (seeded): a round's time per step is its own
+        return round(_slope([(r[x], r["wall_s_rounds"][n] / r["steps"]) for r in rows]), 2)
+
+    fits = {
+        "ms_per_step_vs_robots_loglog_slope": ("team_series", "robots"),
+        "ms_per_step_vs_robots_fixed_field_loglog_slope": ("team_series_fixed_field", "robots"),
+        "ms_per_step_vs_tasks_loglog_slope": ("task_series", "tasks"),
+        "ms_per_step_vs_robots_whole_mission_loglog_slope": (
+            "team_series_whole_mission",
+            "robots",
         ),
-        "ms_per_step_vs_tasks_loglog_slope": fit(report["task_series"], "tasks"),
-        "ms_per_step_vs_robots_whole_mission_loglog_slope": fit(
-            report["team_series_whole_mission"], "robots"
+        "ms_per_step_vs_robots_control_side_by_side_loglog_slope": (
+            "control_side_by_side",
+            "robots",
         ),
-        "ms_per_step_vs_robots_control_side_by_side_loglog_slope": fit(control, "robots"),
+    }
+    report["fit"] = {k: fit(report[name], x) for k, (name, x) in fits.items()}
+    # The same fits from each round alone: their spread is the machine's noise, which
+    # the fastest-of-rounds fit above hides.
+    report["fit_rounds"] = {
+        k: [fit_round(report[name], x, n) for n in range(report["rounds"])]
+        for k, (name, x) in fits.items()
     }
     (out / "scale.json").write_text(json.dumps(report, indent=2) + "\n")
     _plot(report, out / "scale.png")
