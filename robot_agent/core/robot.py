@@ -263,6 +263,7 @@ class RobotCore:
         ):
             self._grid = TaskGrid(tables.layout(spec), holds=self._holds)
         self._footprints = tables.footprints(spec) if self._grid is not None else {}
+        self._visited_cells = self._grid.visited_cells if self._grid is not None else {}
         # other robots' last known position, task, role, health (their Status; planner only)
         self.positions: dict[str, tuple[float, float]] = {}
         self.peer_task: dict[str, str | None] = {}
@@ -620,15 +621,18 @@ class RobotCore:
         """Nothing of mine hangs on `task_id`: I am not involved in it and neither it nor
         a task depending on it lies in a grid cell I have visited (a cell not visited is
         filled from what I know when it is)."""
-        grid = self._grid
-        assert grid is not None
-        return (
-            task_id != self.task
-            and task_id not in self.views
-            and task_id not in self.awards
-            and task_id not in self.pending_bids
-            and grid.untouched(self._footprints.get(task_id, ()))
-        )
+        if (
+            task_id == self.task
+            or task_id in self.views
+            or task_id in self.awards
+            or task_id in self.pending_bids
+        ):
+            return False
+        visited = self._visited_cells
+        for c in self._footprints.get(task_id, ()):  # noqa: SIM110 - a loop: no generator
+            if c in visited:
+                return False
+        return True
 
     def _learn_achieved(self, task_id: str, via: str) -> None:
         if task_id in self.achieved or task_id not in self.tasks:

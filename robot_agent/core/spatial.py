@@ -37,7 +37,7 @@ Rules:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 
 from robot_agent.core.model import Task
 
@@ -151,9 +151,10 @@ class TaskGrid:
             self._void[self.layout.group_of(c, self._void_at)] = 0
         return True
 
-    def untouched(self, cells: Iterable[Cell]) -> bool:
-        """Whether none of `cells` has been visited."""
-        return self._cells.keys().isdisjoint(cells)
+    @property
+    def visited_cells(self) -> Mapping[Cell, list[Task]]:
+        """The cells visited so far (a live view: the same mapping for the grid's life)."""
+        return self._cells
 
     def visited(self, task: Task) -> bool:
         """Whether `task`'s cell has been visited (`add` and `remove` act there only)."""
