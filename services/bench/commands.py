@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -253,6 +254,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
             print(json.dumps({"fit": res["fit"], "fit_rounds": res["fit_rounds"]}))
             print(f"wrote {args.out}/scale.json, scale.png")
             return 0
+        elif args.bench == "counts":
+            from services.bench.counts import CountsError
+            from services.bench.counts import run as run_counts
+
+            try:
+                res = run_counts(Path(args.out), args.steps, args.warmup)
+            except CountsError as e:
+                print(f"mrcf: {e}", file=sys.stderr)
+                return 2
+            print(json.dumps({"fit": res["fit"]}))
+            print(f"wrote {args.out}/counts.json, counts.png")
+            return 0
         else:
             ms = [int(x) for x in args.m.split(",")]
             res = quality(Path(args.out), args.seeds, args.time_limit, ms)
@@ -325,3 +338,12 @@ def add_parsers(bsub: Any) -> None:
         "--rounds", type=int, default=3, help="timed runs per size, one per round; fastest counts"
     )
     bs.set_defaults(func=cmd_bench)
+    bc = bsub.add_parser(
+        "counts", help="the scaling series' instructions and cache misses (valgrind), exactly"
+    )
+    bc.add_argument("--out", default="out/counts")
+    bc.add_argument("--steps", type=_count, default=150, help="steps of the longer run")
+    bc.add_argument(
+        "--warmup", type=_count, default=30, help="steps of the shorter run, subtracted"
+    )
+    bc.set_defaults(func=cmd_bench)
