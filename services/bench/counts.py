@@ -14,11 +14,13 @@ missions), the simulation runs under cachegrind twice, for `warmup` and for `ste
   machine this was developed on: what falls out of it costs a trip to the shared L3).
 The caches are fixed here, not read from the host, so the counts are the same on any
 machine that runs the same Python and the same packages. Subtracting the shorter run
-removes the start-up (imports, mission set-up) from every figure. PYTHONHASHSEED is
+removes the start-up (imports, mission set-up) from every figure; two start-ups are not
+bit for bit the same (addresses differ), so a count near 0 can come out a little below
+it, and a fit is left out where any count is not above 0. PYTHONHASHSEED is
 fixed for the children: string hashing changes set and dict probing, so it moves counts
 (not traces: the simulator sorts wherever order matters).
 The fits are least-squares slopes of log(count per step) against log(robots) (1 =
-linear). About 10 minutes at the default 150 steps on 2 cores: cachegrind runs a
+linear). About 12 minutes at the default 150 steps on 2 cores: cachegrind runs a
 program some 50 times slower.
 """
 
