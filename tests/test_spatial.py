@@ -23,6 +23,20 @@ def _task(i: int, x: float, y: float) -> Task:
     return Task(f"t{i}", "push", frozenset({"push"}), 1, (x, y), 5)
 
 
+def _searched(grid: TaskGrid, x: float, y: float) -> list[str]:
+    """The ids a whole search from (x, y) yields, checking its bounds on the way: they
+    never decrease outwards and never exceed a yielded task's distance."""
+    seen: list[str] = []
+    last = -1.0
+    for bound, group in grid.nearby(x, y):
+        assert bound >= last
+        last = bound
+        for t in group:
+            assert math.hypot(t.location[0] - x, t.location[1] - y) >= bound - 1e-9
+            seen.append(t.id)
+    return seen
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(coord, coord), min_size=1, max_size=80), coord, coord)
 def test_nearby_yields_every_task_once_with_a_valid_distance_bound(
@@ -30,15 +44,7 @@ def test_nearby_yields_every_task_once_with_a_valid_distance_bound(
 ) -> None:
     tasks = [_task(i, px, py) for i, (px, py) in enumerate(points)]
     grid = TaskGrid(GridLayout(tasks), holds=lambda t: True)
-    seen: list[str] = []
-    last = -1.0
-    for bound, group in grid.nearby(x, y):
-        assert bound >= last  # bounds never decrease outwards
-        last = bound
-        for t in group:
-            assert math.hypot(t.location[0] - x, t.location[1] - y) >= bound - 1e-9
-            seen.append(t.id)
-    assert sorted(seen) == sorted(t.id for t in tasks)
+    assert sorted(_searched(grid, x, y)) == sorted(t.id for t in tasks)
 
 
 @settings(max_examples=200, deadline=None)
@@ -61,15 +67,7 @@ def test_a_sparse_grid_yields_its_few_tasks_nearest_first_with_valid_bounds(
         if t.id not in kept:
             grid.remove(t.id)
     assert grid.sparse == (len({grid.layout.where[t] for t in kept}) * 4 < len(grid.layout.cells))
-    seen: list[str] = []
-    last = -1.0
-    for bound, group in grid.nearby(x, y):
-        assert bound >= last
-        last = bound
-        for t in group:
-            assert math.hypot(t.location[0] - x, t.location[1] - y) >= bound - 1e-9
-            seen.append(t.id)
-    assert sorted(seen) == sorted(kept)
+    assert sorted(_searched(grid, x, y)) == sorted(kept)
     grid.add(tasks[0])  # a task back: its cell is searched again
     assert tasks[0].id in {t.id for _, group in grid.nearby(x, y) for t in group}
 
@@ -156,14 +154,7 @@ def test_searches_that_skip_groups_known_empty_find_what_a_fresh_grid_finds(
             for n, _ in enumerate(grid.nearby(x, y)):
                 if n == i % 5:
                     break  # a caller that found what it sought
-        seen: list[str] = []
-        last = -1.0
-        for bound, group in grid.nearby(x, y):
-            assert bound >= last
-            last = bound
-            for t in group:
-                assert math.hypot(t.location[0] - x, t.location[1] - y) >= bound - 1e-9
-                seen.append(t.id)
+        seen = _searched(grid, x, y)
         fresh = TaskGrid(layout, holds=lambda t: t.id in held)
         assert sorted(seen) == sorted(t.id for _, g in fresh.nearby(x, y) for t in g)
         assert sorted(seen) == sorted(held)
