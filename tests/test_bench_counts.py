@@ -65,3 +65,14 @@ def test_the_counts_bench_refuses_bad_arguments(
     # the shorter run must be shorter: refused before any run starts
     assert main(["bench", "counts", "--out", str(tmp_path), "--steps", "5", "--warmup", "5"]) == 2
     assert "need 0 < warmup < steps" in capsys.readouterr().err
+
+
+def test_without_valgrind_the_counts_bench_says_what_to_install(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from services.bench import counts
+
+    monkeypatch.setattr(counts.shutil, "which", lambda _: None)
+    with pytest.raises(CountsError, match="needs valgrind"):
+        counts.run(tmp_path, steps=3, warmup=1, sizes=[(6, 20)])
+    assert not (tmp_path / "counts.json").exists()
