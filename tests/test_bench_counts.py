@@ -72,7 +72,7 @@ def test_without_valgrind_the_counts_bench_says_what_to_install(
 ) -> None:
     from services.bench import counts
 
-    monkeypatch.setattr(counts.shutil, "which", lambda _: None)
+    monkeypatch.setattr("services.bench.counts.shutil.which", lambda _: None)
     with pytest.raises(CountsError, match="needs valgrind"):
         counts.run(tmp_path, steps=3, warmup=1, sizes=[(6, 20)])
     assert not (tmp_path / "counts.json").exists()
