@@ -73,7 +73,7 @@ def parse_cachegrind(text: str) -> dict[str, int]:
     return dict(zip(names, (int(v) for v in values), strict=True))
 
 
-def _count(series: str, robots: int, tasks: int, steps: int) -> dict[str, Any]:
+def _counted_run(series: str, robots: int, tasks: int, steps: int) -> dict[str, Any]:
     """One counted run: the totals and the row the child printed (its steps)."""
     valgrind = shutil.which("valgrind")
     if valgrind is None:
@@ -135,7 +135,7 @@ def run(
     sizes = sizes or TEAM_SERIES
     jobs = [(s, r, t, n) for s in SERIES for r, t in sizes for n in (warmup, steps)]
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # each job: a process
-        done = list(pool.map(lambda j: _count(*j), jobs))
+        done = list(pool.map(lambda j: _counted_run(*j), jobs))
     counted = dict(zip(jobs, done, strict=True))
     report: dict[str, Any] = {"steps": steps, "warmup": warmup, "d1": D1, "ll": LL}
     for series in SERIES:
