@@ -560,9 +560,15 @@ def test_distribute_run_complete_and_restart(
         assert done["steps"] > 0 and done["active_time"] > 0 and done["elapsed_s"] > 0
         assert done["warnings"] == 3 and done["messages"] > 0
         assert all(t["state"] == "achieved" for t in done["tasks"])
-        events = c.http.get(f"/missions/{mid}/events").json()
-        kinds = [e["kind"] for e in events]
-        assert {"state", "ack", "start_at", "achieved"} <= set(kinds)
+
+        def logged() -> list[dict[str, Any]] | None:
+            # The world publishes its completed state before its achieved events: the
+            # mission can read completed a moment before those events are logged.
+            events: list[dict[str, Any]] = c.http.get(f"/missions/{mid}/events").json()
+            kinds = {e["kind"] for e in events}
+            return events if {"state", "ack", "start_at", "achieved"} <= kinds else None
+
+        events = wait_for("the mission's events, its achievements included", logged, 30)
         acked = {(e["data"]["op"], e["data"]["target"]) for e in events if e["kind"] == "ack"}
         assert acked >= {
             (op, t) for op in ("mission", "start") for t in ("world", "r1", "r2", "r3")
