@@ -13,6 +13,9 @@ Rules:
   the file's team as written. When the file names none, the roster is the live, announced
   robots (sorted by id) with their announced capabilities, speed and start, and the mission
   must be staffable by them (the same staffing rule, re-run with that team).
+- The mission must fit on the fabric (services/wire.py `fabric_limits`): at most
+  MAX_TASKS tasks, ids short enough for a status naming them all, and a package of at
+  most MAX_PACKAGE bytes.
 - A mission id is the name made key-safe plus 8 random hex digits: unique, readable, and a
   single Zenoh key chunk.
 """
@@ -30,7 +33,7 @@ from pydantic import ValidationError
 from robot_agent.core.model import RobotSpec
 from services import keys
 from services.mission import Mission, MissionError, format_validation_error
-from services.wire import RobotAnnounce, RosterEntry
+from services.wire import MissionPackage, RobotAnnounce, RosterEntry, encode, fabric_limits
 
 State = Literal["distributing", "running", "completed", "failed", "aborted"]
 ACTIVE: frozenset[str] = frozenset({"distributing", "running"})
@@ -101,9 +104,14 @@ class MissionRecord:
     def distributed_mission(self) -> dict[str, Any]:
         """The mission JSON sent in the MissionPackage: the upload with the roster as team,
         so it validates on its own (`parse_mission(...).to_spec()` gives the roster)."""
-        out = self.mission.model_dump(mode="json", exclude_none=True)
-        out["team"] = [r.model_dump(exclude={"v"}) for r in self.roster]
-        return out
+        return distributed_mission(self.mission, self.roster)
+
+
+def distributed_mission(mission: Mission, roster: Sequence[RosterEntry]) -> dict[str, Any]:
+    """`mission` as JSON with `roster` as its team (see MissionRecord.distributed_mission)."""
+    out = mission.model_dump(mode="json", exclude_none=True)
+    out["team"] = [r.model_dump(exclude={"v"}) for r in roster]
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +143,29 @@ def validate_upload(
     data: Any, robots: Mapping[str, LiveRobot]
 ) -> tuple[Mission, list[RosterEntry]]:
     """The mission and its roster, or UploadRejected with every problem (see module rules)."""
+    mission, roster = _mission_and_roster(data, robots)
+    # The longest mission id `new_mission_id` makes is shorter than this one.
+    package = MissionPackage(
+        mission_id="m" * 64,
+        mission=distributed_mission(mission, roster),
+        roster=roster,
+        tick_s=1.0,
+        seed=2**31 - 1,
+    )
+    limits = fabric_limits([t.id for t in mission.tasks], len(encode(package)))
+    if limits:
+        raise UploadRejected(
+            [
+                {"loc": ["body", where] if where else ["body"], "msg": msg, "type": kind}
+                for where, kind, msg in limits
+            ]
+        )
+    return mission, roster
+
+
+def _mission_and_roster(
+    data: Any, robots: Mapping[str, LiveRobot]
+) -> tuple[Mission, list[RosterEntry]]:
     try:
         mission = Mission.model_validate(data)
     except ValidationError as exc:

@@ -44,6 +44,7 @@ from services.config import DeploymentSettings
 from services.fabric import ChannelInbox, Publishers, open_session
 from services.mission import MissionError, parse_mission
 from services.wire import (
+    MAX_PACKAGE,
     Ack,
     AgentEvents,
     Control,
@@ -204,7 +205,7 @@ class Agent:
 
     def _mission(self, payload: bytes) -> Ack:
         try:
-            package = decode(MissionPackage, payload)
+            package = decode(MissionPackage, payload, limit=MAX_PACKAGE)
         except WireError as exc:
             self.counters.malformed += 1
             return self._nack("unknown", "mission", str(exc))
@@ -365,7 +366,6 @@ class Agent:
     def _state(self, run: _Run, sent: list[Message], step: int) -> RobotState:
         core = run.core
         status = next((m for m in sent if isinstance(m, Status)), None)
-        states = {t: core.task_state(t).value for t in core.tasks}
         return RobotState(
             robot=self.spec.id,
             mission=run.package.mission_id,
@@ -388,7 +388,8 @@ class Agent:
             tick_overruns=self.counters.overruns,
             ticks=self.counters.ticks,
             achieved=sorted(core.achieved),
-            task_states={t: s for t, s in states.items() if s != "free"},
+            # achieved tasks are in `achieved`, free ones nowhere
+            task_states={t: s.value for t, s in core.task_states().items()},
         )
 
 

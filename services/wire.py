@@ -7,6 +7,11 @@ Rules:
 - Decoding never raises anything but WireError: oversized, not JSON, wrong version,
   unknown kind, a field of the wrong type or out of range. Drivers count and drop.
 - Ids follow the mission model's pattern; numbers must be finite; lists are bounded.
+- Sizes: a payload is at most MAX_PAYLOAD bytes, except the mission package (sent once
+  per mission, to each robot and the world), at most MAX_PACKAGE. A list naming tasks
+  holds at most MAX_TASKS, and some messages name every task of the mission (a small
+  team's Status, a robot's state, the world's state): the commander refuses at upload a
+  mission that would not fit (`fabric_limits`).
 """
 
 from __future__ import annotations
@@ -21,12 +26,17 @@ from robot_agent.core import messages as core
 
 WIRE_VERSION: Literal[1] = 1
 MAX_PAYLOAD = 256 * 1024
+MAX_PACKAGE = 8 * 1024 * 1024
+MAX_TASKS = 4096
+# What a message naming every task twice (a Status: achieved and started; the world's
+# state: progress and achieved) may spend on them, leaving room for its other fields.
+MAX_LISTINGS = MAX_PAYLOAD - 16 * 1024
 
 Id = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$", max_length=64)]
 Num = Annotated[float, Field(allow_inf_nan=False)]
 Step = Annotated[int, Field(ge=-(10**9), le=10**12)]
 Point = tuple[Num, Num]
-Ids = Annotated[list[Id], Field(max_length=4096)]
+Ids = Annotated[list[Id], Field(max_length=MAX_TASKS)]
 
 
 class WireError(ValueError):
@@ -174,9 +184,9 @@ def encode_message(msg: core.Message) -> bytes:
     return json.dumps(fields, separators=(",", ":")).encode()
 
 
-def _load(data: bytes) -> dict[str, Any]:
-    if len(data) > MAX_PAYLOAD:
-        raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD}")
+def _load(data: bytes, limit: int = MAX_PAYLOAD) -> dict[str, Any]:
+    if len(data) > limit:
+        raise WireError(f"payload of {len(data)} bytes exceeds {limit}")
     try:
         obj = json.loads(data)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -267,8 +277,10 @@ def encode(model: WireModel) -> bytes:
     return model.model_dump_json().encode()
 
 
-def decode(model: type[M], data: bytes) -> M:
-    obj = _load(data)
+def decode(model: type[M], data: bytes, limit: int = MAX_PAYLOAD) -> M:
+    """Validate `data` into `model`, or raise WireError. `limit`: the largest payload
+    accepted (MAX_PACKAGE for the mission package)."""
+    obj = _load(data, limit)
     try:
         return model.model_validate(obj)
     except ValidationError as exc:
@@ -386,7 +398,7 @@ class WorldState(WireModel):
     mission: Id
     step: Step
     progress: dict[Id, int]
-    achieved: list[Id]
+    achieved: Ids
     dead: list[Id] = []
     malfunctioning: list[Id] = []
     active_time: int = 0  # robot-steps spent executing at task sites so far
@@ -407,3 +419,47 @@ class MissionAnnounce(WireModel):
     state: Literal["distributing", "running", "completed", "failed", "aborted"]
     start_at: float = 0.0
     tick_s: float = 0.1
+
+
+def listing_bytes(task_ids: list[str]) -> int:
+    """What naming every task twice costs a message at most: as a list (`"id",`) and
+    as a map to a number (`"id":123456,`), the larger of the two each time."""
+    return sum(2 * (len(t) + 10) for t in task_ids)
+
+
+def fabric_limits(task_ids: list[str], package_bytes: int) -> list[tuple[str, str, str]]:
+    """Why a mission cannot run on the fabric: (where, type, message) for each limit it
+    exceeds; empty if it fits. `package_bytes`: its encoded MissionPackage."""
+    out = []
+    n = len(task_ids)
+    if n > MAX_TASKS:
+        out.append(
+            (
+                "tasks",
+                "too_many_tasks",
+                f"tasks: {n} tasks; a deployment runs at most {MAX_TASKS} (robots and the"
+                " world name every task in their states); split the mission, or run it in"
+                " the simulator (mrcf sim)",
+            )
+        )
+    listing = listing_bytes(task_ids)
+    if listing > MAX_LISTINGS:
+        out.append(
+            (
+                "tasks",
+                "task_ids_too_long",
+                f"tasks: naming every task twice takes {listing} bytes, more than the"
+                f" {MAX_LISTINGS} a robot's status has for them (it lists what is achieved"
+                " and started); use shorter task ids or fewer tasks",
+            )
+        )
+    if package_bytes > MAX_PACKAGE:
+        out.append(
+            (
+                "",
+                "mission_too_large",
+                f"the mission is {package_bytes} bytes as distributed, more than the"
+                f" {MAX_PACKAGE} a mission package may take; split the mission",
+            )
+        )
+    return out

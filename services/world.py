@@ -39,6 +39,7 @@ from services.fabric import ChannelInbox, Publishers, open_session
 from services.mission import MissionError, parse_mission
 from services.trace import Event
 from services.wire import (
+    MAX_PACKAGE,
     Ack,
     Control,
     Effort,
@@ -200,7 +201,7 @@ class WorldService:
         query.reply(str(query.key_expr), encode(ack))
 
     def _mission(self, payload: bytes) -> Ack:
-        package = decode(MissionPackage, payload)
+        package = decode(MissionPackage, payload, limit=MAX_PACKAGE)
         if self.package is None or self.package.mission_id != package.mission_id:
             self.package = package
             self.model = WorldModel(package)

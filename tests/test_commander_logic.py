@@ -25,20 +25,32 @@ from mission_commander.lifecycle import (
     MissionStateError,
     UploadRejected,
     check_transition,
+    distributed_mission,
     new_mission_id,
     unstaffable,
     validate_upload,
 )
-from services import keys
+from robot_agent.core.messages import Status
+from services import keys, wire
 from services.fabric import Received
 from services.mission import Mission
 from services.wire import (
+    MAX_LISTINGS,
+    MAX_PACKAGE,
+    MAX_PAYLOAD,
+    MAX_TASKS,
     Ack,
+    MissionPackage,
     RobotAnnounce,
     RobotState,
     RosterEntry,
+    WireError,
     WorldState,
+    decode,
+    decode_message,
     encode,
+    encode_message,
+    listing_bytes,
 )
 
 
@@ -304,3 +316,79 @@ def test_backoff_doubles_to_the_cap_with_seeded_jitter() -> None:
     bases = [0.2, 0.4, 0.8, 1.6, 2.0, 2.0, 2.0]
     assert all(0.5 * base <= d < base for d, base in zip(delays, bases, strict=True))
     assert delays == [b.delay(n, random.Random(5)) for n in range(1, 8)]
+
+
+def _many(n: int, width: int = 0) -> dict[str, Any]:
+    """A mission of `n` independent tasks whose ids are `width` characters (or short)."""
+    ids = [f"t{i}".rjust(width, "x") if width else f"t{i}" for i in range(n)]
+    return {"name": "big", "tasks": [_task(t, ["lift"]) for t in ids]}
+
+
+def _every_task_named(ids: list[str]) -> list[bytes]:
+    """The payloads that name every task: a small team's Status, a robot's and the
+    world's states, as the agents and the world would publish them at the mission's end."""
+    everything = frozenset(ids)
+    status = Status("r1", None, None, None, 0.0, False, True, (0.0, 0.0), everything, everything)
+    robot = _state("r1", achieved=sorted(ids))
+    world = WorldState(mission="m-1", step=9, progress=dict.fromkeys(ids, 4), achieved=sorted(ids))
+    return [encode_message(status), encode(robot), encode(world)]
+
+
+def test_upload_refuses_missions_the_fabric_cannot_carry(monkeypatch: pytest.MonkeyPatch) -> None:
+    robots = _live(("r1", ["lift"]))
+    # The largest accepted mission: every message naming all its tasks still decodes.
+    mission, _ = validate_upload(_many(MAX_TASKS), robots)
+    status, robot, world = _every_task_named([t.id for t in mission.tasks])
+    decoded = decode_message(status)
+    assert isinstance(decoded, Status)
+    assert decoded.achieved == frozenset(t.id for t in mission.tasks)
+    assert len(decode(RobotState, robot).achieved) == MAX_TASKS
+    assert len(decode(WorldState, world).progress) == MAX_TASKS
+
+    with pytest.raises(UploadRejected) as exc:
+        validate_upload(_many(MAX_TASKS + 1), robots)
+    (err,) = exc.value.errors
+    assert err["loc"] == ["body", "tasks"] and err["type"] == "too_many_tasks"
+    assert f"{MAX_TASKS + 1} tasks" in err["msg"] and f"at most {MAX_TASKS}" in err["msg"]
+
+    # Long ids: the most that fit are accepted and still decode; one more is refused,
+    # and the Status naming them all would indeed be dropped on the fabric.
+    fits = next(n for n in range(1, MAX_TASKS) if listing_bytes(_ids(n + 1, 64)) > MAX_LISTINGS)
+    validate_upload(_many(fits, 64), robots)
+    for payload in _every_task_named(_ids(fits, 64)):
+        assert len(payload) <= MAX_PAYLOAD
+    with pytest.raises(UploadRejected) as exc:
+        validate_upload(_many(fits + 1, 64), robots)
+    (err,) = exc.value.errors
+    assert err["loc"] == ["body", "tasks"] and err["type"] == "task_ids_too_long"
+    assert "shorter task ids" in err["msg"]
+    too_long = _ids(fits * 2, 64)
+    with pytest.raises(WireError, match="exceeds"):
+        decode_message(_every_task_named(too_long)[0])
+
+    monkeypatch.setattr(wire, "MAX_PACKAGE", 2000)
+    with pytest.raises(UploadRejected) as exc:
+        validate_upload(_many(20), robots)
+    (err,) = exc.value.errors
+    assert err["loc"] == ["body"] and err["type"] == "mission_too_large"
+    assert "more than the 2000" in err["msg"]
+
+
+def _ids(n: int, width: int) -> list[str]:
+    return [t["id"] for t in _many(n, width)["tasks"]]
+
+
+def test_a_mission_package_larger_than_a_message_decodes_as_a_package() -> None:
+    mission, roster = validate_upload(_many(2500), _live(("r1", ["lift"])))
+    package = MissionPackage(
+        mission_id="big-1",
+        mission=distributed_mission(mission, roster),
+        roster=roster,
+        tick_s=0.1,
+    )
+    data = encode(package)
+    assert MAX_PAYLOAD < len(data) <= MAX_PACKAGE
+    with pytest.raises(WireError, match="exceeds"):
+        decode(MissionPackage, data)  # a coordination message this large is refused
+    got = decode(MissionPackage, data, limit=MAX_PACKAGE)
+    assert got.mission_id == "big-1" and len(got.mission["tasks"]) == 2500

@@ -25,6 +25,7 @@ from services.deploy_trace import merge
 from services.mission import load_mission
 from services.testbed import ROOT, wait_for
 from services.validator import format_violations, validate
+from services.wire import MAX_PAYLOAD, MAX_TASKS
 from tests.deployment import Deployment, deployed, running
 
 MISSION = ROOT / "missions" / "construction-9.json"
@@ -120,3 +121,54 @@ def test_robots_finish_while_the_commander_is_killed_and_restarted(
     )
     assert done["achieved"] == len(done["tasks"])
     check_trace(dep, mission_id)
+
+
+def _large_mission(n: int) -> dict[str, Any]:
+    """`n` one-robot sensing tasks spread over construction-9's field."""
+    return {
+        "name": "large",
+        "tasks": [
+            {
+                "id": f"s{i}",
+                "kind": "sense",
+                "reqcap": ["sense"],
+                "reqno": 1,
+                "location": [float(i % 97 + 1), float(i // 97 % 97 + 1)],
+                "work": 1,
+            }
+            for i in range(n)
+        ],
+    }
+
+
+def test_a_mission_larger_than_a_message_is_distributed_and_a_too_large_one_refused(
+    deployment: Deployment,
+) -> None:
+    """The mission package crosses the fabric as one query payload: 3,000 tasks make it
+    larger than a coordination message may be (MAX_PAYLOAD), and every robot and the
+    world still take it and run the mission. One task more than MAX_TASKS is refused at
+    upload, naming the field, and the deployment stays as it was."""
+    dep = deployment
+    r = httpx.post(
+        f"{dep.api}/api/v1/missions", json=_large_mission(MAX_TASKS + 1), headers=dep.auth
+    )
+    assert r.status_code == 422, r.text
+    (err,) = r.json()["detail"]
+    assert err["loc"] == ["body", "tasks"] and err["type"] == "too_many_tasks", err
+    assert dep.get("/api/v1/missions") == []
+
+    body = _large_mission(3000)
+    assert len(json.dumps(body)) > MAX_PAYLOAD
+    r = httpx.post(f"{dep.api}/api/v1/missions", json=body, headers=dep.auth, timeout=30)
+    assert r.status_code == 202, r.text
+    mission_id = r.json()["id"]
+    wait_for("ten tasks achieved", lambda: achieved_at_least(dep, mission_id, 10), 120)
+    robots = dep.get("/api/v1/robots")
+    assert len(robots) == 9 and all(rb["alive"] for rb in robots)
+    r = httpx.post(f"{dep.api}/api/v1/missions/{mission_id}/abort", headers=dep.auth)
+    assert r.status_code == 202, r.text
+    wait_for(
+        "the mission to be aborted",
+        lambda: (m := mission(dep, mission_id)) is not None and m["state"] == "aborted",
+        30,
+    )

@@ -8,6 +8,9 @@ dependency find), push3 (push, 3 robots). From the origin every task costs 12.0;
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 from robot_agent.core.messages import (
     Accept,
     Achieved,
@@ -24,6 +27,9 @@ from robot_agent.core.messages import (
 )
 from robot_agent.core.model import Task
 from robot_agent.core.robot import RobotCore
+from robot_agent.core.states import TaskState
+from robot_agent.sim.runner import SimConfig, Simulation
+from services.mission import parse_mission
 from tests.core_helpers import (
     BOTH,
     FIND,
@@ -464,3 +470,23 @@ def test_two_robot_auction_to_completion() -> None:
     assert role_events(outs[10]["r1"])[0] == ("end", "leader", "push2")
     assert role_events(outs[10]["r2"])[0] == ("end", "member", "push2")
     assert [sent(outs[s]["r1"], Achieved) for s in range(10)] == [[]] * 10
+
+
+def test_task_states_lists_what_task_state_says_of_every_task() -> None:
+    """`task_states` (what an agent publishes) walks only a robot's own task, awards and
+    views: along a lossy run of a shipped mission it matches `task_state` over the whole
+    mission, leaving out free and achieved tasks."""
+    text = Path(__file__).parent.parent.joinpath("missions", "construction-9.json").read_text()
+    sim = Simulation(parse_mission(json.loads(text)).to_spec(), SimConfig(seed=4, loss=0.3))
+    seen: set[TaskState] = set()
+    while not sim.done and sim.now < 2000:
+        sim.step()
+        for core in sim.cores.values():
+            every = {t: core.task_state(t) for t in core.tasks}
+            quiet = (TaskState.FREE, TaskState.ACHIEVED)
+            wanted = {t: s for t, s in every.items() if s not in quiet}
+            assert core.task_states() == wanted, (sim.now, core.id)
+            seen.update(wanted.values())
+    assert sim.done
+    # the run went through the states the shortcut must find
+    assert {TaskState.SELECTED, TaskState.OTHERS, TaskState.READY, TaskState.OWN} <= seen

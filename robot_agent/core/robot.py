@@ -542,6 +542,20 @@ class RobotCore:
             return TaskState.AUCTIONED
         return TaskState.FREE
 
+    def task_states(self) -> dict[str, TaskState]:
+        """`task_state` of every task in a state other than free or achieved, by id: only
+        my own task, my awards and my views of others' auctions and coalitions can be,
+        so the mission is not walked (a robot's state is published every few ticks)."""
+        ids = set(self.views) | set(self.awards)
+        if self.task is not None:
+            ids.add(self.task)
+        out: dict[str, TaskState] = {}
+        for t in sorted(ids):
+            state = self.task_state(t)
+            if state is not TaskState.FREE and state is not TaskState.ACHIEVED:
+                out[t] = state
+        return out
+
     # ------------------------------------------------------------------ helpers
 
     def _send(self, msg: Message) -> None:
