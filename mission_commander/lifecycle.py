@@ -152,7 +152,7 @@ def validate_upload(
         tick_s=1.0,
         seed=2**31 - 1,
     )
-    limits = fabric_limits([t.id for t in mission.tasks], len(encode(package)))
+    limits = fabric_limits([(t.id, t.work) for t in mission.tasks], len(encode(package)))
     if limits:
         raise UploadRejected(
             [

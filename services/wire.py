@@ -421,17 +421,19 @@ class MissionAnnounce(WireModel):
     tick_s: float = 0.1
 
 
-def listing_bytes(task_ids: list[str]) -> int:
-    """What naming every task twice costs a message at most: as a list (`"id",`) and
-    as a map to a number (`"id":123456,`), the larger of the two each time."""
-    return sum(2 * (len(t) + 10) for t in task_ids)
+def listing_bytes(tasks: list[tuple[str, int]]) -> int:
+    """What naming every task of (id, work) twice costs a message at most: once in a list
+    (`"id",`) and once in a map to its progress (`"id":work,`), as the world's state
+    does; a Status's achieved and started lists cost less."""
+    return sum(2 * len(t) + len(str(work)) + 7 for t, work in tasks)
 
 
-def fabric_limits(task_ids: list[str], package_bytes: int) -> list[tuple[str, str, str]]:
+def fabric_limits(tasks: list[tuple[str, int]], package_bytes: int) -> list[tuple[str, str, str]]:
     """Why a mission cannot run on the fabric: (where, type, message) for each limit it
-    exceeds; empty if it fits. `package_bytes`: its encoded MissionPackage."""
+    exceeds; empty if it fits. `tasks`: (id, work) of each; `package_bytes`: its encoded
+    MissionPackage."""
     out = []
-    n = len(task_ids)
+    n = len(tasks)
     if n > MAX_TASKS:
         out.append(
             (
@@ -442,15 +444,16 @@ def fabric_limits(task_ids: list[str], package_bytes: int) -> list[tuple[str, st
                 " the simulator (mrcf sim)",
             )
         )
-    listing = listing_bytes(task_ids)
+    listing = listing_bytes(tasks)
     if listing > MAX_LISTINGS:
         out.append(
             (
                 "tasks",
                 "task_ids_too_long",
                 f"tasks: naming every task twice takes {listing} bytes, more than the"
-                f" {MAX_LISTINGS} a robot's status has for them (it lists what is achieved"
-                " and started); use shorter task ids or fewer tasks",
+                f" {MAX_LISTINGS} a message has for them (robots and the world list every"
+                " task achieved, started or in progress); use shorter task ids or fewer"
+                " tasks",
             )
         )
     if package_bytes > MAX_PACKAGE:

@@ -318,19 +318,20 @@ def test_backoff_doubles_to_the_cap_with_seeded_jitter() -> None:
     assert delays == [b.delay(n, random.Random(5)) for n in range(1, 8)]
 
 
-def _many(n: int, width: int = 0) -> dict[str, Any]:
+def _many(n: int, width: int = 0, work: int = 4) -> dict[str, Any]:
     """A mission of `n` independent tasks whose ids are `width` characters (or short)."""
     ids = [f"t{i}".rjust(width, "x") if width else f"t{i}" for i in range(n)]
-    return {"name": "big", "tasks": [_task(t, ["lift"]) for t in ids]}
+    return {"name": "big", "tasks": [_task(t, ["lift"], work=work) for t in ids]}
 
 
-def _every_task_named(ids: list[str]) -> list[bytes]:
+def _every_task_named(ids: list[str], work: int = 4) -> list[bytes]:
     """The payloads that name every task: a small team's Status, a robot's and the
     world's states, as the agents and the world would publish them at the mission's end."""
     everything = frozenset(ids)
     status = Status("r1", None, None, None, 0.0, False, True, (0.0, 0.0), everything, everything)
     robot = _state("r1", achieved=sorted(ids))
-    world = WorldState(mission="m-1", step=9, progress=dict.fromkeys(ids, 4), achieved=sorted(ids))
+    done = dict.fromkeys(ids, work)
+    world = WorldState(mission="m-1", step=9, progress=done, achieved=sorted(ids))
     return [encode_message(status), encode(robot), encode(world)]
 
 
@@ -351,14 +352,19 @@ def test_upload_refuses_missions_the_fabric_cannot_carry(monkeypatch: pytest.Mon
     assert err["loc"] == ["body", "tasks"] and err["type"] == "too_many_tasks"
     assert f"{MAX_TASKS + 1} tasks" in err["msg"] and f"at most {MAX_TASKS}" in err["msg"]
 
-    # Long ids: the most that fit are accepted and still decode; one more is refused,
-    # and the Status naming them all would indeed be dropped on the fabric.
-    fits = next(n for n in range(1, MAX_TASKS) if listing_bytes(_ids(n + 1, 64)) > MAX_LISTINGS)
-    validate_upload(_many(fits, 64), robots)
-    for payload in _every_task_named(_ids(fits, 64)):
-        assert len(payload) <= MAX_PAYLOAD
+    # Long ids and long works: the most tasks that fit are accepted and still decode;
+    # one more is refused, and twice as many would make a Status the fabric drops.
+    big = 10**15
+
+    def listed(n: int) -> int:
+        return listing_bytes([(t, big) for t in _ids(n, 64)])
+
+    fits = MAX_LISTINGS // listed(1)  # every task costs the same
+    validate_upload(_many(fits, 64, big), robots)
+    status, robot, world = _every_task_named(_ids(fits, 64), big)
+    decode_message(status), decode(RobotState, robot), decode(WorldState, world)
     with pytest.raises(UploadRejected) as exc:
-        validate_upload(_many(fits + 1, 64), robots)
+        validate_upload(_many(fits + 1, 64, big), robots)
     (err,) = exc.value.errors
     assert err["loc"] == ["body", "tasks"] and err["type"] == "task_ids_too_long"
     assert "shorter task ids" in err["msg"]
