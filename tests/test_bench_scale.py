@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -76,3 +77,49 @@ def test_run_times_every_size_once_per_round_and_keeps_the_fastest(
     assert set(report["fit_rounds"]) == set(report["fit"])
     assert all(len(slopes) == 2 for slopes in report["fit_rounds"].values())
     assert (tmp_path / "scale.json").exists() and (tmp_path / "scale.png").stat().st_size > 0
+
+
+def test_measure_counts_the_completions_each_robot_learnt() -> None:
+    from robot_agent.sim.runner import SimConfig, Simulation
+    from services.bench_deploy import generated_mission
+    from services.mission import parse_mission
+
+    row = measure(robots=12, tasks=40, steps=80, side=100.0)
+    # the same run again, to count what every robot knows at its end
+    spec = parse_mission(generated_mission(12, 40, 1, side=100.0)).to_spec()
+    sim = Simulation(spec, SimConfig(seed=1, loss=0.0, record_trace=False))
+    while not sim.done and sim.now < 80:
+        sim.step()
+    known = sum(len(c.achieved) for c in sim.cores.values())
+    assert known > 0 and row["steps"] == sim.now
+    assert row["learnt_per_robot_step"] == round(known / (12 * sim.now), 2)
+
+
+def test_larger_teams_run_only_the_constant_density_series(tmp_path: Path) -> None:
+    from services.bench import scale
+
+    report = scale.run_larger(tmp_path, [10, 20], steps=4, rounds=2)
+    rows = report["team_series"]
+    assert [r["robots"] for r in rows] == [10, 20] and [r["tasks"] for r in rows] == [50, 100]
+    assert [r["side"] for r in rows] == [scale.dense_side(10), scale.dense_side(20)]
+    assert all(len(r["wall_s_rounds"]) == 2 and r["steps"] == 4 for r in rows)
+    assert set(report) == {"steps_per_size", "rounds", "team_series", "fit", "fit_rounds"}
+    assert len(report["fit_rounds"]["ms_per_step_vs_robots_loglog_slope"]) == 2
+    assert (tmp_path / "scale_larger.png").stat().st_size > 0
+    assert json.loads((tmp_path / "scale_larger.json").read_text()) == report
+
+
+def test_the_cli_takes_larger_team_sizes_of_large_teams_only(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from services.cli import main
+
+    for bad, why in (("5,200", "at least 10"), ("200", "at least two different")):
+        with pytest.raises(SystemExit) as exc:
+            main(["bench", "scale", "--robots", bad, "--out", str(tmp_path)])
+        assert exc.value.code == 2
+        assert why in capsys.readouterr().err
+    args = ["--robots", "10,12", "--steps", "3", "--rounds", "1", "--out", str(tmp_path)]
+    assert main(["bench", "scale", *args]) == 0
+    assert "scale_larger.json" in capsys.readouterr().out
+    assert (tmp_path / "scale_larger.json").exists() and not (tmp_path / "scale.json").exists()

@@ -249,10 +249,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
             return 0 if ok else 1
         elif args.bench == "scale":
             from services.bench.scale import run as run_scale
+            from services.bench.scale import run_larger
 
-            res = run_scale(Path(args.out), args.steps, args.rounds)
+            if args.robots is not None:
+                res = run_larger(Path(args.out), args.robots, args.steps, args.rounds)
+                written = "scale_larger.json, scale_larger.png"
+            else:
+                res = run_scale(Path(args.out), args.steps, args.rounds)
+                written = "scale.json, scale.png"
             print(json.dumps({"fit": res["fit"], "fit_rounds": res["fit_rounds"]}))
-            print(f"wrote {args.out}/scale.json, scale.png")
+            print(f"wrote {args.out}/{written}")
             return 0
         elif args.bench == "counts":
             from services.bench.counts import CountsError
@@ -283,6 +289,14 @@ def _team_sizes(text: str) -> list[int]:
     sizes = ints(text)
     if any(n < 10 for n in sizes):
         raise argparse.ArgumentTypeError("team sizes must be at least 10 (a large team)")
+    return sizes
+
+
+def _fit_sizes(text: str) -> list[int]:
+    """`bench scale --robots`: at least two different team sizes (a fit needs them)."""
+    sizes = _team_sizes(text)
+    if len(set(sizes)) < 2:
+        raise argparse.ArgumentTypeError("give at least two different team sizes to fit")
     return sizes
 
 
@@ -336,6 +350,12 @@ def add_parsers(bsub: Any) -> None:
     bs.add_argument("--steps", type=int, default=150, help="simulated steps per size")
     bs.add_argument(
         "--rounds", type=int, default=3, help="timed runs per size, one per round; fastest counts"
+    )
+    bs.add_argument(
+        "--robots",
+        type=_fit_sizes,
+        default=None,
+        help="only the constant-density series, at these team sizes (e.g. 200,400,800)",
     )
     bs.set_defaults(func=cmd_bench)
     bc = bsub.add_parser(

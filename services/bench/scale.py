@@ -86,6 +86,11 @@ def measure(
         "messages_per_task": round(result.messages / tasks, 1),
         "deliveries_per_task": round(result.delivered / tasks, 1),
         "deliveries_per_robot_step": round(result.delivered / robot_steps, 2),
+        # completions a robot learnt (heard of or saw) per step: every robot learns every
+        # completion, so this grows with the team
+        "learnt_per_robot_step": round(
+            sum(len(c.achieved) for c in sim.cores.values()) / robot_steps, 2
+        ),
         "peak_rss_mib": round(peak_kib / 1024, 1),
     }
 
@@ -129,17 +134,12 @@ def _slope(points: list[tuple[float, float]]) -> float:
     )
 
 
-def run(out: Path, steps: int, rounds: int = ROUNDS) -> dict[str, Any]:
-    out.mkdir(parents=True, exist_ok=True)
-    plan: dict[str, list[tuple[Callable[..., dict[str, Any]], tuple[Any, ...]]]] = {
-        "team_series": [(measure, (r, t, steps, 1, dense_side(r))) for r, t in TEAM_SERIES],
-        "team_series_fixed_field": [(measure, (r, t, steps, 1, FIELD)) for r, t in TEAM_SERIES],
-        "task_series": [(measure, (r, t, steps, 1, FIELD)) for r, t in TASK_SERIES],
-        "team_series_whole_mission": [
-            (measure, (r, t, WHOLE_MAX_STEPS, 1, dense_side(r))) for r, t in TEAM_SERIES
-        ],
-        "control_side_by_side": [(measure_side_by_side, (r, steps)) for r, _ in TEAM_SERIES],
-    }
+Plan = dict[str, list[tuple[Callable[..., dict[str, Any]], tuple[Any, ...]]]]
+
+
+def _timed(plan: Plan, rounds: int) -> dict[str, list[dict[str, Any]]]:
+    """Every job of `plan` once per round, each in a fresh process: per series, the
+    fastest round's row of each size with every round's wall time (`wall_s_rounds`)."""
     best: dict[tuple[str, int], dict[str, Any]] = {}
     walls: dict[tuple[str, int], list[float]] = {}
     for n in range(1, max(1, rounds) + 1):
@@ -152,23 +152,60 @@ def run(out: Path, steps: int, rounds: int = ROUNDS) -> dict[str, Any]:
                 walls.setdefault(key, []).append(row["wall_s"])
                 if key not in best or row["wall_s"] < best[key]["wall_s"]:
                     best[key] = row
+    return {
+        name: [{**best[(name, i)], "wall_s_rounds": walls[(name, i)]} for i in range(len(jobs))]
+        for name, jobs in plan.items()
+    }
+
+
+def _fit(rows: list[dict[str, Any]], x: str) -> float:
+    return round(_slope([(r[x], r["ms_per_step"]) for r in rows]), 2)
+
+
+def _fit_round(rows: list[dict[str, Any]], x: str, n: int) -> float:
+    # steps are the same in every round (seeded): a round's time per step is its own
+    return round(_slope([(r[x], r["wall_s_rounds"][n] / r["steps"]) for r in rows]), 2)
+
+
+def run_larger(out: Path, sizes: list[int], steps: int, rounds: int = 2) -> dict[str, Any]:
+    """`mrcf bench scale --robots ...`: only the constant-density series, at the team
+    sizes given (beyond the standard 10 to 200, e.g. 200,400,800), with its fit. Writes
+    scale_larger.json and scale_larger.png."""
+    out.mkdir(parents=True, exist_ok=True)
+    plan: Plan = {
+        "team_series": [(measure, (r, 5 * r, steps, 1, dense_side(r))) for r in sizes],
+    }
+    report: dict[str, Any] = {"steps_per_size": steps, "rounds": max(1, rounds)}
+    report |= _timed(plan, rounds)
+    rows = report["team_series"]
+    report["fit"] = {"ms_per_step_vs_robots_loglog_slope": _fit(rows, "robots")}
+    report["fit_rounds"] = {
+        "ms_per_step_vs_robots_loglog_slope": [
+            _fit_round(rows, "robots", n) for n in range(report["rounds"])
+        ]
+    }
+    (out / "scale_larger.json").write_text(json.dumps(report, indent=2) + "\n")
+    _plot_larger(report, out / "scale_larger.png")
+    return report
+
+
+def run(out: Path, steps: int, rounds: int = ROUNDS) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    plan: Plan = {
+        "team_series": [(measure, (r, t, steps, 1, dense_side(r))) for r, t in TEAM_SERIES],
+        "team_series_fixed_field": [(measure, (r, t, steps, 1, FIELD)) for r, t in TEAM_SERIES],
+        "task_series": [(measure, (r, t, steps, 1, FIELD)) for r, t in TASK_SERIES],
+        "team_series_whole_mission": [
+            (measure, (r, t, WHOLE_MAX_STEPS, 1, dense_side(r))) for r, t in TEAM_SERIES
+        ],
+        "control_side_by_side": [(measure_side_by_side, (r, steps)) for r, _ in TEAM_SERIES],
+    }
     report: dict[str, Any] = {
         "steps_per_size": steps,
         "whole_max_steps": WHOLE_MAX_STEPS,
         "rounds": max(1, rounds),
     }
-    for name, jobs in plan.items():
-        report[name] = [
-            {**best[(name, i)], "wall_s_rounds": walls[(name, i)]} for i in range(len(jobs))
-        ]
-
-    def fit(rows: list[dict[str, Any]], x: str) -> float:
-        return round(_slope([(r[x], r["ms_per_step"]) for r in rows]), 2)
-
-    def fit_round(rows: list[dict[str, Any]], x: str, n: int) -> float:
-        # steps are the same in every round (seeded): a round's time per step is its own
-        return round(_slope([(r[x], r["wall_s_rounds"][n] / r["steps"]) for r in rows]), 2)
-
+    report |= _timed(plan, rounds)
     fits = {
         "ms_per_step_vs_robots_loglog_slope": ("team_series", "robots"),
         "ms_per_step_vs_robots_fixed_field_loglog_slope": ("team_series_fixed_field", "robots"),
@@ -182,11 +219,11 @@ def run(out: Path, steps: int, rounds: int = ROUNDS) -> dict[str, Any]:
             "robots",
         ),
     }
-    report["fit"] = {k: fit(report[name], x) for k, (name, x) in fits.items()}
+    report["fit"] = {k: _fit(report[name], x) for k, (name, x) in fits.items()}
     # The same fits from each round alone: their spread is the machine's noise, which
     # the fastest-of-rounds fit above hides.
     report["fit_rounds"] = {
-        k: [fit_round(report[name], x, n) for n in range(report["rounds"])]
+        k: [_fit_round(report[name], x, n) for n in range(report["rounds"])]
         for k, (name, x) in fits.items()
     }
     (out / "scale.json").write_text(json.dumps(report, indent=2) + "\n")
@@ -245,6 +282,36 @@ def _plot(report: dict[str, Any], path: Path) -> None:
         f"50 robots with 250 to 2,000 tasks: {mission[0]['ms_per_step']} to "
         f"{mission[-1]['ms_per_step']} ms/step "
         f"(slope {f['ms_per_step_vs_tasks_loglog_slope']})",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _plot_larger(report: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = report["team_series"]
+    xs = [r["robots"] for r in rows]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    panels = (
+        ("us_per_robot_step", "wall time per robot-step (µs)"),
+        ("learnt_per_robot_step", "completions learnt per robot-step"),
+    )
+    for ax, (key, label) in zip(axes, panels, strict=True):
+        ax.plot(xs, [r[key] for r in rows], "o-")
+        ax.set_xscale("log")
+        ax.set_xlabel("robots (5 tasks per robot, constant density)")
+        ax.set_ylabel(label)
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    fig.suptitle(
+        f"larger teams, first {report['steps_per_size']} steps: log-log slope of time per"
+        f" step {report['fit']['ms_per_step_vs_robots_loglog_slope']}",
         fontsize=10,
     )
     fig.tight_layout()
