@@ -305,6 +305,8 @@ def _plot_larger(report: dict[str, Any], path: Path) -> None:
     for ax, (key, label) in zip(axes, panels, strict=True):
         ax.plot(xs, [r[key] for r in rows], "o-")
         ax.set_xscale("log")
+        ax.set_xticks(xs, [str(x) for x in xs])
+        ax.minorticks_off()
         ax.set_xlabel("robots (5 tasks per robot, constant density)")
         ax.set_ylabel(label)
         ax.set_ylim(bottom=0)
