@@ -558,6 +558,16 @@ def plan(compose_path: str | os.PathLike[str], options: Options) -> list[Service
 # --------------------------------------------------------------------------- REST helpers
 
 
+def _names_its_place(reason: str, where: str) -> bool:
+    """Whether a 422 message already starts with its location, as the commander's do
+    (`tasks[1].reqno: ...`, `team[0] (id 'r9'): ...` for loc `tasks.1.reqno`, `team.0.id`)."""
+    head, sep, _ = reason.partition(": ")
+    if not sep or not where:
+        return False
+    head = re.sub(r"\[(\d+)\]", r".\1", re.sub(r" \(id [^)]*\)", "", head))
+    return where == head or where.startswith(head + ".")
+
+
 def http_error_lines(response: httpx.Response) -> list[str]:
     """A non-2xx answer as readable lines; a 422's `detail` becomes one `field: reason` each."""
     try:
@@ -576,7 +586,11 @@ def http_error_lines(response: httpx.Response) -> list[str]:
                 if loc and loc[0] == "body":
                     loc = loc[1:]
                 reason = str(item.get("msg", item)).removeprefix("Value error, ")
-                lines.append(f"  {'.'.join(loc) or '(body)'}: {reason}")
+                where = ".".join(loc)
+                if _names_its_place(reason, where):
+                    lines.append(f"  {reason}")  # the commander's messages do
+                else:
+                    lines.append(f"  {where or '(body)'}: {reason}")
             else:
                 lines.append(f"  {item}")
         return lines

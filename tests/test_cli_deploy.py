@@ -291,3 +291,30 @@ def test_mission_list_abort_and_status(
     assert "executing" in task and "r6,r7" in task
     robot = next(line for line in lines if line.strip().startswith("r7"))
     assert " no " in robot
+
+
+def test_a_422_message_that_names_its_place_is_not_prefixed_twice() -> None:
+    import httpx
+
+    from services.launcher import http_error_lines
+
+    detail = [
+        {"loc": ["body", "tasks"], "msg": "tasks: 4097 tasks; at most 4096", "type": "t"},
+        {"loc": ["body", "tasks", 1, "reqno"], "msg": "tasks[1].reqno: cannot be staffed"},
+        {"loc": ["body", "team", 0, "id"], "msg": "team[0] (id 'r9'): robot 'r9' is not live"},
+        {"loc": ["body", "tasks", 3, "work"], "msg": "tasks[3] (id 'b').work: must be >= 1"},
+        {"loc": ["body", "tasks", 3, "reqno"], "msg": "needs 4"},
+        {"loc": ["body", "name"], "msg": "Field required"},
+        {"loc": ["body", "tasks"], "msg": "team: not this place"},
+    ]
+    lines = http_error_lines(httpx.Response(422, json={"detail": detail}))
+    assert lines == [
+        "422 Unprocessable Entity:",
+        "  tasks: 4097 tasks; at most 4096",
+        "  tasks[1].reqno: cannot be staffed",
+        "  team[0] (id 'r9'): robot 'r9' is not live",
+        "  tasks[3] (id 'b').work: must be >= 1",
+        "  tasks.3.reqno: needs 4",
+        "  name: Field required",
+        "  tasks: team: not this place",
+    ]
