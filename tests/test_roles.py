@@ -8,7 +8,6 @@ dependency find), push3 (push, 3 robots). From the origin every task costs 12.0;
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from robot_agent.core.messages import (
@@ -29,7 +28,7 @@ from robot_agent.core.model import Task
 from robot_agent.core.robot import RobotCore
 from robot_agent.core.states import TaskState
 from robot_agent.sim.runner import SimConfig, Simulation
-from services.mission import parse_mission
+from services.mission import load_mission
 from tests.core_helpers import (
     BOTH,
     FIND,
@@ -472,12 +471,15 @@ def test_two_robot_auction_to_completion() -> None:
     assert [sent(outs[s]["r1"], Achieved) for s in range(10)] == [[]] * 10
 
 
+MISSIONS = Path(__file__).resolve().parent.parent / "missions"
+
+
 def test_task_states_lists_what_task_state_says_of_every_task() -> None:
     """`task_states` (what an agent publishes) walks only a robot's own task, awards and
     views: along a lossy run of a shipped mission it matches `task_state` over the whole
     mission, leaving out free and achieved tasks."""
-    text = Path(__file__).parent.parent.joinpath("missions", "construction-9.json").read_text()
-    sim = Simulation(parse_mission(json.loads(text)).to_spec(), SimConfig(seed=4, loss=0.3))
+    spec = load_mission(MISSIONS / "construction-9.json").to_spec()
+    sim = Simulation(spec, SimConfig(seed=4, loss=0.3))
     seen: set[TaskState] = set()
     while not sim.done and sim.now < 2000:
         sim.step()

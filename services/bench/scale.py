@@ -167,6 +167,18 @@ def _fit_round(rows: list[dict[str, Any]], x: str, n: int) -> float:
     return round(_slope([(r[x], r["wall_s_rounds"][n] / r["steps"]) for r in rows]), 2)
 
 
+def _with_fits(report: dict[str, Any], fits: dict[str, tuple[str, str]]) -> None:
+    """Add to `report` each fit of `fits` (name -> series, x), from the fastest rounds
+    (`fit`) and from each round alone (`fit_rounds`)."""
+    report["fit"] = {k: _fit(report[name], x) for k, (name, x) in fits.items()}
+    # The same fits from each round alone: their spread is the machine's noise, which
+    # the fastest-of-rounds fit hides.
+    report["fit_rounds"] = {
+        k: [_fit_round(report[name], x, n) for n in range(report["rounds"])]
+        for k, (name, x) in fits.items()
+    }
+
+
 def run_larger(out: Path, sizes: list[int], steps: int, rounds: int = 2) -> dict[str, Any]:
     """`mrcf bench scale --robots ...`: only the constant-density series, at the team
     sizes given (beyond the standard 10 to 200, e.g. 200,400,800), with its fit. Writes
@@ -177,13 +189,7 @@ def run_larger(out: Path, sizes: list[int], steps: int, rounds: int = 2) -> dict
     }
     report: dict[str, Any] = {"steps_per_size": steps, "rounds": max(1, rounds)}
     report |= _timed(plan, rounds)
-    rows = report["team_series"]
-    report["fit"] = {"ms_per_step_vs_robots_loglog_slope": _fit(rows, "robots")}
-    report["fit_rounds"] = {
-        "ms_per_step_vs_robots_loglog_slope": [
-            _fit_round(rows, "robots", n) for n in range(report["rounds"])
-        ]
-    }
+    _with_fits(report, {"ms_per_step_vs_robots_loglog_slope": ("team_series", "robots")})
     (out / "scale_larger.json").write_text(json.dumps(report, indent=2) + "\n")
     _plot_larger(report, out / "scale_larger.png")
     return report
@@ -219,13 +225,7 @@ def run(out: Path, steps: int, rounds: int = ROUNDS) -> dict[str, Any]:
             "robots",
         ),
     }
-    report["fit"] = {k: _fit(report[name], x) for k, (name, x) in fits.items()}
-    # The same fits from each round alone: their spread is the machine's noise, which
-    # the fastest-of-rounds fit above hides.
-    report["fit_rounds"] = {
-        k: [_fit_round(report[name], x, n) for n in range(report["rounds"])]
-        for k, (name, x) in fits.items()
-    }
+    _with_fits(report, fits)
     (out / "scale.json").write_text(json.dumps(report, indent=2) + "\n")
     _plot(report, out / "scale.png")
     return report
