@@ -38,7 +38,9 @@ from netem.rules import FaultRules
 from robot_agent.core.messages import Message, PeerLost, Status
 from robot_agent.core.model import RobotSpec
 from robot_agent.core.robot import RobotCore
+from robot_agent.core.tables import MissionTables
 from robot_agent.executor import KinematicExecutor
+from robot_agent.hearing import RegionHearing
 from services import keys
 from services.config import DeploymentSettings
 from services.fabric import ChannelInbox, Publishers, open_session
@@ -76,12 +78,15 @@ class _Run:
     last_step: int = -1
     trace: Path | None = None
     world: WorldState | None = None
+    # a large team's task broadcasts by region (hearing.py); None for a small team
+    hearing: RegionHearing | None = None
 
 
 @dataclass
 class _Counters:
     sent: int = 0
     received: int = 0
+    region_received: int = 0  # of `received`: a large team's task broadcasts
     dropped: int = 0
     malformed: int = 0
     ticks: int = 0
@@ -132,6 +137,8 @@ class Agent:
                     coord_inbox.close()
                     for key in keys.coord_inbox(run.package.mission_id, self.spec.id):
                         coord_inbox.subscribe(key)
+                    if run.hearing is not None:
+                        run.hearing.update(run.core, run.last_step, coord_inbox)
                     subscribed_mission = run.package.mission_id
                 if time.time() - self._last_announce >= ANNOUNCE_EVERY_S:
                     self._announce(pubs)
@@ -222,13 +229,15 @@ class Agent:
             spec = RobotSpec(spec.id, spec.capabilities, spec.speed, tuple(me.start))  # type: ignore[arg-type]
         # The team's skills: joint-skill auctions and coalitions must know who holds what.
         roster = {r.id: frozenset(r.capabilities) for r in package.roster}
-        core = RobotCore(spec, tasks, random.Random(f"{package.seed}:{spec.id}"), roster=roster)
+        tables = MissionTables(tasks)
+        core = RobotCore(spec, tables, random.Random(f"{package.seed}:{spec.id}"), roster=roster)
+        hearing = RegionHearing(package.mission_id, tables) if core.scoped else None
         self.drop.rng = random.Random(f"netem:{package.seed}:{spec.id}")
         trace_dir = self.settings.data_dir / "traces" / package.mission_id
         trace_dir.mkdir(parents=True, exist_ok=True)
         trace = trace_dir / f"{spec.id}.jsonl"
         trace.write_text("")
-        self.run = _Run(package, core, KinematicExecutor(spec), trace=trace)
+        self.run = _Run(package, core, KinematicExecutor(spec), trace=trace, hearing=hearing)
         return Ack(robot=self.spec.id, mission_id=package.mission_id, op="mission")
 
     def _nack(self, mission_id: str, op: str, detail: str) -> Ack:
@@ -282,6 +291,8 @@ class Agent:
         run.last_step = step
         for msg in out.messages:
             self._send(pubs, run, msg, now)
+        if run.hearing is not None:
+            run.hearing.update(run.core, step, coord)
         run.executor.apply(out.command)
         pubs.put(
             keys.effort(self.spec.id),
@@ -326,7 +337,9 @@ class Agent:
         msgs: list[Message] = []
         for item in coord.drain():
             parts = item.key.split("/")
-            src = parts[3] if len(parts) == 5 else None
+            # .../{src}/{dst}, or a large team's .../{src}/all/{region}
+            region = parts[5] if len(parts) == 6 and parts[4] == keys.BROADCAST else None
+            src = parts[3] if len(parts) == 5 or region is not None else None
             if src == self.spec.id:
                 continue  # my own broadcast
             try:
@@ -337,22 +350,31 @@ class Agent:
             if src is None or msg.src != src or parts[2] != run.package.mission_id:
                 self.counters.malformed += 1  # forged or foreign: the key says otherwise
                 continue
+            if region is not None and (
+                run.hearing is None
+                or not run.hearing.first_copy(src, item.payload, region, run.last_step)
+            ):
+                continue  # a copy of a completion heard in another region (or not mine)
             if not self.drop.keep_incoming(src, msg.kind, now):
                 self.counters.dropped += 1
                 continue
             self.counters.received += 1
+            if region is not None:
+                self.counters.region_received += 1
             msgs.append(msg)
         return msgs
 
     def _send(self, pubs: Publishers, run: _Run, msg: Message, now: float) -> None:
-        key = keys.coord(run.package.mission_id, self.spec.id, msg.dst)
+        by_region = run.hearing.publish_keys(self.spec.id, msg) if run.hearing else []
+        targets = by_region or [keys.coord(run.package.mission_id, self.spec.id, msg.dst)]
         payload = encode_message(msg)
         self.counters.sent += 1
         delay = self.drop.outgoing_delay_s(msg.kind, now)
-        if delay > 0:
-            self.pending.append((now + delay, key, payload))
-        else:
-            pubs.put(key, payload)
+        for key in targets:
+            if delay > 0:
+                self.pending.append((now + delay, key, payload))
+            else:
+                pubs.put(key, payload)
 
     def _flush_delayed(self, pubs: Publishers) -> None:
         if not self.pending:
@@ -381,6 +403,7 @@ class Agent:
             capabilities=sorted(self.spec.capabilities),
             sent=self.counters.sent,
             received=self.counters.received,
+            region_received=self.counters.region_received,
             dropped=self.counters.dropped,
             malformed=self.counters.malformed + core.dropped,
             ignored=core.ignored,

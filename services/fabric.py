@@ -115,24 +115,39 @@ class ChannelInbox:
 
     def __init__(self, session: zenoh.Session) -> None:
         self.session = session
-        self._subs: list[Any] = []
+        self._subs: dict[str, Any] = {}  # key expression -> its subscriber
 
     def subscribe(self, key_expr: str) -> None:
+        """Subscribe to `key_expr` (once: subscribing again changes nothing)."""
+        if key_expr in self._subs:
+            return
         handler: zenoh.handlers.FifoChannel[zenoh.Sample] = zenoh.handlers.FifoChannel(
             self.CAPACITY
         )
-        self._subs.append(self.session.declare_subscriber(key_expr, handler))
+        self._subs[key_expr] = self.session.declare_subscriber(key_expr, handler)
+
+    def unsubscribe(self, key_expr: str) -> None:
+        """Stop the subscription to `key_expr`; what it received and was not drained yet
+        is dropped with it."""
+        sub = self._subs.pop(key_expr, None)
+        if sub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+
+    @property
+    def subscriptions(self) -> list[str]:
+        return list(self._subs)
 
     def subscribe_liveliness(self, key_expr: str, history: bool = True) -> None:
         handler: zenoh.handlers.FifoChannel[zenoh.Sample] = zenoh.handlers.FifoChannel(
             self.CAPACITY
         )
-        self._subs.append(
-            self.session.liveliness().declare_subscriber(key_expr, handler, history=history)
+        self._subs[f"liveliness:{key_expr}"] = self.session.liveliness().declare_subscriber(
+            key_expr, handler, history=history
         )
 
     def drain(self) -> Iterator[Received]:
-        for sub in self._subs:
+        for sub in list(self._subs.values()):
             while (sample := sub.try_recv()) is not None:
                 yield Received(
                     str(sample.key_expr),
@@ -141,7 +156,7 @@ class ChannelInbox:
                 )
 
     def close(self) -> None:
-        for sub in self._subs:
+        for sub in self._subs.values():
             with contextlib.suppress(zenoh.ZError):
                 sub.undeclare()
         self._subs.clear()

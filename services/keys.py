@@ -6,6 +6,10 @@ Rules:
 - Coordination messages go to `mrcf/coord/{mission}/{src}/{dst}`, `dst = all` for a
   broadcast. An agent subscribes to `.../*/all` and `.../*/{itself}`: directed messages
   never reach the others.
+- A large team's task broadcasts (offers, awards, cancels, terminations, completions) go
+  to `mrcf/coord/{mission}/{src}/all/{region}` instead, once per region they concern
+  (`robot_agent/core/regions.py`), and each agent subscribes to the regions it hears:
+  Zenoh does not carry them to robots far away.
 - Distribution and control use query/reply, so the sender gets an acknowledgement (or a
   timeout) per robot: `mrcf/robot/{id}/mission` and `mrcf/robot/{id}/control`.
 - Presence is a liveliness token, `mrcf/alive/{id}`: it vanishes within milliseconds when
@@ -21,6 +25,7 @@ Rules:
 | mrcf/robot/{robot}/control | agent queryable; commander queries | Control -> Ack |
 | mrcf/robot/{robot}/kill | fault injector (container deployments) | KillOrder |
 | mrcf/coord/{mission}/{src}/{dst} | agents | a core message (wire.encode_message) |
+| mrcf/coord/{mission}/{src}/all/{region} | agents of a large team | a task broadcast |
 | mrcf/world/mission | world queryable; commander queries | MissionPackage -> Ack |
 | mrcf/world/control | world queryable; commander queries | Control -> Ack |
 | mrcf/world/effort/{robot} | agent executor, every tick | Effort |
@@ -83,6 +88,13 @@ def coord(mission: str, src: str, dst: str | None) -> str:
 def coord_inbox(mission: str, robot: str) -> tuple[str, str]:
     """The two subscriptions of an agent: broadcasts, and messages addressed to it."""
     return f"{ROOT}/coord/{mission}/*/{BROADCAST}", f"{ROOT}/coord/{mission}/*/{robot}"
+
+
+def coord_region(mission: str, src: str, region: tuple[int, int] | None) -> str:
+    """A large team's task broadcast to one region; with `src="*"` an agent's
+    subscription to it, and with `region=None` to every region."""
+    chunk = "*" if region is None else f"{region[0]}_{region[1]}"
+    return f"{ROOT}/coord/{mission}/{src}/{BROADCAST}/{chunk}"
 
 
 def coord_all(mission: str) -> str:

@@ -317,7 +317,9 @@ class RobotState(WireModel):
     received: int = 0
     dropped: int = 0
     malformed: int = 0
-    # large teams: task broadcasts the core did not take in (not near this robot)
+    # large teams: task broadcasts received by region (of `received`; see
+    # robot_agent/hearing.py), and those the core did not take in (not near this robot)
+    region_received: int = 0
     ignored: int = 0
     warnings: int = 0
     tick_overruns: int = 0

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from robot_agent.core.regions import Regions
+from robot_agent.core.tables import MissionTables
 from services import keys
 from services.bench_deploy import generated_mission
 from services.deploy_trace import merge
@@ -50,23 +52,97 @@ def test_agents_complete_a_mission_and_the_trace_is_valid(bed: Testbed) -> None:
 
 
 def test_a_large_team_completes_over_zenoh_with_the_large_team_protocol(bed: Testbed) -> None:
-    """12 agents, 80 tasks: targeted statuses with gossip and neighbourhood-scoped task
-    broadcasts, filtered by each agent's core (Zenoh delivers every broadcast)."""
+    """12 agents, 80 tasks: targeted statuses with gossip, and task broadcasts put by
+    region: Zenoh carries them only to the agents hearing the region, whose cores keep
+    those of tasks in their neighbourhood."""
     mission = generated_mission(12, 80, seed=3)
     spec = parse_mission(mission).to_spec()
     bed.start_team(spec)
     watch = Watch(bed.zsession)
+    put = _Tap(bed, "m-large")
     try:
         bed.distribute_and_start(mission, spec, "m-large", 0.05)
         wait_for("the world to report the large mission complete", watch.completed, 240, 0.5)
         watch.pump()
     finally:
+        put.close()
         watch.close()
     trace = merge(spec, bed.data / "traces" / "m-large")
     assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True
     assert validate(spec, trace) == []
-    # the agents' cores left out the task broadcasts of tasks far from them
+    # task broadcasts went by region, and the agents' cores left out those of far tasks
+    assert put.by_region() and not put.plain_broadcasts()
     assert sum(st.ignored for st in watch.robots.values()) > 0
+
+
+def test_zenoh_carries_a_large_teams_task_broadcasts_only_to_the_agents_hearing_them(
+    bed: Testbed,
+) -> None:
+    """12 agents on 400 tasks (36 regions): each hears the regions near it, so Zenoh
+    delivers a task broadcast to fewer than half of the 11 other agents on average.
+    The run stops after 15 tasks achieved; its trace so far is valid."""
+    mission = generated_mission(12, 400, seed=3)
+    spec = parse_mission(mission).to_spec()
+    regions = Regions(MissionTables(spec.tasks))
+    bed.start_team(spec)
+    watch = Watch(bed.zsession)
+    put = _Tap(bed, "m-regions")
+    try:
+        bed.distribute_and_start(mission, spec, "m-regions", 0.05)
+
+        def achieved() -> int:
+            watch.pump()
+            return len(watch.world.achieved) if watch.world is not None else 0
+
+        wait_for("15 tasks achieved", lambda: achieved() >= 15, 120, 0.2)
+        # The tap's count first, then every agent's counters from a later state: the
+        # agents may have heard more since, never less.
+        region_puts = put.by_region()
+        stepped = max(st.step for st in watch.robots.values())
+
+        def states_after() -> bool:
+            watch.pump()
+            return all(st.step > stepped for st in watch.robots.values())
+
+        wait_for("every agent's state after the count", states_after, 30, 0.1)
+        states = dict(watch.robots)
+    finally:
+        put.close()
+        watch.close()
+    assert len(states) == 12
+    # A message put to k regions (a completion concerning k regions) is one message.
+    messages = 0.0
+    for _, payload in region_puts:
+        msg = json.loads(payload)
+        messages += 1 / len(regions.of_broadcast(msg["task"], msg["kind"] == "achieved"))
+    heard = sum(st.region_received for st in states.values())
+    assert messages > 100
+    assert 0 < heard < 0.5 * 11 * messages, (heard, messages)
+    trace = merge(spec, bed.data / "traces" / "m-regions")
+    assert [v for v in validate(spec, trace) if v.rule != "complete"] == []
+
+
+class _Tap:
+    """Everything put on a mission's coordination keys, as (key, payload), in order."""
+
+    def __init__(self, bed: Testbed, mission_id: str) -> None:
+        self.put: list[tuple[str, bytes]] = []
+        self._sub = bed.zsession.declare_subscriber(
+            keys.coord_all(mission_id),
+            lambda s: self.put.append((str(s.key_expr), s.payload.to_bytes())),
+        )
+
+    def by_region(self) -> list[tuple[str, bytes]]:
+        return [(k, p) for k, p in self.put if len(k.split("/")) == 6]
+
+    def plain_broadcasts(self) -> list[tuple[str, bytes]]:
+        return [(k, p) for k, p in self.put if k.endswith(f"/{keys.BROADCAST}")]
+
+    def directed(self) -> list[tuple[str, bytes]]:
+        return [(k, p) for k, p in self.put if len(k.split("/")) == 5]
+
+    def close(self) -> None:
+        self._sub.undeclare()
 
 
 def test_agent_counts_and_drops_garbage_and_exits_cleanly_on_sigterm(bed: Testbed) -> None:

@@ -24,7 +24,9 @@ from robot_agent.core.messages import (
     Warning,
 )
 from robot_agent.core.model import RobotSpec, Task
+from robot_agent.core.regions import Regions
 from robot_agent.core.robot import IDLE_REACH, NEAR_REDRAW, SCOPED_BROADCASTS, RobotCore
+from robot_agent.core.tables import MissionTables
 from robot_agent.sim.runner import SimConfig, Simulation, run_sim
 from services.bench_deploy import generated_mission
 from services.mission import parse_mission
@@ -330,3 +332,29 @@ def test_a_large_team_run_is_deterministic() -> None:
         return hashlib.sha256(json.dumps(res.trace, sort_keys=True).encode()).hexdigest()
 
     assert digest() == digest()
+
+
+def test_a_deployed_robot_hears_a_region_of_every_broadcast_its_core_wants() -> None:
+    """What makes region keys safe on Zenoh: a broadcast is put to its regions, and a
+    robot subscribes to `Regions.heard_by`; every broadcast its core would take in must
+    concern one of those regions."""
+    spec = parse_mission(generated_mission(40, 200, seed=4)).to_spec()
+    sim = Simulation(spec, SimConfig(seed=4, loss=0.1, record_trace=False))
+    regions = Regions(MissionTables(spec.tasks))
+    checked = 0
+    for step in range(60):
+        sim.step()
+        if step % 20:
+            continue
+        for rid, core in sim.cores.items():
+            heard = regions.heard_by(core)
+            if heard is None:
+                continue
+            for t in sorted(sim.tasks):
+                for msg in (Offer("r1", t, 99), Achieved("r1", t)):
+                    if core.wants(msg):
+                        concerns = set(regions.of_broadcast(t, type(msg) is Achieved))
+                        assert concerns & heard, (rid, t, msg.kind)
+                        checked += 1
+    assert checked > 1000  # not vacuous: many broadcasts were wanted
+    assert len(regions.grid.cells) > 9
