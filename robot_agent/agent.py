@@ -7,7 +7,8 @@ Duties, every tick (README "A driver's duties"):
 2. At each tick boundary of the mission's time base (step = floor((time - start_at) /
    tick_s), shared by every agent and the world), build the Observation from the
    executor, call `core.step(step, inbox)`, publish its messages (after any injected
-   delay), apply its Command to the executor, and publish Effort (to the world),
+   delay; a large team's task broadcasts by region, and its subscriptions follow the
+   regions its core hears: `hearing.py`), apply its Command to the executor, and publish Effort (to the world),
    RobotState (to everyone) and AgentEvents (role changes, warnings; also appended to
    DATA_DIR/traces/{mission}/{robot}.jsonl).
 3. Sleep until the next tick boundary. A tick that starts late counts as an overrun.
