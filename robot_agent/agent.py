@@ -8,9 +8,9 @@ Duties, every tick (README "A driver's duties"):
    tick_s), shared by every agent and the world), build the Observation from the
    executor, call `core.step(step, inbox)`, publish its messages (after any injected
    delay; a large team's task broadcasts by region, and its subscriptions follow the
-   regions its core hears: `hearing.py`), apply its Command to the executor, and publish Effort (to the world),
-   RobotState (to everyone) and AgentEvents (role changes, warnings; also appended to
-   DATA_DIR/traces/{mission}/{robot}.jsonl).
+   regions its core hears: `hearing.py`), apply its Command to the executor, and publish
+   Effort (to the world), RobotState (to everyone) and AgentEvents (role changes,
+   warnings; also appended to DATA_DIR/traces/{mission}/{robot}.jsonl).
 3. Sleep until the next tick boundary. A tick that starts late counts as an overrun.
 
 Presence is a liveliness token: a SIGKILL removes it within milliseconds and the others'
@@ -47,7 +47,6 @@ from services.config import DeploymentSettings
 from services.fabric import ChannelInbox, Publishers, open_session
 from services.mission import MissionError, parse_mission
 from services.wire import (
-    MAX_PACKAGE,
     Ack,
     AgentEvents,
     Control,
@@ -213,7 +212,7 @@ class Agent:
 
     def _mission(self, payload: bytes) -> Ack:
         try:
-            package = decode(MissionPackage, payload, limit=MAX_PACKAGE)
+            package = decode(MissionPackage, payload)
         except WireError as exc:
             self.counters.malformed += 1
             return self._nack("unknown", "mission", str(exc))

@@ -8,7 +8,8 @@ Rules:
   unknown kind, a field of the wrong type or out of range. Drivers count and drop.
 - Ids follow the mission model's pattern; numbers must be finite; lists are bounded.
 - Sizes: a payload is at most MAX_PAYLOAD bytes, except the mission package (sent once
-  per mission, to each robot and the world), at most MAX_PACKAGE. A list naming tasks
+  per mission, to each robot and the world), at most MAX_PACKAGE: each model's
+  `max_bytes`, which `decode` reads, so no caller can ask for the wrong limit. A list naming tasks
   holds at most MAX_TASKS, and some messages name every task of the mission (a small
   team's Status, a robot's state, the world's state): the commander refuses at upload a
   mission that would not fit (`fabric_limits`).
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import fields
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
@@ -45,6 +46,8 @@ class WireError(ValueError):
 
 class WireModel(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+    # the largest payload `decode` accepts for this model
+    max_bytes: ClassVar[int] = MAX_PAYLOAD
     v: Literal[1] = WIRE_VERSION
 
 
@@ -277,10 +280,10 @@ def encode(model: WireModel) -> bytes:
     return model.model_dump_json().encode()
 
 
-def decode(model: type[M], data: bytes, limit: int = MAX_PAYLOAD) -> M:
-    """Validate `data` into `model`, or raise WireError. `limit`: the largest payload
-    accepted (MAX_PACKAGE for the mission package)."""
-    obj = _load(data, limit)
+def decode(model: type[M], data: bytes) -> M:
+    """Validate `data` into `model`, or raise WireError (a payload over the model's
+    `max_bytes` included)."""
+    obj = _load(data, model.max_bytes)
     try:
         return model.model_validate(obj)
     except ValidationError as exc:
@@ -345,6 +348,8 @@ class RosterEntry(WireModel):
 
 class MissionPackage(WireModel):
     """What the commander distributes to every robot before the start."""
+
+    max_bytes: ClassVar[int] = MAX_PACKAGE  # sent once per mission, to each robot and the world
 
     mission_id: Id
     mission: dict[str, Any]  # the mission JSON (services.mission.Mission)

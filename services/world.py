@@ -39,7 +39,6 @@ from services.fabric import ChannelInbox, Publishers, open_session
 from services.mission import MissionError, parse_mission
 from services.trace import Event
 from services.wire import (
-    MAX_PACKAGE,
     Ack,
     Control,
     Effort,
@@ -201,7 +200,7 @@ class WorldService:
         query.reply(str(query.key_expr), encode(ack))
 
     def _mission(self, payload: bytes) -> Ack:
-        package = decode(MissionPackage, payload, limit=MAX_PACKAGE)
+        package = decode(MissionPackage, payload)
         if self.package is None or self.package.mission_id != package.mission_id:
             self.package = package
             self.model = WorldModel(package)

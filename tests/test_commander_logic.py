@@ -395,6 +395,8 @@ def test_a_mission_package_larger_than_a_message_decodes_as_a_package() -> None:
     data = encode(package)
     assert MAX_PAYLOAD < len(data) <= MAX_PACKAGE
     with pytest.raises(WireError, match="exceeds"):
-        decode(MissionPackage, data)  # a coordination message this large is refused
-    got = decode(MissionPackage, data, limit=MAX_PACKAGE)
+        decode(RobotState, data)  # any other message this large is refused unread
+    got = decode(MissionPackage, data)
     assert got.mission_id == "big-1" and len(got.mission["tasks"]) == 2500
+    with pytest.raises(WireError, match="exceeds"):
+        decode(MissionPackage, data + b" " * (MAX_PACKAGE - len(data) + 1))
