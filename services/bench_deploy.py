@@ -201,6 +201,7 @@ def bench_ticks(robots: int, tasks: int, tick: float, seconds: float) -> dict[st
         finally:
             bed.close()
     ticks = sum(s.ticks for s in states.values())
+    agent_ticks = max(ticks, 1)
     overruns = sum(s.tick_overruns for s in states.values())
     worst = max(states.values(), key=lambda s: s.tick_overruns / max(s.ticks, 1), default=None)
     return {
@@ -218,6 +219,13 @@ def bench_ticks(robots: int, tasks: int, tick: float, seconds: float) -> dict[st
             else None
         ),
         "tasks_achieved": len(world.achieved) if world else 0,
+        # coordination messages an agent took in per tick; of them, a large team's task
+        # broadcasts (by region), and those its core then left out as not near it
+        "received_per_agent_tick": round(sum(s.received for s in states.values()) / agent_ticks, 2),
+        "region_received_per_agent_tick": round(
+            sum(s.region_received for s in states.values()) / agent_ticks, 2
+        ),
+        "ignored_per_agent_tick": round(sum(s.ignored for s in states.values()) / agent_ticks, 2),
     }
 
 
