@@ -3,11 +3,13 @@
 Rules:
 - A task broadcast (offer, award, cancel, termination, completion) of a large team's core
   is put once per region it concerns, to `keys.coord_region(mission, me, region)`.
-- After each step the agent subscribes to the regions its core hears (every region while
-  its disc is unbounded) and keeps a region it no longer hears for LINGER_STEPS more
-  steps, so a robot on a region's edge does not subscribe and unsubscribe by turns. A
-  region heard only since this step may miss what was put before Zenoh knew of the
-  subscription, as if the message had been lost (the protocol's precautions cover it).
+- After each step the agent subscribes to the regions its core hears, with a margin
+  (PAD_CELLS; every region while its disc is unbounded), and keeps a region it no longer
+  hears for LINGER_STEPS more steps, so a robot on a region's edge does not subscribe
+  and unsubscribe by turns. A region heard only since this step may miss what was put
+  before Zenoh knew of the subscription, as if the message had been lost (the
+  protocol's precautions cover it). The simulator routes by the same regions without
+  the margin, from the robots' state after the last step (`robot_agent/sim/interest.py`).
 - A completion put to several regions reaches a robot hearing more than one of them
   several times: only its first copy counts (`first_copy`), so a message is received,
   dropped by the fault injector, or ignored by the core once, as in the simulator. While
@@ -21,10 +23,17 @@ from typing import Protocol
 from robot_agent.core.messages import Achieved, Message
 from robot_agent.core.regions import Regions
 from robot_agent.core.robot import SCOPED_BROADCASTS, RobotCore
+from robot_agent.core.spatial import Cell
 from robot_agent.core.tables import MissionTables
 from services import keys
 
 LINGER_STEPS = 10
+# A robot hears regions this many region sides beyond its disc: a disc that moves or
+# widens between two steps (a robot gone idle reaches further) then loses nothing put
+# meanwhile. Without it, 30 agents on 300 tasks achieved 3-4% fewer tasks in 40 s than
+# when every agent heard every broadcast; with it as many, hearing 56% of the broadcasts
+# (`mrcf bench deploy ticks --robots 30 --tasks 300`, three runs each).
+PAD_CELLS = 0.5
 # How long a copy is remembered to recognise the next ones (they are put back to back).
 COPY_MEMORY_STEPS = 3
 
@@ -53,9 +62,14 @@ class RegionHearing:
         cells = self.regions.of_broadcast(msg.task, type(msg) is Achieved)
         return [keys.coord_region(self.mission_id, src, c) for c in cells]
 
+    def heard(self, core: RobotCore) -> set[Cell] | None:
+        """The regions to subscribe to for `core`: those it hears, its disc padded by
+        PAD_CELLS regions (None: every region)."""
+        return self.regions.heard_by(core, pad=PAD_CELLS * self.regions.grid.cell)
+
     def update(self, core: RobotCore, step: int, inbox: Subscriptions) -> None:
         """Subscribe `inbox` to what `core` hears now; drop what it stopped hearing."""
-        heard = self.regions.heard_by(core)
+        heard = self.heard(core)
         everywhere = keys.coord_region(self.mission_id, "*", None)
         if heard is None:
             # every region: one subscription, overlapping none (a copy is one sample)

@@ -77,7 +77,9 @@ def test_an_agent_subscribes_to_the_regions_near_it_and_lets_them_go_after_linge
     hearing, core = _setup()
     inbox = _Inbox()
     hearing.update(core, 0, inbox)
-    near = {keys.coord_region("m", "*", c) for c in hearing.regions.heard_by(core) or ()}
+    heard = hearing.heard(core)
+    assert heard is not None and heard >= (hearing.regions.heard_by(core) or set())
+    near = {keys.coord_region("m", "*", c) for c in heard}
     assert inbox.keys == near
     # a corner robot's disc: a few of the regions, not the far corner's
     assert 0 < len(near) < len(hearing.regions.grid.cells) / 2

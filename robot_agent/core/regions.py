@@ -57,9 +57,10 @@ class Regions:
             for j in range(j0, j1 + 1):
                 yield i, j
 
-    def heard_by(self, core: RobotCore) -> set[Cell] | None:
-        """The regions `core` hears now; None for all of them (an unbounded disc)."""
-        r = core.near_radius
+    def heard_by(self, core: RobotCore, pad: float = 0.0) -> set[Cell] | None:
+        """The regions `core` hears now, its disc widened by `pad`; None for all of them
+        (an unbounded disc)."""
+        r = core.near_radius + pad
         if math.isinf(r):
             return None
         x, y = core.position
