@@ -72,22 +72,18 @@ class RegionHearing:
         heard = self.heard(core)
         everywhere = keys.coord_region(self.mission_id, "*", None)
         if heard is None:
-            # every region: one subscription, overlapping none (a copy is one sample)
+            # every region: one subscription, the others dropped at once (a sample
+            # heard by two overlapping subscriptions would count twice)
             wanted, linger = [everywhere], 0
         else:
             wanted = [keys.coord_region(self.mission_id, "*", c) for c in sorted(heard)]
             linger = LINGER_STEPS
-            if everywhere in self._heard_at:
-                self._drop(everywhere, inbox)
-        if heard is None:
-            for key in [k for k in self._heard_at if k != everywhere]:
-                self._drop(key, inbox)
         for key in wanted:
             if key not in self._heard_at:
                 inbox.subscribe(key)
             self._heard_at[key] = step
         for key, at in list(self._heard_at.items()):
-            if step - at > linger:
+            if step - at > linger or (heard is not None and key == everywhere):
                 self._drop(key, inbox)
         for copy, (at, _) in list(self._copies.items()):
             if step - at > COPY_MEMORY_STEPS:
