@@ -134,10 +134,6 @@ class ChannelInbox:
             with contextlib.suppress(zenoh.ZError):
                 sub.undeclare()
 
-    @property
-    def subscriptions(self) -> list[str]:
-        return list(self._subs)
-
     def subscribe_liveliness(self, key_expr: str, history: bool = True) -> None:
         handler: zenoh.handlers.FifoChannel[zenoh.Sample] = zenoh.handlers.FifoChannel(
             self.CAPACITY

@@ -9,10 +9,10 @@ Rules:
 - Ids follow the mission model's pattern; numbers must be finite; lists are bounded.
 - Sizes: a payload is at most MAX_PAYLOAD bytes, except the mission package (sent once
   per mission, to each robot and the world), at most MAX_PACKAGE: each model's
-  `max_bytes`, which `decode` reads, so no caller can ask for the wrong limit. A list naming tasks
-  holds at most MAX_TASKS, and some messages name every task of the mission (a small
-  team's Status, a robot's state, the world's state): the commander refuses at upload a
-  mission that would not fit (`fabric_limits`).
+  `max_bytes`, which `decode` reads, so no caller can ask for the wrong limit. A list
+  naming tasks holds at most MAX_TASKS, and some messages name every task of the mission
+  (a small team's Status, a robot's state, the world's state): the commander refuses at
+  upload a mission that would not fit (`fabric_limits`).
 """
 
 from __future__ import annotations
