@@ -42,7 +42,12 @@ def session_config(
     if listen or (listen is None and mode == "router"):
         conf["listen"] = {"endpoints": [endpoint]}
     else:
-        conf["connect"] = {"endpoints": [endpoint]}
+        # Reconnect fast after the router restarts (Zenoh's default waits up to 4 s
+        # between tries): the others' liveliness tokens come back with the connection.
+        conf["connect"] = {
+            "endpoints": [endpoint],
+            "retry": {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2},
+        }
         # Without a listener of its own, a peer or client only talks through the router.
         conf["listen"] = {"endpoints": []}
     return zenoh.Config.from_json5(json.dumps(conf))
@@ -51,6 +56,17 @@ def session_config(
 def open_session(settings: FabricSettings | None = None) -> zenoh.Session:
     s = settings or FabricSettings()
     return zenoh.open(session_config(s.zenoh_mode, s.zenoh_endpoint, s.zenoh_lease_ms))
+
+
+def connected(session: zenoh.Session) -> bool:
+    """Whether `session` is connected to a router (or a peer) right now."""
+    try:
+        if session.is_closed():
+            return False
+        info = session.info
+        return bool(list(info.routers_zid()) or list(info.peers_zid()))
+    except zenoh.ZError:
+        return False
 
 
 @dataclass(frozen=True, slots=True)

@@ -327,6 +327,7 @@ class RobotState(WireModel):
     warnings: int = 0
     tick_overruns: int = 0
     ticks: int = 0
+    incarnation: int = 0
     achieved: Ids = []
     task_states: dict[Id, str] = {}
 
@@ -399,6 +400,9 @@ class Effort(WireModel):
     task: Id | None
     executing: bool
     capabilities: list[Id]
+    # which life of this agent on the mission: a robot presumed dead (its lease ran out,
+    # say while it was paused) comes back as the next incarnation (robot_agent/agent.py)
+    incarnation: Annotated[int, Field(ge=0, le=10**6)] = 0
 
 
 class WorldState(WireModel):
@@ -407,6 +411,8 @@ class WorldState(WireModel):
     progress: dict[Id, int]
     achieved: Ids
     dead: list[Id] = []
+    # the incarnation each dead robot died in: that agent, alive again, starts the next
+    dead_incarnations: dict[Id, int] = {}
     malfunctioning: list[Id] = []
     active_time: int = 0  # robot-steps spent executing at task sites so far
     completed: bool = False
