@@ -14,7 +14,17 @@ Duties, every tick (README "A driver's duties"):
 3. Sleep until the next tick boundary. A tick that starts late counts as an overrun.
 
 Presence is a liveliness token: a SIGKILL removes it within milliseconds and the others'
-precautions do the rest. SIGTERM and SIGINT close the session cleanly.
+precautions do the rest. A deletion is a death only while this agent's own session stays
+connected (services/presence.py): a router restart makes every token vanish and come back,
+and loses nobody. SIGTERM and SIGINT close the session cleanly.
+
+Presumed dead, and back: an agent that the world lists as dead in its current incarnation
+(its lease ran out while the process was paused, say) was taken for dead by everyone.
+After its loop stood still for longer than the lease it takes no step before a fresh
+world state says whether that happened. It drops the roles it held (their `end` in its trace),
+starts the next incarnation with a fresh core, and stands by, telling the world its new
+incarnation, until the world lists it alive again (its `revive`); then it coordinates as
+a new team member whose work counts.
 """
 
 from __future__ import annotations
@@ -36,7 +46,7 @@ import zenoh
 
 from netem.drop import DropLayer
 from netem.rules import FaultRules
-from robot_agent.core.messages import Message, PeerLost, Status
+from robot_agent.core.messages import Command, Message, PeerLost, Status
 from robot_agent.core.model import RobotSpec
 from robot_agent.core.robot import RobotCore
 from robot_agent.core.tables import MissionTables
@@ -44,8 +54,9 @@ from robot_agent.executor import KinematicExecutor
 from robot_agent.hearing import RegionHearing
 from services import keys
 from services.config import DeploymentSettings
-from services.fabric import ChannelInbox, Publishers, open_session
+from services.fabric import ChannelInbox, Publishers, connected, open_session
 from services.mission import MissionError, parse_mission
+from services.presence import Presence
 from services.wire import (
     Ack,
     AgentEvents,
@@ -65,6 +76,7 @@ from services.wire import (
 )
 
 ANNOUNCE_EVERY_S = 2.0
+WORLD_WAIT_S = 2.0  # after standing still past the lease, wait this long for the world
 
 
 @dataclass
@@ -74,12 +86,21 @@ class _Run:
     package: MissionPackage
     core: RobotCore
     executor: KinematicExecutor
+    tables: MissionTables
+    roster: dict[str, frozenset[str]]
     start_at: float | None = None
     last_step: int = -1
     trace: Path | None = None
     world: WorldState | None = None
     # a large team's task broadcasts by region (hearing.py); None for a small team
     hearing: RegionHearing | None = None
+    # this agent's life on the mission: the next one begins when it was presumed dead
+    incarnation: int = 0
+    # presumed dead, standing by until the world lists this incarnation alive
+    rejoining: bool = False
+    # after standing still past the lease: no step before a fresh world state, or this
+    # (monotonic) deadline
+    hold_until: float | None = None
 
 
 @dataclass
@@ -104,6 +125,9 @@ class Agent:
         self.pending: list[tuple[float, str, bytes]] = []  # delayed sends: (due, key, payload)
         self._queryables: dict[str, Any] = {}
         self.lost: list[str] = []  # peers whose liveliness token vanished since the last step
+        self.presence = Presence()
+        self._last_loop: float | None = None  # monotonic time of the last loop iteration
+        self.lease_s = settings.zenoh_lease_ms / 1000
         self._last_announce = 0.0
         self._state_every = 3  # RobotState every 3rd tick, and whenever role or task change
         self._last_state: tuple[str | None, str | None] | None = None
@@ -126,13 +150,22 @@ class Agent:
             inbox.subscribe(keys.FAULT_RULES)
             inbox.subscribe(keys.kill(self.spec.id))
             inbox.subscribe(keys.WORLD_STATE)
-            inbox.subscribe_liveliness(keys.ALIVE_ALL, history=False)
+            inbox.subscribe_liveliness(keys.ALIVE_ALL, history=True)
             self._announce(pubs)
             while not self.stop.is_set():
+                stood_still = self._stood_still()
                 self._handle_queries()
                 for item in inbox.drain():
                     self._handle_control_plane(item.key, item.payload, item.deleted)
+                changes = self.presence.poll(time.monotonic(), connected(session))
                 run = self.run
+                if run is not None:
+                    self.lost.extend(r for r in changes.lost if r != self.spec.id)
+                    if stood_still and run.start_at is not None:
+                        # What the world said before is stale: hold still until it says
+                        # whether it took this robot for dead meanwhile.
+                        run.world = None
+                        run.hold_until = time.monotonic() + WORLD_WAIT_S
                 if run is not None and subscribed_mission != run.package.mission_id:
                     coord_inbox.close()
                     for key in keys.coord_inbox(run.package.mission_id, self.spec.id):
@@ -176,10 +209,18 @@ class Agent:
 
     # ------------------------------------------------------------------ control plane
 
+    def _stood_still(self) -> bool:
+        """Whether this loop stood still longer than the lease since its last iteration
+        (the process was paused or starved): the router has then dropped its session,
+        and everyone took it for dead."""
+        now = time.monotonic()
+        last, self._last_loop = self._last_loop, now
+        return last is not None and now - last > self.lease_s
+
     def _handle_control_plane(self, key: str, payload: bytes, deleted: bool = False) -> None:
         if key.startswith(f"{keys.ROOT}/alive/"):
-            if deleted and self.run is not None:
-                self.lost.append(keys.robot_of(key))  # handed to the core at its next step
+            # confirmed (or forgiven) by presence.poll; lost peers go to the core's next step
+            self.presence.token(keys.robot_of(key), not deleted, time.monotonic())
             return
         try:
             if key == keys.FAULT_RULES:
@@ -233,11 +274,14 @@ class Agent:
         core = RobotCore(spec, tables, random.Random(f"{package.seed}:{spec.id}"), roster=roster)
         hearing = RegionHearing(package.mission_id, tables) if core.scoped else None
         self.drop.rng = random.Random(f"netem:{package.seed}:{spec.id}")
+        self.counters = _Counters()  # the figures of this mission, from zero
         trace_dir = self.settings.data_dir / "traces" / package.mission_id
         trace_dir.mkdir(parents=True, exist_ok=True)
         trace = trace_dir / f"{spec.id}.jsonl"
         trace.write_text("")
-        self.run = _Run(package, core, KinematicExecutor(spec), trace=trace, hearing=hearing)
+        self.run = _Run(
+            package, core, KinematicExecutor(spec), tables, roster, trace=trace, hearing=hearing
+        )
         return Ack(robot=self.spec.id, mission_id=package.mission_id, op="mission")
 
     def _nack(self, mission_id: str, op: str, detail: str) -> Ack:
@@ -278,6 +322,13 @@ class Agent:
             if run.last_step >= 0 and (step > run.last_step + 1 or lateness > tick * 0.5):
                 self.counters.overruns += 1
         world = run.world
+        if run.hold_until is not None:
+            if world is None and time.monotonic() < run.hold_until:
+                run.last_step = step
+                return
+            run.hold_until = None
+        if world is not None and not run.rejoining and self._presumed_dead(run, world):
+            self._reincarnate(run, pubs)
         progress = world.progress if world else {}
         achieved = set(world.achieved) if world else set()
         inbox: list[object] = [run.executor.observe(progress, achieved)]
@@ -287,6 +338,12 @@ class Agent:
         if step < 0:
             run.last_step = step
             return
+        if run.rejoining:
+            run.last_step = step
+            if world is None or self.spec.id in world.dead:
+                self._publish_effort(pubs, run, step, None)  # "I am back, incarnation n"
+                return
+            run.rejoining = False  # the world counts this incarnation: coordinate again
         out = run.core.step(step, inbox)
         run.last_step = step
         for msg in out.messages:
@@ -294,20 +351,7 @@ class Agent:
         if run.hearing is not None:
             run.hearing.update(run.core, step, coord)
         run.executor.apply(out.command)
-        pubs.put(
-            keys.effort(self.spec.id),
-            encode(
-                Effort(
-                    robot=self.spec.id,
-                    mission=run.package.mission_id,
-                    step=step,
-                    position=run.executor.position,
-                    task=out.command.task,
-                    executing=run.executor.executing,
-                    capabilities=sorted(self.spec.capabilities),
-                )
-            ),
-        )
+        self._publish_effort(pubs, run, step, out.command.task)
         if out.events:
             events = [
                 {"ev": e.ev, "step": step, "robot": self.spec.id}
@@ -318,20 +362,69 @@ class Agent:
                 )
                 for e in out.events
             ]
-            if run.trace is not None:
-                with run.trace.open("a") as f:
-                    for ev in events:
-                        f.write(json.dumps(ev, sort_keys=True) + "\n")
-            pubs.put(
-                keys.events(self.spec.id),
-                encode(
-                    AgentEvents(robot=self.spec.id, mission=run.package.mission_id, events=events)
-                ),
-            )
+            self._record(pubs, run, events)
         changed = (run.core.role.value if run.core.role else None, run.core.task)
         if changed != self._last_state or step % self._state_every == 0:
             self._last_state = changed
             pubs.put(keys.state(self.spec.id), encode(self._state(run, out.messages, step)))
+
+    def _publish_effort(self, pubs: Publishers, run: _Run, step: int, task: str | None) -> None:
+        pubs.put(
+            keys.effort(self.spec.id),
+            encode(
+                Effort(
+                    robot=self.spec.id,
+                    mission=run.package.mission_id,
+                    step=step,
+                    position=run.executor.position,
+                    task=task,
+                    executing=run.executor.executing,
+                    capabilities=sorted(self.spec.capabilities),
+                    incarnation=run.incarnation,
+                )
+            ),
+        )
+
+    def _record(self, pubs: Publishers, run: _Run, events: list[dict[str, Any]]) -> None:
+        """Trace events: appended to this agent's half of the trace and published."""
+        if run.trace is not None:
+            with run.trace.open("a") as f:
+                for ev in events:
+                    f.write(json.dumps(ev, sort_keys=True) + "\n")
+        pubs.put(
+            keys.events(self.spec.id),
+            encode(AgentEvents(robot=self.spec.id, mission=run.package.mission_id, events=events)),
+        )
+
+    def _presumed_dead(self, run: _Run, world: WorldState) -> bool:
+        """The world holds this robot dead in its current incarnation."""
+        me = self.spec.id
+        return me in world.dead and world.dead_incarnations.get(me, 0) >= run.incarnation
+
+    def _reincarnate(self, run: _Run, pubs: Publishers) -> None:
+        """Presumed dead: drop every role, start the next incarnation with a fresh core,
+        and stand by until the world counts it (module docstring)."""
+        step = max(run.last_step, 0)
+        core = run.core
+        if core.role is not None and core.task is not None:
+            end = {"ev": "role", "step": step, "robot": self.spec.id, "op": "end"}
+            self._record(pubs, run, [end | {"role": core.role.value, "task": core.task}])
+        run.incarnation += 1
+        run.rejoining = True
+        run.core = RobotCore(
+            core.spec,
+            run.tables,
+            random.Random(f"{run.package.seed}:{self.spec.id}:{run.incarnation}"),
+            roster=run.roster,
+        )
+        run.executor.apply(Command())  # stand still until the world counts me again
+        self.lost.clear()
+        self._last_state = None
+        print(
+            f"{self.spec.id}: the world took it for dead; rejoining as incarnation"
+            f" {run.incarnation}",
+            flush=True,
+        )
 
     def _coordination_in(self, coord: ChannelInbox, run: _Run, now: float) -> list[Message]:
         msgs: list[Message] = []
@@ -410,6 +503,7 @@ class Agent:
             warnings=core.warnings,
             tick_overruns=self.counters.overruns,
             ticks=self.counters.ticks,
+            incarnation=run.incarnation,
             achieved=sorted(core.achieved),
             # achieved tasks are in `achieved`, free ones nowhere
             task_states={t: s.value for t, s in core.task_states().items()},

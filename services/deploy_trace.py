@@ -3,8 +3,9 @@
 A deployment writes DATA_DIR/traces/{mission_id}/world.jsonl (work, achieved, kill, end:
 see services/world.py) and one {robot}.jsonl per agent (role changes and warnings). All
 use the mission's shared step numbering, so merging is a sort by step; within a step,
-agents' events come first, then the world's work and achievements, then kills (a robot
-killed in a step did what it did in that step before it died).
+the world's revives come first, then agents' events, then the world's work and
+achievements, then kills (a robot killed in a step did what it did in that step before
+it died).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from pathlib import Path
 from robot_agent.core.model import MissionSpec
 from services.trace import Event
 
-_ORDER = {"role": 0, "warning": 0, "pose": 1, "work": 1, "achieved": 2, "kill": 3}
+# A revive comes first: the world took the robot back before it began anything new.
+_ORDER = {"revive": -1, "role": 0, "warning": 0, "pose": 1, "work": 1, "achieved": 2, "kill": 3}
 
 
 def _read(path: Path) -> list[Event]:

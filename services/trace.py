@@ -14,7 +14,10 @@ Event kinds (fields beyond "ev" and "step"):
                task's reqcap), progress (the task's progress after this step; it went up by
                one this step exactly when len(counted) >= reqno)
 - achieved:    task (progress reached work this step)
-- kill:        robot (crash-stop: sends nothing more from this step on)
+- kill:        robot (crash-stop: sends nothing more from this step on; a deployment also
+               says which `incarnation` died: a robot presumed dead by its lease)
+- revive:      robot (a deployment's robot presumed dead is back as a fresh member, its
+               next `incarnation`: it holds no role, and may begin roles and work again)
 - malfunction: robot (alive and talking, its work no longer counts from this step on)
 - pose:        robot, x, y (its position after this step; recorded when it changed, and
                for every robot at step 0; optional: only replays need them)

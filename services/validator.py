@@ -23,7 +23,9 @@ Rules (the `rule` of each `Violation`):
   `work`, and never changes after the task is achieved. `achieved` is emitted once per
   task, in the step where progress reached `work`, after that work event, and never
   before progress reached `work`.
-- dead_robot: a killed robot appears in no later work event's `robots` and begins no role.
+- dead_robot: a killed robot appears in no later work event's `robots` and begins no role,
+  until a `revive` event brings it back (a deployment's robot presumed dead by its lease
+  that came back as a fresh member); the roles its kill ended stay ended.
 - role: a robot holds at most one of auctioneer / leader / member (on any task) at a
   time: a "begin" while another role is active is a violation, an "end" must match an
   active (role, task), role names must be one of `services.trace.ROLES`. A kill ends the
@@ -156,6 +158,7 @@ _SCHEMA: Final[dict[str, tuple[_Field, ...]]] = {
     ),
     "achieved": (("task", _is_str, "a string"),),
     "kill": (("robot", _is_str, "a string"),),
+    "revive": (("robot", _is_str, "a string"),),
     "malfunction": (("robot", _is_str, "a string"),),
     "pose": (
         ("robot", _is_str, "a string"),
@@ -228,6 +231,7 @@ class _Checker:
             "work": self._work,
             "achieved": self._achieved,
             "kill": self._kill,
+            "revive": self._revive,
             "malfunction": self._malfunction,
             "pose": self._pose,
             "warning": self._warning,
@@ -561,6 +565,19 @@ class _Checker:
         self.dead.add(robot)
         self.broken.add(robot)
         self.ended_by_kill[robot] = self.active.pop(robot, [])
+
+    def _revive(self, ev: Event, step: int) -> None:
+        if not self.fields_ok(ev, step, "revive"):
+            return
+        robot = self.robot_ok(ev, step, "revive")
+        if robot is None:
+            return
+        if robot not in self.dead:
+            self.bad_format(step, f"revive of {robot}, which is not dead", robot=robot)
+            return
+        self.dead.discard(robot)
+        if robot not in self.malfunctioning:
+            self.broken.discard(robot)
 
     def _malfunction(self, ev: Event, step: int) -> None:
         if not self.fields_ok(ev, step, "malfunction"):

@@ -12,15 +12,27 @@ Rules (the same as the simulator's world, robot_agent/sim/runner.py):
   (its liveliness token is present). Its work counts when it also holds the task's
   reqcap (from the distributed roster). Progress goes up by one in a step when at least
   reqno robots' work counts; at `work` the task is achieved.
-- Every step it publishes WorldState; events (work, achieved, kill, end) go to
+- Every step it publishes WorldState; events (work, achieved, kill, revive, end) go to
   `mrcf/world/events` and to DATA_DIR/traces/{mission}/world.jsonl, the world half of
   the deployment's trace (services/deploy_trace.py merges it with the agents' halves).
+- Presence (services/presence.py): a robot is dead once its liveliness token is gone
+  while the world's own session stays connected; a router restart kills nobody. A dead
+  robot is alive again (`revive`) when its token is back and its Effort carries a later
+  incarnation than the one that died (its agent dropped its roles and starts afresh:
+  robot_agent/agent.py); the world's state lists the incarnation each dead robot died in.
+- Restarts: the mission package and its start time are kept in DATA_DIR/world/mission.json
+  until the mission is aborted or replaced; a restarted world reads them back and rebuilds
+  its progress, achievements and deaths from its own trace (world.jsonl is the log; a
+  line cut short by the kill is dropped), then carries on at the current step. Steps
+  while it was down count no work.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -35,8 +47,9 @@ from robot_agent.core.model import Task
 from robot_agent.sim.physics import tally_work
 from services import keys
 from services.config import DeploymentSettings
-from services.fabric import ChannelInbox, Publishers, open_session
+from services.fabric import ChannelInbox, Publishers, connected, open_session
 from services.mission import MissionError, parse_mission
+from services.presence import Presence
 from services.trace import Event
 from services.wire import (
     Ack,
@@ -67,6 +80,8 @@ class WorldModel:
         self.achieved: list[str] = []
         self.efforts: dict[str, Effort] = {}
         self.dead: set[str] = set()
+        self.incarnations: dict[str, int] = {}  # each robot's latest, from its Effort
+        self.dead_incarnations: dict[str, int] = {}  # the incarnation each dead robot died in
         self.active_time = 0
         self.step = -1
         self.last_achieved = 0
@@ -77,17 +92,63 @@ class WorldModel:
     def completed(self) -> bool:
         return len(self.achieved) == len(self.tasks)
 
-    def effort(self, e: Effort) -> None:
-        if e.robot in self.caps and e.mission == self.mission_id:
-            prev = self.efforts.get(e.robot)
-            if prev is None or e.step >= prev.step:
-                self.efforts[e.robot] = e
+    def effort(self, e: Effort, step: int, present: bool = True) -> list[Event]:
+        """Take a robot's Effort; `present`: its liveliness token is there. Returns the
+        `revive` of a dead robot back in a later incarnation."""
+        if e.robot not in self.caps or e.mission != self.mission_id:
+            return []
+        out: list[Event] = []
+        if e.robot in self.dead:
+            if not present or e.incarnation <= self.dead_incarnations.get(e.robot, 0):
+                return []  # the dead one's last words, or a late copy
+            self.dead.discard(e.robot)
+            self.dead_incarnations.pop(e.robot, None)
+            self.efforts.pop(e.robot, None)
+            out.append(
+                {"ev": "revive", "step": max(step, 0), "robot": e.robot}
+                | {"incarnation": e.incarnation}
+            )
+        if e.incarnation < self.incarnations.get(e.robot, 0):
+            return out  # from a life that is over
+        self.incarnations[e.robot] = e.incarnation
+        prev = self.efforts.get(e.robot)
+        if prev is None or e.step >= prev.step or e.incarnation > prev.incarnation:
+            self.efforts[e.robot] = e
+        return out
 
     def died(self, robot: str, step: int) -> list[Event]:
         if robot not in self.caps or robot in self.dead:
             return []
         self.dead.add(robot)
-        return [{"ev": "kill", "step": max(step, 0), "robot": robot}]
+        life = self.incarnations.get(robot, 0)
+        self.dead_incarnations[robot] = life
+        return [{"ev": "kill", "step": max(step, 0), "robot": robot, "incarnation": life}]
+
+    def replay(self, events: list[Event]) -> None:
+        """Rebuild the state from this mission's own trace (a restarted world)."""
+        for e in events:
+            ev, step = e.get("ev"), int(e.get("step", 0))
+            self.step = max(self.step, step)
+            robot, task = str(e.get("robot", "")), str(e.get("task", ""))
+            if ev == "pose":
+                self.poses[robot] = (float(e["x"]), float(e["y"]))
+            elif ev == "work" and task in self.progress:
+                self.progress[task] = int(e["progress"])
+                self.active_time += len(e.get("robots", []))
+            elif ev == "achieved" and task in self.progress and task not in self.achieved:
+                self.achieved.append(task)
+                self.last_achieved = step
+            elif ev == "kill" and robot in self.caps:
+                self.dead.add(robot)
+                life = int(e.get("incarnation", 0))
+                self.dead_incarnations[robot] = life
+                self.incarnations[robot] = life
+            elif ev == "revive":
+                self.dead.discard(robot)
+                self.dead_incarnations.pop(robot, None)
+                self.incarnations[robot] = int(e.get("incarnation", 0))
+            elif ev == "end":
+                self.ended = True
 
     def advance(self, step: int) -> list[Event]:
         """The world's step `step`: count executing robots, progress, achievements."""
@@ -146,6 +207,7 @@ class WorldModel:
             progress=self.progress,
             achieved=self.achieved,
             dead=sorted(self.dead),
+            dead_incarnations={r: self.dead_incarnations.get(r, 0) for r in sorted(self.dead)},
             active_time=self.active_time,
             completed=self.completed,
         )
@@ -160,6 +222,47 @@ class WorldService:
         self.start_at: float | None = None
         self.trace: Path | None = None
         self._queryables: dict[str, Any] = {}
+        self.presence = Presence()
+        self.saved = settings.data_dir / "world" / "mission.json"
+
+    # ------------------------------------------------------------------ persistence
+
+    def _save(self) -> None:
+        """Keep the package and start time (atomically) for a restarted world."""
+        if self.package is None:
+            with contextlib.suppress(FileNotFoundError):
+                self.saved.unlink()
+            return
+        self.saved.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.saved.with_suffix(".tmp")
+        body = {"package": self.package.model_dump(mode="json"), "start_at": self.start_at}
+        tmp.write_text(json.dumps(body))
+        os.replace(tmp, self.saved)
+
+    def restore(self) -> bool:
+        """Take up the mission a previous world process held (module docstring)."""
+        try:
+            body = json.loads(self.saved.read_text())
+            package = MissionPackage.model_validate(body["package"])
+            start_at = body.get("start_at")
+            model = WorldModel(package)
+        except FileNotFoundError:
+            return False
+        except (ValueError, KeyError, TypeError, MissionError) as exc:
+            print(f"mrcf world: {self.saved} unreadable, ignored: {exc}", flush=True)
+            return False
+        trace = self.settings.data_dir / "traces" / package.mission_id / "world.jsonl"
+        model.replay(_read_trace(trace))
+        self.package, self.model, self.trace = package, model, trace
+        self.start_at = float(start_at) if start_at is not None else None
+        print(
+            f"mrcf world: resumed {package.mission_id} at step {model.step}"
+            f" ({len(model.achieved)} of {len(model.tasks)} achieved)",
+            flush=True,
+        )
+        return True
+
+    # ------------------------------------------------------------------ serving
 
     def serve(self) -> None:
         session = open_session(self.settings)
@@ -175,7 +278,7 @@ class WorldService:
             inbox.subscribe_liveliness(keys.ALIVE_ALL, history=True)
             while not self.stop.is_set():
                 self._answer_queries()
-                self._tick(inbox, pubs)
+                self._tick(inbox, pubs, connected(session))
         finally:
             inbox.close()
             for q in self._queryables.values():
@@ -209,6 +312,7 @@ class WorldService:
             trace_dir.mkdir(parents=True, exist_ok=True)
             self.trace = trace_dir / "world.jsonl"
             self.trace.write_text("")
+            self._save()
         return Ack(robot="world", mission_id=package.mission_id, op="mission")
 
     def _control(self, payload: bytes) -> Ack:
@@ -220,13 +324,16 @@ class WorldService:
                     self.start_at = control.start_at
             else:
                 self.model, self.package, self.start_at = None, None, None
+            self._save()
         return control_reply("world", control, mine)
 
-    def _tick(self, inbox: ChannelInbox, pubs: Publishers) -> None:
+    def _tick(self, inbox: ChannelInbox, pubs: Publishers, online: bool = True) -> None:
         model, start_at = self.model, self.start_at
         if model is None or start_at is None:
-            for _ in inbox.drain():
-                pass
+            for item in inbox.drain():
+                if item.key.startswith(f"{keys.ROOT}/alive/"):
+                    self.presence.token(keys.robot_of(item.key), not item.deleted, time.monotonic())
+            self.presence.poll(time.monotonic(), online)
             self.stop.wait(0.05)
             return
         tick = self.package.tick_s if self.package else 0.1
@@ -234,13 +341,16 @@ class WorldService:
         events: list[Event] = []
         for item in inbox.drain():
             if item.key.startswith(f"{keys.ROOT}/alive/"):
-                if item.deleted:
-                    events.extend(model.died(keys.robot_of(item.key), step))
+                self.presence.token(keys.robot_of(item.key), not item.deleted, time.monotonic())
                 continue
             try:
-                model.effort(decode(Effort, item.payload))
+                effort = decode(Effort, item.payload)
             except WireError:
                 continue
+            present = effort.robot in self.presence.alive
+            events.extend(model.effort(effort, step, present))
+        for robot in self.presence.poll(time.monotonic(), online).lost:
+            events.extend(model.died(robot, step))
         if step > model.step and step >= 0:
             events.extend(model.advance(step))
             pubs.put(keys.WORLD_STATE, encode(model.state()))
@@ -257,6 +367,26 @@ class WorldService:
         pubs.put(keys.WORLD_EVENTS, encode(WorldEvents(mission=model.mission_id, events=events)))
 
 
+def _read_trace(path: Path) -> list[Event]:
+    """The events of a world trace; a last line cut short (a kill mid-write) is cut off
+    the file too, so what the restarted world appends starts on a line of its own."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return []
+    if data and not data.endswith(b"\n"):
+        data = data[: data.rfind(b"\n") + 1]
+        with path.open("r+b") as f:
+            f.truncate(len(data))
+    events: list[Event] = []
+    for line in data.splitlines():
+        with contextlib.suppress(ValueError):
+            e = json.loads(line)
+            if isinstance(e, dict):
+                events.append(e)
+    return events
+
+
 def main() -> int:
     service = WorldService(DeploymentSettings())
 
@@ -266,6 +396,7 @@ def main() -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     print("mrcf world up", flush=True)
+    service.restore()
     service.serve()
     return 0
 

@@ -470,6 +470,48 @@ def test_dead_robot_begins_role() -> None:
     check(trace, ("dead_robot", "push_b", "r4"))
 
 
+def revive(step: int, robot: str) -> Event:
+    return {"ev": "revive", "step": step, "robot": robot, "incarnation": 1}
+
+
+def test_a_revived_robot_works_and_takes_roles_again() -> None:
+    """A robot presumed dead (its lease ran out) and back as a fresh member: its work
+    after the revive counts, its old role stays ended, and it may begin a new one."""
+    trace = push_b_then_guard(
+        [
+            role(2, "r2", "begin", "member", "push_b"),
+            kill(2, "r2"),
+            revive(3, "r2"),
+            role(3, "r2", "end", "member", "push_b"),  # the old life's role, ended late
+            role(3, "r2", "begin", "member", "push_b"),
+            work(3, "push_b", ["r1", "r2"], ["r1", "r2"], 1),
+            work(4, "push_b", ["r1", "r2"], ["r1", "r2"], 2),
+            role(4, "r2", "end", "member", "push_b"),
+        ],
+        4,
+    )
+    check(trace)
+
+
+def test_work_between_the_kill_and_the_revive_is_still_a_dead_robots() -> None:
+    trace = push_b_then_guard(
+        [
+            kill(2, "r2"),
+            work(3, "push_b", ["r1", "r2", "r4"], ["r1", "r4"], 1),
+            role(3, "r2", "begin", "member", "push_b"),
+            revive(4, "r2"),
+            work(4, "push_b", ["r1", "r2"], ["r1", "r2"], 2),
+        ],
+        4,
+    )
+    check(trace, ("dead_robot", "push_b", "r2"), ("dead_robot", "push_b", "r2"))
+
+
+def test_revive_of_a_robot_that_is_not_dead_is_a_format_fault() -> None:
+    trace = with_roles(revive(3, "r2"))
+    check(trace, ("format", None, "r2"))
+
+
 # --- role --------------------------------------------------------------------------------
 
 
