@@ -4,8 +4,11 @@ Rules:
 - Every payload on the fabric is a JSON object with `"v": WIRE_VERSION`. Core coordination
   messages also carry `"kind"` (offer, bid, ..., status) and map one-to-one onto the
   frozen dataclasses of robot_agent.core.messages.
-- Decoding never raises anything but WireError: oversized, not JSON, wrong version,
-  unknown kind, a field of the wrong type or out of range. Drivers count and drop.
+- Decoding never raises anything but WireError, whatever the bytes: oversized, nested
+  deeper than MAX_DEPTH (refused by a scan before any parser sees it), not JSON (invalid
+  UTF-8, a lone surrogate, NaN or an infinity, an integer beyond Python's 4300 digits),
+  wrong version, unknown kind, a field of the wrong type or out of range. Drivers count
+  and drop.
 - Ids follow the mission model's pattern; numbers must be finite; lists are bounded.
 - Sizes: a payload is at most MAX_PAYLOAD bytes, except the mission package (sent once
   per mission, to each robot and the world), at most MAX_PACKAGE: each model's
@@ -18,6 +21,8 @@ Rules:
 from __future__ import annotations
 
 import json
+import math
+import re
 from dataclasses import fields
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
@@ -38,6 +43,12 @@ Num = Annotated[float, Field(allow_inf_nan=False)]
 Step = Annotated[int, Field(ge=-(10**9), le=10**12)]
 Point = tuple[Num, Num]
 Ids = Annotated[list[Id], Field(max_length=MAX_TASKS)]
+# Counters are summed (per mission, over restarts) and shown by the dashboard: bounded by
+# what a JavaScript number holds exactly, so no sum outgrows what int-to-text takes.
+Count = Annotated[int, Field(ge=0, le=2**53)]
+# A start time and a tick from which step = floor((time - start_at) / tick_s) stays a Step.
+Epoch = Annotated[float, Field(ge=0.0, le=1e11, allow_inf_nan=False)]
+TickS = Annotated[float, Field(ge=0.005, le=60.0, allow_inf_nan=False)]
 
 
 class WireError(ValueError):
@@ -187,17 +198,81 @@ def encode_message(msg: core.Message) -> bytes:
     return json.dumps(fields, separators=(",", ":")).encode()
 
 
-def _load(data: bytes, limit: int = MAX_PAYLOAD) -> dict[str, Any]:
+# What no parser sees: nesting deeper than this (the deepest payload mrcf sends, a
+# MissionPackage, nests 5: package, mission, tasks, task, location), or more arrays and
+# objects than this (a package of MAX_TASKS tasks has about 6 per task).
+MAX_DEPTH = 32
+MAX_CONTAINERS = 1 << 17
+_ESCAPE = re.compile(rb"\\.", re.DOTALL)
+_STRING = re.compile(rb'"[^"]*"')  # once the escapes are gone
+_NOT_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")
+_INNERMOST = re.compile(rb"\[\]|\{\}")
+_SURROGATE = re.compile(r"\\u[dD][89a-fA-F]")
+
+
+def check_shape(data: bytes, limit: int = MAX_PAYLOAD) -> None:
+    """Refuse, before any parser sees them, bytes too large, nested deeper than MAX_DEPTH or
+    holding more than MAX_CONTAINERS arrays and objects (a recursive parser would run out
+    of stack or memory on them); raises WireError.
+
+    Linear and in C: escapes and then strings are cut out (so brackets inside strings do
+    not count), the brackets kept, and the innermost pairs removed MAX_DEPTH times: what
+    is left is nested deeper, or does not match. A payload with at most MAX_DEPTH opening
+    brackets in all cannot be deeper and is not scanned."""
     if len(data) > limit:
         raise WireError(f"payload of {len(data)} bytes exceeds {limit}")
+    if data.count(b"[") + data.count(b"{") <= MAX_DEPTH:
+        return
+    brackets = _STRING.sub(b"", _ESCAPE.sub(b"", data)).translate(None, _NOT_BRACKET)
+    opened = brackets.count(b"[") + brackets.count(b"{")
+    if opened > MAX_CONTAINERS:
+        raise WireError(f"{opened} arrays and objects, more than {MAX_CONTAINERS}")
+    for _ in range(MAX_DEPTH):
+        if not brackets:
+            return
+        inner = _INNERMOST.sub(b"", brackets)
+        if len(inner) == len(brackets):
+            raise WireError("not JSON: brackets that do not match")
+        brackets = inner
+    if brackets:
+        raise WireError(f"nested deeper than {MAX_DEPTH} arrays and objects")
+
+
+def _finite(text: str) -> float:
+    value = float(text)
+    if math.isinf(value):
+        raise ValueError(f"number {text[:20]} out of range")
+    return value
+
+
+def _constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number")
+
+
+def _brief(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _load(data: bytes, limit: int = MAX_PAYLOAD) -> dict[str, Any]:
+    """Parse `data` into the JSON object it must be, or raise WireError: nothing else
+    escapes (RecursionError, the integer-digits limit's ValueError, a lone surrogate...).
+    Numbers are finite (NaN, Infinity and 1e999 are refused); strings are UTF-8 with no
+    lone surrogate (what pydantic-core's own parser, the hot path's, refuses too)."""
+    check_shape(data, limit)
     try:
-        obj = json.loads(data)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise WireError(f"not JSON: {exc}") from None
+        text = data.decode("utf-8")
+        obj = json.loads(text, parse_float=_finite, parse_constant=_constant)
+        if "\\u" in text and _SURROGATE.search(text):
+            json.dumps(obj, ensure_ascii=False).encode("utf-8")  # a lone one fails to encode
+    except (ValueError, RecursionError) as exc:  # UnicodeError and JSONDecodeError included
+        raise WireError(f"not JSON: {str(exc)[:200]}") from None
     if not isinstance(obj, dict):
         raise WireError("not a JSON object")
-    if obj.get("v") != WIRE_VERSION:
-        raise WireError(f"unsupported wire version {obj.get('v')!r} (expected {WIRE_VERSION})")
+    if obj.get("v") != WIRE_VERSION or isinstance(obj.get("v"), bool):
+        raise WireError(
+            f"unsupported wire version {_brief(obj.get('v'))} (expected {WIRE_VERSION})"
+        )
     return obj
 
 
@@ -227,14 +302,17 @@ def decode_message(data: bytes) -> core.Message:
     """Validate a payload into the core message it encodes, or raise WireError.
 
     The hot path parses and validates in one pass (pydantic-core, straight from the
-    bytes); only a payload that fails goes through the slower path that explains why."""
+    bytes); only a payload that fails goes through the slower path that explains why, and
+    that path's `check_shape` runs first. The hot path needs no such guard: pydantic-core's
+    parser refuses nesting beyond 200 and integers beyond 4300 digits by itself (as a
+    ValidationError), and no field of a core message takes NaN or an infinity."""
     if len(data) > MAX_PAYLOAD:
         raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD}")
     try:
         m = _ANY_MESSAGE.validate_json(data)
     except ValidationError:
         _explain(data)
-        raise WireError("invalid message") from None  # _explain always raises first
+        raise WireError("invalid message") from None  # _explain raises first, but may not
     kind: str = m.kind  # type: ignore[attr-defined]
     cls = core.MESSAGE_TYPES[kind]
     values: dict[str, Any] = {}
@@ -254,9 +332,10 @@ def decode_message(data: bytes) -> core.Message:
 def _explain(data: bytes) -> None:
     """Raise the WireError that says, for a person, what is wrong with `data`."""
     obj = _load(data)
-    model = _MODELS.get(obj.get("kind"))  # type: ignore[arg-type]
+    kind = obj.get("kind")
+    model = _MODELS.get(kind) if isinstance(kind, str) else None
     if model is None:
-        raise WireError(f"unknown message kind {obj.get('kind')!r}")
+        raise WireError(f"unknown message kind {_brief(kind)}")
     try:
         model.model_validate(obj)
     except ValidationError as exc:
@@ -316,18 +395,18 @@ class RobotState(WireModel):
     position: Point
     healthy: bool
     capabilities: list[Id]
-    sent: int = 0
-    received: int = 0
-    dropped: int = 0
-    malformed: int = 0
+    sent: Count = 0
+    received: Count = 0
+    dropped: Count = 0
+    malformed: Count = 0
     # large teams: task broadcasts received by region (of `received`; see
     # robot_agent/hearing.py), and those the core did not take in (not near this robot)
-    region_received: int = 0
-    ignored: int = 0
-    warnings: int = 0
-    tick_overruns: int = 0
-    ticks: int = 0
-    incarnation: int = 0
+    region_received: Count = 0
+    ignored: Count = 0
+    warnings: Count = 0
+    tick_overruns: Count = 0
+    ticks: Count = 0
+    incarnation: Count = 0
     achieved: Ids = []
     task_states: dict[Id, str] = {}
 
@@ -355,14 +434,14 @@ class MissionPackage(WireModel):
     mission_id: Id
     mission: dict[str, Any]  # the mission JSON (services.mission.Mission)
     roster: list[RosterEntry]
-    tick_s: Annotated[float, Field(gt=0)]
+    tick_s: TickS
     seed: int = 0
 
 
 class Control(WireModel):
     op: Literal["start", "abort"]
     mission_id: Id
-    start_at: float = 0.0  # epoch seconds at which step 0 begins
+    start_at: Epoch = 0.0  # epoch seconds at which step 0 begins
 
 
 class Ack(WireModel):
