@@ -5,7 +5,8 @@ Rules:
   a bad MRCF_* value stops the commander with a message naming the variable.
 - The defaults are the deployment's: a 60 s distribution deadline, retries from 0.2 s
   doubling to 2 s, a 5 s grace before a mission that the live robots can no longer staff
-  is declared failed. Tests shrink them by passing fields to the constructor.
+  is declared failed, a mission stalled after 2 s without progress and failed after 8 s.
+  Tests shrink them by passing fields to the constructor.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from services.config import DeploymentSettings
+from services.wire import MAX_PACKAGE
 
 
 class CommanderSettings(DeploymentSettings):
@@ -38,6 +40,22 @@ class CommanderSettings(DeploymentSettings):
     announce_period_s: float = Field(default=1.0, ge=0.1, le=60.0)
     # Seconds between two drains of the Zenoh inbox. 0.005 .. 1.
     observe_period_s: float = Field(default=0.05, ge=0.005, le=1.0)
+    # Seconds a running mission may go without its world's step advancing, or without a
+    # RobotState of it from its team, before it is reported stalled (a warning; it may
+    # go on). The world steps and the robots report every 0.1-0.3 s: 2 s is 20 silent
+    # ticks, past a hiccup. A world restart (1-3 s) may show as stalled, then cleared.
+    # 0.1 .. 600.
+    stall_warn_s: float = Field(default=2.0, ge=0.1, le=600.0)
+    # Seconds a stall may last before the mission fails with its reason. The longest
+    # benign silences measured: a world restart 1-3 s, a router restart (everyone's
+    # reconnection) a few seconds, and the clock never runs while the commander itself
+    # is disconnected; 8 s is more than twice either, and fails a mission nobody holds
+    # any more (the deployment restarted under it) within 10 s. >= stall_warn_s, <= 3600.
+    stall_fail_s: float = Field(default=8.0, ge=0.1, le=3600.0)
+    # Largest request body in bytes (a mission upload): larger ones are refused with 413
+    # before they are read. The default is what the fabric carries of a mission, the
+    # package's MAX_PACKAGE (8 MiB). 1 KiB .. 64 MiB.
+    max_body_bytes: int = Field(default=MAX_PACKAGE, ge=1024, le=64 * 1024 * 1024)
 
     @model_validator(mode="after")
     def _backoff_order(self) -> Self:
@@ -45,5 +63,10 @@ class CommanderSettings(DeploymentSettings):
             raise ValueError(
                 f"MRCF_RETRY_MAX_S ({self.retry_max_s}) must be >= MRCF_RETRY_INITIAL_S"
                 f" ({self.retry_initial_s})"
+            )
+        if self.stall_fail_s < self.stall_warn_s:
+            raise ValueError(
+                f"MRCF_STALL_FAIL_S ({self.stall_fail_s}) must be >= MRCF_STALL_WARN_S"
+                f" ({self.stall_warn_s})"
             )
         return self

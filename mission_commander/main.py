@@ -4,6 +4,11 @@
 `/`. Its lifespan owns the
 resources: it opens the SQLite store and the Zenoh session, starts the Commander on them,
 and on shutdown stops the commander and closes the session and the store, in that order.
+
+The OpenAPI document is at `/api/v1/openapi.json` and its pages at `/docs` (as the fault
+injector's). Hostile input (services/http_limits.py): bodies over `max_body_bytes` are
+refused with 413 before they are read, the token is checked before a body is parsed, a
+JSON endpoint refuses other content types with 415, and no error echoes a huge value.
 """
 
 from __future__ import annotations
@@ -19,9 +24,12 @@ from mission_commander.commander import Commander
 from mission_commander.config import CommanderSettings
 from mission_commander.routes import coalitions, dashboard, events, health, missions, robots
 from mission_commander.store import Store
+from services import http_limits
 from services.fabric import open_session
 
 API_PREFIX = "/api/v1"
+OPENAPI_URL = f"{API_PREFIX}/openapi.json"
+DOCS_URL = "/docs"
 
 
 @asynccontextmanager
@@ -57,10 +65,12 @@ def create_app(settings: CommanderSettings | None = None) -> FastAPI:
         summary="Mission upload and validation, reliable distribution, start/abort, status.",
         version="1.0.0",
         lifespan=lifespan,
-        openapi_url=f"{API_PREFIX}/openapi.json",
+        openapi_url=OPENAPI_URL,
+        docs_url=DOCS_URL,
     )
-    app.state.settings = settings or CommanderSettings()
+    app.state.settings = cfg = settings or CommanderSettings()
     app.state.commander = None
+    http_limits.install(app, cfg.max_body_bytes)
     api = APIRouter(prefix=API_PREFIX)
     for module in (health, missions, robots, coalitions, events):
         api.include_router(module.router)

@@ -3,7 +3,9 @@
 Rules:
 - Every mutating endpoint depends on `require_token`: when MRCF_API_TOKEN is set it
   needs `Authorization: Bearer <token>` (compared in constant time), else 401 with a
-  `WWW-Authenticate: Bearer` header. Reads never need the token.
+  `WWW-Authenticate: Bearer` header. Reads never need the token. The token is checked
+  before the body is read or parsed (`before_body`; the routers use `GuardedRoute`,
+  services/http_limits.py).
 - The injector exists only while the lifespan holds the Zenoh session; a request that
   arrives outside it gets 503.
 """
@@ -17,8 +19,9 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from netem.injector import FaultInjector
 from netem.packet import Detection
-from services.auth import check_bearer
+from services.auth import check_bearer, check_request
 from services.config import DeploymentSettings
+from services.http_limits import before_body
 
 _bearer = HTTPBearer(auto_error=False, description="MRCF_API_TOKEN, when it is set")
 
@@ -53,5 +56,11 @@ def require_token(
 ) -> None:
     check_bearer(settings.api_token, credentials, "fault injector")
 
+
+def _token_before_body(request: Request) -> None:
+    check_request(get_settings(request).api_token, request, "fault injector")
+
+
+before_body(require_token, _token_before_body)
 
 Authorized = Depends(require_token)

@@ -7,9 +7,12 @@ Rules:
   only: a partition of everyone isolates nobody, and a kill of everyone is refused as a
   foot-gun; name the robots). Duplicates are removed, order is kept.
 - `kinds` names core message kinds (offer, bid, ..., status); null means every kind, an
-  empty list is refused (it would match nothing).
-- `duration_s` (seconds, > 0, at most a day) turns into the rule's `expires_at`; without
-  it the rule stays until deleted or reset. A kill is instantaneous and has no duration.
+  empty list is refused (it would match nothing); at most 64 names of at most 32
+  characters (the kinds are a dozen).
+- `duration_s` (seconds, MIN_DURATION_S = 0.1 .. a day) turns into the rule's
+  `expires_at`; without it the rule stays until deleted or reset. The floor keeps a rule
+  alive long enough to be listed and deleted (a 5e-324 s rule expired before anyone could
+  see it). A kill is instantaneous and has no duration.
 - The same models validate `POST /api/v1/faults` bodies and `--schedule` file entries.
 """
 
@@ -24,9 +27,11 @@ from robot_agent.core.messages import MESSAGE_TYPES
 
 MESSAGE_KINDS: tuple[str, ...] = tuple(sorted(MESSAGE_TYPES))
 MAX_DURATION_S = 86_400.0
+MIN_DURATION_S = 0.1
 
 Targets = Annotated[list[Target], Field(min_length=1, max_length=256)]
-Duration = Annotated[float, Field(gt=0.0, le=MAX_DURATION_S, allow_inf_nan=False)]
+Duration = Annotated[float, Field(ge=MIN_DURATION_S, le=MAX_DURATION_S, allow_inf_nan=False)]
+Kinds = Annotated[list[Annotated[str, Field(max_length=32)]], Field(max_length=64)]
 
 
 class _Request(BaseModel):
@@ -60,7 +65,7 @@ def _explicit(targets: list[str], what: str) -> list[str]:
 class _MessageFault(_Request):
     """A fault on the messages of some kinds (None: every kind), for a while or for good."""
 
-    kinds: list[str] | None = None
+    kinds: Kinds | None = None
     duration_s: Duration | None = None
 
     @field_validator("kinds")

@@ -10,10 +10,11 @@ from fastapi import APIRouter
 
 from mission_commander.deps import CommanderDep
 from mission_commander.schemas import CoalitionOut
+from services.http_limits import GuardedRoute, error_responses
 
-router = APIRouter(prefix="/coalitions", tags=["coalitions"])
+router = APIRouter(prefix="/coalitions", tags=["coalitions"], route_class=GuardedRoute)
 
 
-@router.get("")
+@router.get("", responses=error_responses(503))
 async def list_coalitions(commander: CommanderDep) -> list[CoalitionOut]:
     return [CoalitionOut.model_validate(c) for c in commander.coalitions()]

@@ -24,6 +24,9 @@ Rules:
 - The injector's URL: MRCF_FAULTS_URL if set (compose can give `http://faults:8001`), else
   the `faults_url` of a running `mrcf up` in DATA_DIR/launcher.json, else
   http://127.0.0.1:MRCF_FAULTS_PORT. It is resolved per request.
+- The proxy routes document what the injector may answer as well as their own codes
+  (401 before the body, 413, 415, 502); their bodies are bounded by the commander's
+  limit, then by the injector's own (64 KiB).
 """
 
 from __future__ import annotations
@@ -40,14 +43,17 @@ from fastapi.staticfiles import StaticFiles
 
 from mission_commander.commander import UnknownMission
 from mission_commander.config import CommanderSettings
-from mission_commander.deps import CommanderDep, SettingsDep, TokenDep
+from mission_commander.deps import CommanderDep, MissionId, RuleId, SettingsDep, TokenDep
 from services import launcher
+from services.http_limits import GuardedRoute, error_responses
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 INDEX = STATIC_DIR / "index.html"
 DASHBOARD_API = "/api/v1/dashboard"
 PROXY_TIMEOUT_S = 10.0
 NO_CACHE = {"Cache-Control": "no-cache"}
+# What the injector answers besides success, passed on as it is (netem/api/faults.py).
+PROXIED = error_responses(401, 404, 413, 415, 502, 503)
 
 static_router = APIRouter(tags=["dashboard"])
 static_router.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
@@ -58,7 +64,7 @@ async def index() -> FileResponse:
     return FileResponse(INDEX, media_type="text/html", headers=NO_CACHE)
 
 
-router = APIRouter(tags=["dashboard"])
+router = APIRouter(tags=["dashboard"], route_class=GuardedRoute)
 router.include_router(static_router)
 
 
@@ -87,8 +93,8 @@ async def config(settings: SettingsDep) -> dict[str, Any]:
     }
 
 
-@router.get(f"{DASHBOARD_API}/missions/{{mission_id}}")
-async def mission_definition(commander: CommanderDep, mission_id: str) -> dict[str, Any]:
+@router.get(f"{DASHBOARD_API}/missions/{{mission_id}}", responses=error_responses(404, 503))
+async def mission_definition(commander: CommanderDep, mission_id: MissionId) -> dict[str, Any]:
     """The mission as distributed: tasks (locations, dependencies) and the roster."""
     try:
         rec = commander.get(mission_id)
@@ -128,13 +134,17 @@ async def _forward(
     return JSONResponse(content, status_code=r.status_code)
 
 
-@router.get(f"{DASHBOARD_API}/faults")
+@router.get(f"{DASHBOARD_API}/faults", responses=error_responses(502, 503))
 async def list_faults(settings: SettingsDep, request: Request) -> JSONResponse:
     """The injector's active rules and recent kills (GET /api/v1/faults there)."""
     return await _forward(settings, request, "GET", "/api/v1/faults")
 
 
-@router.post(f"{DASHBOARD_API}/faults", dependencies=[TokenDep])
+@router.post(
+    f"{DASHBOARD_API}/faults",
+    dependencies=[TokenDep],
+    responses=PROXIED | error_responses(success={201: "The rule the injector created."}),
+)
 async def create_fault(
     settings: SettingsDep,
     request: Request,
@@ -144,11 +154,19 @@ async def create_fault(
     return await _forward(settings, request, "POST", "/api/v1/faults", fault)
 
 
-@router.delete(f"{DASHBOARD_API}/faults/{{rule_id}}", dependencies=[TokenDep])
-async def delete_fault(settings: SettingsDep, request: Request, rule_id: str) -> JSONResponse:
+@router.delete(f"{DASHBOARD_API}/faults/{{rule_id}}", dependencies=[TokenDep], responses=PROXIED)
+async def delete_fault(
+    settings: SettingsDep,
+    request: Request,
+    rule_id: RuleId,
+) -> JSONResponse:
     return await _forward(settings, request, "DELETE", f"/api/v1/faults/{quote(rule_id, safe='')}")
 
 
-@router.post(f"{DASHBOARD_API}/faults/reset", dependencies=[TokenDep])
+@router.post(
+    f"{DASHBOARD_API}/faults/reset",
+    dependencies=[TokenDep],
+    responses=error_responses(401, 413, 502, 503),
+)
 async def reset_faults(settings: SettingsDep, request: Request) -> JSONResponse:
     return await _forward(settings, request, "POST", "/api/v1/reset")

@@ -13,10 +13,14 @@ from fastapi import APIRouter
 from sse_starlette import EventSourceResponse
 
 from mission_commander.deps import CommanderDep
+from services.http_limits import GuardedRoute, error_responses
 
-router = APIRouter(tags=["events"])
+router = APIRouter(tags=["events"], route_class=GuardedRoute)
 
 
-@router.get("/events")
+@router.get(
+    "/events",
+    responses=error_responses(503),
+)
 async def events(commander: CommanderDep) -> EventSourceResponse:
     return EventSourceResponse(commander.hub.stream(commander.snapshot), ping=15)

@@ -10,11 +10,12 @@ from fastapi import APIRouter
 
 from mission_commander.deps import CommanderDep
 from mission_commander.schemas import Health
+from services.http_limits import GuardedRoute, error_responses
 
-router = APIRouter(tags=["health"])
+router = APIRouter(tags=["health"], route_class=GuardedRoute)
 
 
-@router.get("/health")
+@router.get("/health", responses=error_responses(503))
 async def health(commander: CommanderDep) -> Health:
     cur = commander.current
     return Health(

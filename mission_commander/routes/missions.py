@@ -7,6 +7,10 @@ Rules:
   | aborted).
 - 422 lists every problem as FastAPI does (`loc`, `msg`, `type`); 409 when another mission
   is active or the mission already ended; 404 for an unknown id.
+- Hostile input (services/http_limits.py): the upload is at most MRCF_MAX_BODY_BYTES (413
+  before it is read), needs `application/json` (415) and the token before it is parsed
+  (401); `after` is bounded to SQLite's integers (0 .. 2**63-1) and `limit` to 1 .. 10,000,
+  so a query parameter is a 422 naming it, never a 500.
 """
 
 from __future__ import annotations
@@ -16,11 +20,14 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, HTTPException, Query, status
 
 from mission_commander.commander import MissionConflict, UnknownMission
-from mission_commander.deps import CommanderDep, TokenDep
+from mission_commander.deps import CommanderDep, MissionId, TokenDep
 from mission_commander.lifecycle import MissionRecord, UploadRejected
 from mission_commander.schemas import EventOut, MissionOut, Submitted
+from services.http_limits import GuardedRoute, error_responses
 
-router = APIRouter(prefix="/missions", tags=["missions"])
+router = APIRouter(prefix="/missions", tags=["missions"], route_class=GuardedRoute)
+
+SQLITE_MAX_INT = 2**63 - 1
 
 MISSION_EXAMPLE: dict[str, Any] = {
     "name": "push-one",
@@ -56,7 +63,12 @@ def _find(commander: CommanderDep, mission_id: str) -> MissionRecord:
         ) from None
 
 
-@router.post("", status_code=status.HTTP_202_ACCEPTED, dependencies=[TokenDep])
+@router.post(
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    dependencies=[TokenDep],
+    responses=error_responses(401, 409, 413, 415, 503),
+)
 async def submit_mission(
     commander: CommanderDep,
     mission: Annotated[
@@ -82,24 +94,26 @@ async def submit_mission(
     return Submitted(id=rec.id, state=rec.state, team=rec.team, seed=rec.seed)
 
 
-@router.get("")
+@router.get("", responses=error_responses(503))
 async def list_missions(commander: CommanderDep) -> list[MissionOut]:
     """Every mission, newest first."""
     recs = list(commander.missions.values())[::-1]
     return [MissionOut.model_validate(commander.status(r)) for r in recs]
 
 
-@router.get("/{mission_id}")
-async def get_mission(commander: CommanderDep, mission_id: str) -> MissionOut:
+@router.get("/{mission_id}", responses=error_responses(404, 503))
+async def get_mission(commander: CommanderDep, mission_id: MissionId) -> MissionOut:
     return MissionOut.model_validate(commander.status(_find(commander, mission_id)))
 
 
-@router.get("/{mission_id}/events")
+@router.get("/{mission_id}/events", responses=error_responses(404, 503))
 async def mission_events(
     commander: CommanderDep,
-    mission_id: str,
-    after: Annotated[int, Query(ge=0, description="Only events with a larger seq.")] = 0,
-    limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
+    mission_id: MissionId,
+    after: Annotated[
+        int, Query(ge=0, le=SQLITE_MAX_INT, description="Only events with a larger seq.")
+    ] = 0,
+    limit: Annotated[int, Query(ge=1, le=10_000, description="At most this many events.")] = 1000,
 ) -> list[EventOut]:
     """The mission's persisted event log (state changes, acks, agent and world events)."""
     rec = _find(commander, mission_id)
@@ -107,8 +121,13 @@ async def mission_events(
     return [EventOut(seq=r.seq, ts=r.ts, kind=r.kind, data=r.data) for r in rows]
 
 
-@router.post("/{mission_id}/abort", status_code=status.HTTP_202_ACCEPTED, dependencies=[TokenDep])
-async def abort_mission(commander: CommanderDep, mission_id: str) -> Submitted:
+@router.post(
+    "/{mission_id}/abort",
+    status_code=status.HTTP_202_ACCEPTED,
+    dependencies=[TokenDep],
+    responses=error_responses(401, 404, 409, 413, 503),
+)
+async def abort_mission(commander: CommanderDep, mission_id: MissionId) -> Submitted:
     """Abort now; Control(abort) goes to the world and every robot in the background."""
     rec = _find(commander, mission_id)
     try:

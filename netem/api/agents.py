@@ -6,10 +6,11 @@ from fastapi import APIRouter
 
 from netem.deps import InjectorDep
 from netem.schemas import AgentView
+from services.http_limits import GuardedRoute, error_responses
 
-router = APIRouter(tags=["agents"])
+router = APIRouter(tags=["agents"], route_class=GuardedRoute)
 
 
-@router.get("/agents")
+@router.get("/agents", responses=error_responses(503))
 def list_agents(injector: InjectorDep) -> list[AgentView]:
     return injector.agents()

@@ -11,8 +11,9 @@ from fastapi import APIRouter
 
 from netem.deps import BackendsDep
 from netem.schemas import Backends
+from services.http_limits import GuardedRoute
 
-router = APIRouter(tags=["backends"])
+router = APIRouter(tags=["backends"], route_class=GuardedRoute)
 
 
 @router.get("/backends")

@@ -6,10 +6,11 @@ from fastapi import APIRouter
 
 from netem.deps import InjectorDep
 from netem.schemas import Health
+from services.http_limits import GuardedRoute, error_responses
 
-router = APIRouter(tags=["health"])
+router = APIRouter(tags=["health"], route_class=GuardedRoute)
 
 
-@router.get("/health")
+@router.get("/health", responses=error_responses(503))
 def health(injector: InjectorDep) -> Health:
     return injector.health()
