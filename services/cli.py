@@ -198,6 +198,34 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return run(args.trace, args.mission, args.port, args.speed, args.tick, args.paused)
 
 
+def cmd_trace_check(args: argparse.Namespace) -> int:
+    from services.trace_check import run
+
+    return run(args.dir, args.mission, args.json)
+
+
+def cmd_chaos(args: argparse.Namespace) -> int:
+    from services.chaos import KINDS, Config, campaign, parse_count
+
+    try:
+        count = parse_count(args.count)
+    except ValueError as exc:
+        print(f"mrcf chaos: {exc}", file=sys.stderr)
+        return 2
+    config = Config(
+        mission=Path(args.mission or _project_file(MISSION_FILE)),
+        out=Path(args.out),
+        runs=args.runs,
+        seed=args.seed,
+        tick=args.tick,
+        timeout_s=args.timeout_s,
+        kinds=tuple(args.kinds) if args.kinds else KINDS,
+        count=count,
+        baseline=not args.no_baseline,
+    )
+    return campaign(config)
+
+
 # --------------------------------------------------------------------------- REST client
 
 
@@ -648,6 +676,28 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--tick", type=float, help="seconds per step (default: recorded, else 0.1)")
     r.add_argument("--paused", action="store_true", help="start paused at step 0")
     r.set_defaults(func=cmd_replay)
+
+    t = sub.add_parser("trace", help="deployment traces")
+    tsub = t.add_subparsers(dest="trace_command", required=True)
+    tc = tsub.add_parser("check", help="merge and validate DATA_DIR/traces/<mission id>/")
+    tc.add_argument("dir", help="a deployment's trace directory")
+    tc.add_argument("--mission", help="the mission file (default: the commander store beside)")
+    tc.add_argument("--json", action="store_true", help="print the verdict as JSON")
+    tc.set_defaults(func=cmd_trace_check)
+
+    c = sub.add_parser("chaos", help="seeded fault campaign against the local deployment")
+    c.add_argument("--runs", type=int, default=1, help="runs, seeds SEED..SEED+RUNS-1")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--mission", help=f"mission file (default {MISSION_FILE})")
+    c.add_argument("--out", required=True, help="writes chaos.json, chaos.md and runs/")
+    c.add_argument("--tick", type=float, default=0.1, help="coordination tick (default 0.1)")
+    c.add_argument(
+        "--timeout-s", type=_positive, default=120.0, help="deadline after the mission's start"
+    )
+    c.add_argument("--kinds", type=_names, help="fault kinds to draw from (default all)")
+    c.add_argument("--count", default="2-4", help="faults per run: N or MIN-MAX (default 2-4)")
+    c.add_argument("--no-baseline", action="store_true", help="no fault-free run per seed")
+    c.set_defaults(func=cmd_chaos)
 
     _add_up(sub)
     _add_clients(sub)

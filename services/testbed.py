@@ -6,6 +6,10 @@ and one agent process per robot, `distribute_and_start` does what the commander 
 (the mission package and the start by query/reply, retried until every ack), and `Watch`
 follows WorldState and RobotState.
 
+`start_deployment` runs the whole deployment instead (`mrcf up --no-mission` on free
+ports, the launcher and its 13 services, a data directory of its own) for harnesses such
+as `mrcf chaos` (services/chaos.py); `stop_deployment` stops it and reports leftovers.
+
 Rules: wait by polling against a deadline (never a fixed sleep); every process started
 here is killed, with its whole process group, in `ProcessSet.close()` (call it from a
 `finally`); callbacks only enqueue.
@@ -15,17 +19,22 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import os
 import queue
+import secrets
 import signal
 import socket
 import subprocess
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
+import httpx
+import psutil
 import zenoh
 
 from robot_agent.core.model import MissionSpec
@@ -246,3 +255,153 @@ class Watch:
     def close(self) -> None:
         for s in self.subs:
             s.undeclare()
+
+
+# --------------------------------------------------------------------------- the deployment
+
+
+def poll(check: Callable[[], T | None], timeout: float, every: float = 0.1) -> T | None:
+    """Like `wait_for`, but None at the deadline instead of raising (for harnesses that
+    record a timeout rather than fail on it)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = check()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            return None
+        time.sleep(every)
+
+
+def process_tree(pid: int) -> set[int]:
+    """The pids of every descendant of `pid` (empty once it is gone)."""
+    try:
+        return {p.pid for p in psutil.Process(pid).children(recursive=True)}
+    except psutil.NoSuchProcess:
+        return set()
+
+
+def process_running(pid: int | None) -> bool:
+    """Whether `pid` is a live process (not a zombie)."""
+    if pid is None or pid <= 0:
+        return False
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+@dataclass
+class LocalDeployment:
+    """`mrcf up --no-mission` on free ports with a data directory of its own.
+
+    `start_deployment` starts it (the launcher runs compose.yaml's services as local
+    processes and restarts them per their policy), `deployment_ready` says when the
+    commander sees the robots announced, `stop_deployment` stops it and returns the pids
+    it had to SIGKILL because stopping the launcher left them behind.
+    """
+
+    proc: subprocess.Popen[bytes]
+    data: Path
+    api: str
+    faults: str
+    zenoh_port: int
+    token: str
+    # Every process the launcher had started by the time the deployment was ready.
+    known: set[int] = field(default_factory=set)
+
+    @property
+    def auth(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"} if self.token else {}
+
+    def plan(self) -> dict[str, Any]:
+        """DATA_DIR/launcher.json ({} while absent or unreadable)."""
+        try:
+            plan: dict[str, Any] = json.loads((self.data / "launcher.json").read_text())
+        except (OSError, ValueError):
+            return {}
+        return plan
+
+    def service(self, name: str) -> dict[str, Any]:
+        services = self.plan().get("services")
+        entry = services.get(name) if isinstance(services, dict) else None
+        return entry if isinstance(entry, dict) else {}
+
+    def pid(self, name: str) -> int | None:
+        pid = self.service(name).get("pid")
+        return int(pid) if isinstance(pid, int) and pid > 0 else None
+
+    def get(self, path: str, timeout: float = 5.0) -> Any:
+        r = httpx.get(f"{self.api}{path}", timeout=timeout)
+        r.raise_for_status()
+        return r.json()
+
+    def try_get(self, path: str, timeout: float = 5.0) -> Any:
+        try:
+            return self.get(path, timeout)
+        except (httpx.HTTPError, ValueError):
+            return None
+
+
+def start_deployment(
+    workdir: Path, tick: float | None = None, token: str | None = None
+) -> LocalDeployment:
+    """Start `mrcf up --no-mission` on free ports, data in workdir/data, its output in
+    workdir/launcher.log. Returns at once; poll `deployment_ready` before using it."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    data = workdir / "data"
+    token = secrets.token_urlsafe(16) if token is None else token
+    api_port, faults_port, zenoh_port = free_port(), free_port(), free_port()
+    argv = [
+        sys.executable, "-m", "services.cli", "up", "--no-mission",
+        "--zenoh-port", str(zenoh_port), "--api-port", str(api_port),
+        "--faults-port", str(faults_port), "--data-dir", str(data), "--token", token,
+    ]  # fmt: skip
+    if tick is not None:
+        argv += ["--tick", str(tick)]
+    with (workdir / "launcher.log").open("wb") as log:
+        proc = subprocess.Popen(
+            argv, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+    return LocalDeployment(
+        proc,
+        data,
+        f"http://127.0.0.1:{api_port}",
+        f"http://127.0.0.1:{faults_port}",
+        zenoh_port,
+        token,
+    )
+
+
+def deployment_ready(dep: LocalDeployment, robots: int = 9) -> bool:
+    """The launcher's plan file exists and the commander sees `robots` robots alive with
+    their specs announced; remembers the launcher's processes for `stop_deployment`."""
+    if dep.proc.poll() is not None or not (dep.data / "launcher.json").exists():
+        return False
+    rows = dep.try_get("/api/v1/robots", timeout=2.0)
+    ready = isinstance(rows, list) and (
+        sum(1 for r in rows if isinstance(r, dict) and r.get("alive") and r.get("speed")) >= robots
+    )
+    if ready:
+        dep.known |= process_tree(dep.proc.pid)
+    return ready
+
+
+def stop_deployment(dep: LocalDeployment, grace_s: float = 40.0) -> list[int]:
+    """SIGTERM the launcher (it stops its services), SIGKILL its group if it does not
+    exit within `grace_s`; then SIGKILL every process it started that is still running
+    and return those leftovers (empty when the launcher cleaned up after itself)."""
+    known = dep.known | process_tree(dep.proc.pid)
+    if dep.proc.poll() is None:
+        dep.proc.send_signal(signal.SIGTERM)
+        try:
+            dep.proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(dep.proc.pid, signal.SIGKILL)
+            dep.proc.wait(timeout=10)
+    leftovers = sorted(pid for pid in known if process_running(pid))
+    for pid in leftovers:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return leftovers
