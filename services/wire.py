@@ -198,39 +198,46 @@ def encode_message(msg: core.Message) -> bytes:
     return json.dumps(fields, separators=(",", ":")).encode()
 
 
-# What no parser sees: nesting deeper than this (the deepest payload mrcf sends, a
-# MissionPackage, nests 5: package, mission, tasks, task, location), or more arrays and
-# objects than this (a package of MAX_TASKS tasks has about 6 per task).
+# What no parser sees: nesting deeper than MAX_DEPTH (the deepest payload mrcf sends, a
+# MissionPackage, nests 5: package, mission, tasks, task, location), or more than
+# MAX_CONTAINERS opening brackets, in strings or not (a package of MAX_TASKS tasks has
+# about 6 arrays and objects per task; each costs a parser some 60 to 250 bytes).
 MAX_DEPTH = 32
 MAX_CONTAINERS = 1 << 17
-_ESCAPE = re.compile(rb"\\.", re.DOTALL)
+_SHAPE = b'"[]{}'
+_NOT_SHAPE = bytes(b for b in range(256) if b not in _SHAPE)
 _STRING = re.compile(rb'"[^"]*"')  # once the escapes are gone
-_NOT_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")
-_INNERMOST = re.compile(rb"\[\]|\{\}")
+_ONE_KIND = bytes.maketrans(b"{}", b"[]")
 _SURROGATE = re.compile(r"\\u[dD][89a-fA-F]")
 
 
 def check_shape(data: bytes, limit: int = MAX_PAYLOAD) -> None:
-    """Refuse, before any parser sees them, bytes too large, nested deeper than MAX_DEPTH or
-    holding more than MAX_CONTAINERS arrays and objects (a recursive parser would run out
-    of stack or memory on them); raises WireError.
+    """Refuse, before any parser sees them, bytes over `limit`, holding more than
+    MAX_CONTAINERS `[` and `{`, or nesting arrays and objects deeper than MAX_DEPTH outside
+    strings (a recursive parser runs out of stack or memory on them); raises WireError.
 
-    Linear and in C: escapes and then strings are cut out (so brackets inside strings do
-    not count), the brackets kept, and the innermost pairs removed MAX_DEPTH times: what
-    is left is nested deeper, or does not match. A payload with at most MAX_DEPTH opening
-    brackets in all cannot be deeper and is not scanned."""
+    Linear, and every pass is one C call over the bytes: the escaped backslashes and
+    quotes are cut out, then everything but quotes and brackets; adjacent quotes go (that
+    changes no other byte's side of a string: most strings hold no bracket and vanish
+    whole), then the strings left; `{}` count as `[]`, and the innermost pairs are removed
+    at most MAX_DEPTH times: anything left is nested deeper (or does not match). Bytes
+    with at most MAX_DEPTH opening brackets cannot nest deeper and are not scanned."""
     if len(data) > limit:
         raise WireError(f"payload of {len(data)} bytes exceeds {limit}")
-    if data.count(b"[") + data.count(b"{") <= MAX_DEPTH:
+    opened = data.count(b"[") + data.count(b"{")
+    if opened <= MAX_DEPTH:
         return
-    brackets = _STRING.sub(b"", _ESCAPE.sub(b"", data)).translate(None, _NOT_BRACKET)
-    opened = brackets.count(b"[") + brackets.count(b"{")
     if opened > MAX_CONTAINERS:
-        raise WireError(f"{opened} arrays and objects, more than {MAX_CONTAINERS}")
+        raise WireError(f"{opened} opening brackets, more than {MAX_CONTAINERS}")
+    shape = data.replace(b"\\\\", b"").replace(b'\\"', b"").translate(None, _NOT_SHAPE)
+    shape = shape.replace(b'""', b"")
+    if b'"' in shape:
+        shape = _STRING.sub(b"", shape)
+    brackets = shape.translate(_ONE_KIND, b'"')
     for _ in range(MAX_DEPTH):
         if not brackets:
             return
-        inner = _INNERMOST.sub(b"", brackets)
+        inner = brackets.replace(b"[]", b"")
         if len(inner) == len(brackets):
             raise WireError("not JSON: brackets that do not match")
         brackets = inner
