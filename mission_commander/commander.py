@@ -23,6 +23,23 @@ Rules:
   achieved. It fails when the live, healthy roster robots (not dead or malfunctioning in
   the world's view) cannot staff some unachieved task for longer than
   `unstaffable_grace_s`; everyone is then sent an abort.
+- Who is alive: the fleet's presence (services/presence.py) with this session's own
+  connection state, polled every LINK_POLL_S off the event loop (a poll older than
+  LINK_STALE_S counts as disconnected). A router restart that makes every token vanish
+  and come back loses nobody; a robot whose token is gone while the commander stays
+  connected is lost within confirm_s (0.3 s); one whose token comes back after that is
+  logged `robot_back` and counts again.
+- Stalls (lifecycle.StallWatch): a running mission whose world step does not advance, or
+  that no team robot reports, for `stall_warn_s` is *stalled*: a `warning` of kind
+  `stalled` in its log, the reason in its status (`stalled`, and `reason` while it runs);
+  `stall_cleared` when it goes on again; failed with that reason once it lasts
+  `stall_fail_s` (a world that lost the mission, robots restarted without it: a
+  deployment restarted under a running mission is failed this way).
+- What the commander missed is taken from the deployment's trace (store.trace_log_events,
+  deduplicated by content): at start for every active mission and the latest one, again
+  STARTUP_SETTLE_S later (what was in flight when it subscribed), and RESYNC_AFTER_S
+  after its session reconnects (what was published while the fabric was down). Live
+  events that such a sync already inserted are not logged twice (SYNC_WINDOW_S).
 - MissionAnnounce of the latest mission goes to `mrcf/mission/current` on every state
   change and every `announce_period_s`.
 """
@@ -34,6 +51,7 @@ import contextlib
 import logging
 import secrets
 import time
+from collections import Counter
 from collections.abc import Coroutine
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
@@ -65,6 +83,7 @@ from mission_commander.lifecycle import (
     TERMINAL,
     LiveRobot,
     MissionRecord,
+    StallWatch,
     State,
     check_transition,
     new_mission_id,
@@ -72,9 +91,9 @@ from mission_commander.lifecycle import (
     unstaffable,
     validate_upload,
 )
-from mission_commander.store import MissionRow, Store
+from mission_commander.store import MissionRow, Store, log_key, trace_log_events
 from services import keys
-from services.fabric import Inbox, Publishers
+from services.fabric import Inbox, Publishers, connected
 from services.mission import Mission
 from services.wire import Control, MissionAnnounce, MissionPackage, RosterEntry, encode
 
@@ -86,6 +105,11 @@ SUMMARY_SAVE_PERIOD_S = 5.0  # a running mission's summary is saved this often
 DRAIN_LIMIT = 20_000  # samples handled per observer cycle
 STARTUP_SETTLE_S = 2.0  # no staffing verdicts until liveliness history has arrived
 SPEC_WAIT_S = 3.0  # an upload waits this long for live robots' specs (agents announce every 2 s)
+LINK_POLL_S = 0.1  # the session's connection state is read this often (well under confirm_s)
+LINK_STALE_S = 1.0  # a connection state older than this counts as disconnected
+RESYNC_AFTER_S = 3.0  # after a reconnection, everyone has reconnected too (presence rejoin_s)
+SYNC_WINDOW_S = 10.0  # live events a trace sync inserted are skipped this long
+SYNC_WINDOW_STEPS = 50  # ... for the sync's last steps only (what can still be in flight)
 
 
 class MissionConflict(Exception):
@@ -123,6 +147,16 @@ class Commander:
         self._malformed_warned_at = 0.0
         self._closing = False
         self._started_at = 0.0
+        self._link_io = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mrcf-link")
+        self._link_ok = True
+        self._link_at = time.monotonic()
+        self._link_was_up = True
+        self._resync: tuple[float, str] | None = None  # (monotonic) when to sync traces, why
+        self._synced: Counter[str] = Counter()  # live events a trace sync already logged
+        self._synced_until = 0.0
+        self._watch: StallWatch | None = None
+        self._watch_id = ""
+        self._stall = ""  # why the running mission is stalled, "" when it is not
         self.distributor = Distributor(
             zenoh_query(session),
             self._io,
@@ -137,7 +171,16 @@ class Commander:
         loop = asyncio.get_running_loop()
         await loop.run_in_executor(self._pub_io, self._declare)
         self._started_at = time.monotonic()
+        self._link_ok = await loop.run_in_executor(self._link_io, connected, self.session)
+        self._link_at = time.monotonic()
+        self.zenoh_ok = self._link_ok
         self._load()
+        latest = self.latest
+        for rec in self.missions.values():
+            if rec.state in ACTIVE or rec is latest:
+                self._sync_traces(rec, "commander start")
+        self._resync = (self._started_at + STARTUP_SETTLE_S, "commander start, in flight")
+        self._spawn(self._watch_link(), "link")
         self._spawn(self._observe(), "observer")
         for rec in self.missions.values():
             if rec.state == "distributing":
@@ -174,6 +217,7 @@ class Commander:
         await loop.run_in_executor(self._pub_io, self._undeclare)
         await asyncio.to_thread(self._io.shutdown, True)
         await asyncio.to_thread(self._pub_io.shutdown, True)
+        await asyncio.to_thread(self._link_io.shutdown, True)
 
     def _spawn(self, coro: Coroutine[Any, Any, None], name: str) -> asyncio.Task[None]:
         task = asyncio.get_running_loop().create_task(coro, name=name)
@@ -228,11 +272,14 @@ class Commander:
         measures = (
             rec.summary if rec.state in TERMINAL and rec.summary else self._measures(rec, now)
         )
+        stalled = self._stall if rec.state == "running" and rec.id == self._watch_id else ""
         out = {
             "id": rec.id,
             "name": rec.name,
             "state": rec.state,
-            "reason": rec.reason,
+            # why it failed or was aborted; while it runs, why it is stalled
+            "reason": rec.reason or stalled,
+            "stalled": stalled,
             "created_at": rec.created_at,
             "start_at": rec.start_at,
             "finished_at": rec.finished_at,
@@ -505,6 +552,8 @@ class Commander:
         if new in TERMINAL:
             self._tallies.pop(rec.id, None)
             self._unstaffable_since = None
+            if rec.id == self._watch_id:
+                self._watch, self._watch_id, self._stall = None, "", ""
 
     def _mission_changed(self, rec: MissionRecord) -> None:
         """Tell the world and the dashboards now (state or start_at changed)."""
@@ -537,7 +586,6 @@ class Commander:
     # ------------------------------------------------------------------ observer
 
     async def _observe(self) -> None:
-        loop = asyncio.get_running_loop()
         next_periodic = 0.0
         while True:
             try:
@@ -547,30 +595,53 @@ class Commander:
                     rec = self.current or self.latest
                     if rec is not None:
                         self._announce(rec)
-                    self.zenoh_ok = await loop.run_in_executor(self._pub_io, self._connected)
             except Exception:
                 log.exception("observer cycle failed; continuing")
             await asyncio.sleep(self.settings.observe_period_s)
 
-    def _connected(self) -> bool:
-        try:
-            if self.session.is_closed():
-                return False
-            info = self.session.info
-            return bool(list(info.routers_zid()) or list(info.peers_zid()))
-        except zenoh.ZError:
-            return False
+    async def _watch_link(self) -> None:
+        """Read the session's connection state every LINK_POLL_S (a Zenoh call: on a
+        thread of its own, so a slow publication never delays it)."""
+        loop = asyncio.get_running_loop()
+        while True:
+            try:
+                ok = await loop.run_in_executor(self._link_io, connected, self.session)
+            except RuntimeError:  # the executor is shutting down
+                return
+            self._link_ok, self._link_at = ok, time.monotonic()
+            self.zenoh_ok = ok
+            await asyncio.sleep(LINK_POLL_S)
+
+    def _link_up(self, mono: float) -> bool:
+        return self._link_ok and mono - self._link_at < LINK_STALE_S
 
     def _cycle(self, now: float) -> None:
         cur = self.current
         changed = False
+        mono = time.monotonic()
+        link = self._link_up(mono)
+        if link and not self._link_was_up:
+            log.info("the fabric is back; trace sync in %.0f s", RESYNC_AFTER_S)
+            self._resync = (mono + RESYNC_AFTER_S, "the fabric was down")
+        elif not link and self._link_was_up:
+            log.warning("the commander's session lost the fabric")
+        self._link_was_up = link
+        if self._synced and mono >= self._synced_until:
+            self._synced.clear()
         for rx in self._inbox.drain(limit=DRAIN_LIMIT):
             update = self.fleet.apply(rx, now)
             if update is not None:
                 changed = True
                 self._on_update(update, cur, now)
+        for update in self.fleet.poll(now, link):
+            changed = True
+            self._on_update(update, cur, now)
+        if self._resync is not None and mono >= self._resync[0] and link:
+            why, self._resync = self._resync[1], None
+            for rec in {id(r): r for r in (cur, self.latest) if r is not None}.values():
+                self._sync_traces(rec, why)
         if cur is not None and cur.state == "running":
-            self._evaluate(cur, now)
+            self._evaluate(cur, now, link)
             if now - self._summary_saved_at >= SUMMARY_SAVE_PERIOD_S and cur.state == "running":
                 self._save_summary(cur, now)
         if changed or self._dirty_robots:
@@ -578,13 +649,20 @@ class Commander:
         self._flush_log()
 
     def _on_update(self, u: Update, cur: MissionRecord | None, now: float) -> None:
-        if u.kind in ("alive", "lost") and u.robot is not None:
+        if u.kind in ("alive", "lost", "back") and u.robot is not None:
             self._robot_sent.pop(u.robot, None)  # goes out right away
             self._dirty_robots.add(u.robot)
             if cur is not None and u.robot in cur.team:
                 self._log(cur.id, "robot_" + u.kind, {"robot": u.robot})
                 if u.kind == "lost":
                     self._warn(cur.id, "robot_lost", f"robot {u.robot!r} lost its liveliness token")
+                elif u.kind == "back":
+                    log.info("robot %s is back (its liveliness token returned)", u.robot)
+                    self.hub.publish(
+                        "event",
+                        {"source": "commander", "mission": cur.id, "ev": "robot_back"}
+                        | {"robot": u.robot},
+                    )
         elif u.kind in ("announce", "state") and u.robot is not None:
             self._dirty_robots.add(u.robot)
             if u.kind == "state" and u.mission is not None:
@@ -592,13 +670,19 @@ class Commander:
                 state = self.fleet.robots[u.robot].state
                 if tally is not None and state is not None:
                     tally.observe(state)
+                if _running(cur, u.mission) and cur is not None and u.robot in cur.team:
+                    self._watch_of(cur, now).robot(now)
+        elif u.kind == "world" and u.mission is not None:
+            world = self.fleet.worlds.get(u.mission)
+            if _running(cur, u.mission) and cur is not None and world is not None:
+                self._watch_of(cur, now).world(world.step, now)
         elif u.kind in ("agent_events", "world_events"):
             source = u.robot if u.kind == "agent_events" else "world"
             for ev in u.events:
                 data = {"source": source, "mission": u.mission} | ev
                 kind = str(ev.get("ev", "event"))
                 self.hub.publish("warning" if kind == "warning" else "event", data)
-                if u.mission in self.missions:
+                if u.mission in self.missions and not self._already_synced(kind, data):
                     self._log(u.mission, kind, data)
         elif u.kind == "malformed" and now - self._malformed_warned_at >= 1.0:
             self._malformed_warned_at = now
@@ -607,10 +691,46 @@ class Commander:
             )
             log.warning("dropped a malformed sample: %s", u.detail)
 
-    def _evaluate(self, rec: MissionRecord, now: float) -> None:
+    def _watch_of(self, rec: MissionRecord, now: float) -> StallWatch:
+        """The stall watch of the running mission `rec` (its clocks start at step 0, or
+        now if that is later: a commander that just started knows nothing older)."""
+        if self._watch is None or self._watch_id != rec.id:
+            s = self.settings
+            origin = max(now, rec.start_at) if rec.start_at is not None else now
+            self._watch = StallWatch(s.stall_warn_s, s.stall_fail_s, origin)
+            self._watch_id, self._stall = rec.id, ""
+        return self._watch
+
+    def _check_stall(self, rec: MissionRecord, now: float, link: bool) -> bool:
+        """Update the mission's stall state; True when it failed for it."""
+        watch = self._watch_of(rec, now)
+        watch.link(link, now)
+        check = watch.check(now)
+        self._stall = check.reason
+        if check.began:
+            log.warning("mission %s stalled: %s", rec.id, check.reason)
+            self._warn(rec.id, "stalled", check.reason)
+            self._mission_changed(rec)
+        if check.cleared_after is not None:
+            log.info("mission %s goes on again", rec.id)
+            data: dict[str, Any] = {"source": "commander", "mission": rec.id}
+            data |= {"ev": "stall_cleared", "after_s": round(check.cleared_after, 3)}
+            self._log(rec.id, "stall_cleared", data)
+            self.hub.publish("event", data)
+            self._mission_changed(rec)
+        if check.fail:
+            self._fail(
+                rec, f"stalled for more than {self.settings.stall_fail_s:g} s: {check.reason}"
+            )
+            return True
+        return False
+
+    def _evaluate(self, rec: MissionRecord, now: float, link: bool = True) -> None:
         world = self.fleet.worlds.get(rec.id)
         if world is not None and (world.completed or set(rec.task_ids) <= set(world.achieved)):
             self._transition(rec, "completed")
+            return
+        if self._check_stall(rec, now, link):
             return
         if time.monotonic() - self._started_at < STARTUP_SETTLE_S:
             return  # the fleet view is still filling in (commander just started)
@@ -687,6 +807,41 @@ class Commander:
         if mission_id is not None:
             self._log(mission_id, "warning", data)
 
+    def _already_synced(self, kind: str, data: dict[str, Any]) -> bool:
+        """Whether a live event is one a trace sync logged already (and consume it)."""
+        if not self._synced:
+            return False
+        key = log_key(kind, data)
+        if self._synced[key] <= 0:
+            return False
+        self._synced[key] -= 1
+        return True
+
+    def _sync_traces(self, rec: MissionRecord, why: str) -> int:
+        """Log the trace events of `rec` that its log lacks (see the module rules);
+        returns how many."""
+        trace_dir = self.settings.data_dir / "traces" / rec.id
+        if not trace_dir.is_dir():
+            return 0
+        self._flush_log()
+        try:
+            events = trace_log_events(trace_dir, rec.id, rec.team, rec.start_at, rec.tick_s)
+            missing = self.store.missing_events(rec.id, events)
+        except OSError as exc:
+            log.warning("cannot read the trace of %s: %s", rec.id, exc)
+            return 0
+        if not missing:
+            return 0
+        marker = {"source": "commander", "mission": rec.id, "events": len(missing), "why": why}
+        self.store.append_events(rec.id, [(time.time(), "recovered", marker), *missing])
+        log.info("mission %s: %d events recovered from its trace (%s)", rec.id, len(missing), why)
+        last = max(int(d.get("step", 0)) for _, _, d in missing)
+        for _, kind, data in missing:
+            if int(data.get("step", 0)) >= last - SYNC_WINDOW_STEPS:
+                self._synced[log_key(kind, data)] += 1
+        self._synced_until = time.monotonic() + SYNC_WINDOW_S
+        return len(missing)
+
     def _flush_log(self) -> None:
         if not self._pending_log:
             return
@@ -696,6 +851,10 @@ class Commander:
             by_mission.setdefault(mid, []).append((ts, kind, data))
         for mid, events in by_mission.items():
             self.store.append_events(mid, events)
+
+
+def _running(rec: MissionRecord | None, mission_id: str | None) -> bool:
+    return rec is not None and rec.state == "running" and rec.id == mission_id
 
 
 def _mission_sig(status: dict[str, Any]) -> tuple[Any, ...]:

@@ -5,7 +5,12 @@ Rules:
   Inbox queue, so no Zenoh call and no blocking happens here) updates the view and returns
   what changed as an `Update`, or None. The commander's single observer task calls it;
   nothing here imports Zenoh, asyncio or threads, so tests feed it samples directly.
-- A robot is alive exactly while its liveliness token `mrcf/alive/{id}` exists. Its spec
+- A robot is alive while its liveliness token `mrcf/alive/{id}` exists, as
+  services/presence.py tells it: a token's deletion is a death only once `poll(now,
+  connected)` confirms it (the commander's session stayed connected and the token did not
+  come back in time), so a router restart, which makes every token vanish and come back,
+  loses nobody. A robot whose token comes back after it was confirmed lost is *back*
+  (`Update("back")`: a paused process that resumed, or a restarted one). Its spec
   comes from RobotAnnounce (`mrcf/robot/{id}/spec`), its live state from RobotState
   (`mrcf/robot/{id}/state`); a payload whose robot id differs from the key's, or that does
   not decode, is counted as malformed and dropped. A dead robot keeps its last state, so
@@ -30,6 +35,7 @@ from typing import Any, Literal
 from services import keys
 from services.fabric import Received
 from services.mission import Mission
+from services.presence import Presence
 from services.wire import (
     AgentEvents,
     RobotAnnounce,
@@ -59,7 +65,15 @@ _FROM_ROLE: dict[str, TaskStateName] = {
 MAX_WORLDS = 16  # missions whose latest WorldState is kept
 
 UpdateKind = Literal[
-    "alive", "lost", "announce", "state", "world", "agent_events", "world_events", "malformed"
+    "alive",
+    "lost",
+    "back",
+    "announce",
+    "state",
+    "world",
+    "agent_events",
+    "world_events",
+    "malformed",
 ]
 
 
@@ -124,6 +138,7 @@ class Fleet:
     worlds: dict[str, WorldState] = field(default_factory=dict)
     world_seen: float | None = None
     malformed: int = 0
+    presence: Presence = field(default_factory=Presence)
 
     def robot(self, rid: str) -> RobotView:
         view = self.robots.get(rid)
@@ -147,11 +162,12 @@ class Fleet:
         if len(parts) == 3 and parts[:2] == [keys.ROOT, "alive"]:
             view = self.robot(parts[2])
             view.last_seen = now
-            was = view.alive
-            view.alive = not rx.deleted
-            if view.alive == was:
-                return None
-            return Update("alive" if view.alive else "lost", view.id)
+            was_lost = view.id in self.presence.lost
+            self.presence.token(view.id, not rx.deleted, now)
+            if rx.deleted or view.alive:
+                return None  # a deletion waits for poll() to confirm it
+            view.alive = True
+            return Update("back" if was_lost else "alive", view.id)
         if len(parts) == 4 and parts[:2] == [keys.ROOT, "robot"]:
             rid, leaf = parts[2], parts[3]
             if leaf == "spec":
@@ -188,6 +204,17 @@ class Fleet:
             self.world_seen = now
             return Update("world_events", None, we.mission, tuple(we.events))
         return None
+
+    def poll(self, now: float, connected: bool) -> list[Update]:
+        """Confirm the liveliness deletions that are due (`connected`: the commander's
+        session is connected right now); one `lost` Update per robot now presumed dead."""
+        out = []
+        for rid in self.presence.poll(now, connected).lost:
+            view = self.robot(rid)
+            if view.alive:
+                view.alive = False
+                out.append(Update("lost", rid))
+        return out
 
     def live_states(self, mission_id: str | None) -> list[RobotState]:
         """RobotStates of live robots (of `mission_id` unless None), by robot id."""

@@ -18,6 +18,12 @@ Rules:
   most MAX_PACKAGE bytes.
 - A mission id is the name made key-safe plus 8 random hex digits: unique, readable, and a
   single Zenoh key chunk.
+- A running mission is *stalled* (StallWatch) while the world's step for it has not
+  advanced, or no robot of its team has reported it in a RobotState, for longer than
+  `warn_s`; it cannot go on once that lasts `fail_s`. Silence counts from the mission's
+  step 0 or the commander's start, whichever is later, and never while the commander
+  itself is cut off from the fabric (then it cannot know). A lossy mission that achieves
+  nothing for a long while is not stalled: its world still steps and its robots report.
 """
 
 from __future__ import annotations
@@ -270,3 +276,98 @@ _UNSAFE = re.compile(r"[^A-Za-z0-9_.\-]+")
 def new_mission_id(name: str) -> str:
     slug = _UNSAFE.sub("-", name).strip("-._")[:40] or "mission"
     return f"{slug}-{secrets.token_hex(4)}"
+
+
+# --------------------------------------------------------------------- stall detection
+
+
+@dataclass(frozen=True, slots=True)
+class StallCheck:
+    """What `StallWatch.check` found."""
+
+    reason: str = ""  # why the mission makes no progress now; "" while it does
+    began: bool = False  # a stall condition that the previous check did not have
+    cleared_after: float | None = None  # the stall just ended, after this many seconds
+    fail: bool = False  # stalled for longer than fail_s: the mission cannot go on
+
+
+class StallWatch:
+    """Whether a running mission makes progress, from what the commander hears of it
+    (see the module rules). Pure and clock-free: the caller passes `now` (one clock)."""
+
+    def __init__(self, warn_s: float, fail_s: float, origin: float) -> None:
+        self.warn_s = warn_s
+        self.fail_s = fail_s
+        self._world_step: int | None = None
+        self._world_step_at = origin  # the world's step last advanced (or the origin)
+        self._world_heard_at = origin  # the last WorldState of the mission
+        self._robots_at = origin  # the last RobotState of the mission from its team
+        self._blind_since: float | None = None
+        self._stalled: frozenset[str] = frozenset()
+        self._stalled_since: float | None = None
+
+    def world(self, step: int, now: float) -> None:
+        """A WorldState of the mission at `step`."""
+        self._world_heard_at = max(self._world_heard_at, now)
+        if step != self._world_step:
+            self._world_step = step
+            self._world_step_at = max(self._world_step_at, now)
+
+    def robot(self, now: float) -> None:
+        """A RobotState of the mission from a robot of its team."""
+        self._robots_at = max(self._robots_at, now)
+
+    def link(self, up: bool, now: float) -> None:
+        """Whether the commander's session is connected to the fabric right now. While it
+        is not, silence means nothing: every clock waits."""
+        if up:
+            self._blind_since = None
+            return
+        if self._blind_since is None:
+            self._blind_since = now
+        self._world_step_at = max(self._world_step_at, now)
+        self._world_heard_at = max(self._world_heard_at, now)
+        self._robots_at = max(self._robots_at, now)
+
+    def check(self, now: float) -> StallCheck:
+        reasons: dict[str, str] = {}
+        fail = False
+        world_gap = now - self._world_step_at
+        if world_gap > self.warn_s:
+            fail = fail or world_gap > self.fail_s
+            if self._world_step is None:
+                reasons["world"] = (
+                    f"the world has published no state of the mission for {world_gap:.1f} s"
+                    " (it lost the mission, or is down)"
+                )
+            elif now - self._world_heard_at > self.warn_s:
+                reasons["world"] = (
+                    f"the world's state of the mission stopped {world_gap:.1f} s ago at step"
+                    f" {self._world_step} (it lost the mission, or is down)"
+                )
+            else:
+                reasons["world"] = (
+                    f"the world's step has been stuck at {self._world_step} for {world_gap:.1f} s"
+                )
+        robots_gap = now - self._robots_at
+        if robots_gap > self.warn_s:
+            fail = fail or robots_gap > self.fail_s
+            reasons["robots"] = (
+                f"no robot of the team has reported the mission for {robots_gap:.1f} s (they"
+                " no longer hold it, restarted without it, or cannot be heard)"
+            )
+        if self._blind_since is not None and now - self._blind_since > self.warn_s:
+            reasons["blind"] = (
+                "the commander has been cut off from the fabric for"
+                f" {now - self._blind_since:.1f} s and cannot see the mission"
+            )
+        stalled = frozenset(reasons)
+        began = bool(stalled - self._stalled)
+        cleared_after: float | None = None
+        if stalled and self._stalled_since is None:
+            self._stalled_since = now
+        elif not stalled and self._stalled_since is not None:
+            cleared_after = now - self._stalled_since
+            self._stalled_since = None
+        self._stalled = stalled
+        return StallCheck("; ".join(reasons.values()), began, cleared_after, fail)

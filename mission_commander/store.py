@@ -14,12 +14,22 @@ Rules:
   ("state", "ack", "warning", "role", "achieved", ...); `data` is its JSON object.
 - The store is used from one thread (the commander's event loop); each call is a short
   transaction. It never imports Zenoh or asyncio.
+- What a commander missed (it was down, or the fabric was) is recovered from the
+  deployment's trace: `trace_log_events` reads DATA_DIR/traces/{mission}/world.jsonl and
+  {robot}.jsonl (the files services/deploy_trace.py merges) as the log entries the live
+  events would have made (`data` = {"source": "world" or the robot, "mission"} | the trace
+  event, kind = its "ev", ts = the wall time of its step), in the merge's step order; and
+  `missing_events` keeps those the log does not hold yet. Events are compared by content
+  (kind and canonical data) as a multiset: an event the log holds k times matches its
+  first k occurrences in the trace, so appending what it returns is done once, however
+  often it is repeated.
 """
 
 from __future__ import annotations
 
 import json
 import sqlite3
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,6 +94,11 @@ class EventRow:
 
 def _dumps(obj: object) -> str:
     return json.dumps(obj, separators=(",", ":"), sort_keys=True)
+
+
+def log_key(kind: str, data: dict[str, Any]) -> str:
+    """An event's content, as the log compares events (see the module rules)."""
+    return f"{kind}\n{_dumps(data)}"
 
 
 class Store:
@@ -196,6 +211,22 @@ class Store:
         )
         return [EventRow(m, s, ts, k, json.loads(d)) for m, s, ts, k, d in cur.fetchall()]
 
+    def missing_events(
+        self, mission_id: str, events: Iterable[tuple[float, str, dict[str, Any]]]
+    ) -> list[tuple[float, str, dict[str, Any]]]:
+        """Those of `events` (in their order) that the mission's log does not hold yet,
+        compared by content as a multiset (see the module rules)."""
+        cur = self._db.execute("SELECT kind, data FROM events WHERE mission_id = ?", (mission_id,))
+        held = Counter(f"{kind}\n{data}" for kind, data in cur.fetchall())
+        out = []
+        for ts, kind, data in events:
+            key = log_key(kind, data)
+            if held[key] > 0:
+                held[key] -= 1
+            else:
+                out.append((ts, kind, data))
+        return out
+
     def count_events(self, mission_id: str) -> int:
         cur = self._db.execute("SELECT COUNT(*) FROM events WHERE mission_id = ?", (mission_id,))
         return int(cur.fetchone()[0])
@@ -214,3 +245,52 @@ def _mission_row(r: Sequence[Any]) -> MissionRow:
         package=json.loads(r[8]),
         reason=r[9],
     )
+
+
+# A revive comes first in its step, then the agents' events, the world's work and poses,
+# achievements, kills: services/deploy_trace.py's order.
+_TRACE_ORDER = {"revive": -1, "pose": 1, "work": 1, "achieved": 2, "kill": 3}
+
+
+def _trace_lines(path: Path) -> list[dict[str, Any]]:
+    try:
+        text = path.read_text()
+    except (FileNotFoundError, UnicodeDecodeError):
+        return []
+    out = []
+    for line in text.splitlines():
+        try:
+            e = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut short by a SIGKILL
+        if isinstance(e, dict) and isinstance(e.get("ev"), str):
+            out.append(e)
+    return out
+
+
+def trace_log_events(
+    trace_dir: Path,
+    mission_id: str,
+    robots: Sequence[str],
+    start_at: float | None,
+    tick_s: float,
+) -> list[tuple[float, str, dict[str, Any]]]:
+    """The mission's trace as event-log entries (ts, kind, data), in step order (see the
+    module rules); empty when there is no trace."""
+    keyed: list[tuple[int, int, int, int, str, dict[str, Any]]] = []
+    sources = [*robots, "world"]
+    for i, source in enumerate(sources):
+        name = "world.jsonl" if source == "world" else f"{source}.jsonl"
+        for j, e in enumerate(_trace_lines(trace_dir / name)):
+            try:
+                step = int(e.get("step", 0))
+            except (TypeError, ValueError):
+                continue
+            order = _TRACE_ORDER.get(e["ev"], 1) if source == "world" else 0
+            keyed.append((step, order, i, j, source, e))
+    keyed.sort(key=lambda t: t[:4])
+    base = start_at if start_at is not None else 0.0
+    return [
+        (base + step * tick_s, str(e["ev"]), {"source": source, "mission": mission_id} | e)
+        for step, _, _, _, source, e in keyed
+    ]

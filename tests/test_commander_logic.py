@@ -1,17 +1,27 @@
 """The commander's pure logic without Zenoh: fleet view, task states, upload checks,
-mission transitions, and the distribution retry loop against a lossy fake fabric."""
+mission transitions, stalls, and the distribution retry loop against a lossy fake fabric;
+then the Commander itself on a fake session (samples fed to its inbox, the connection
+state set by hand): a router blink, a robot back, a mission nobody holds, a restart that
+recovers what it missed from the trace."""
 
 from __future__ import annotations
 
 import asyncio
+import json
 import random
 import threading
 import time
+from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from pathlib import Path
+from typing import Any, cast
 
 import pytest
+import zenoh
 
+from mission_commander import commander as commander_module
+from mission_commander.commander import Commander, MissionConflict
+from mission_commander.config import CommanderSettings
 from mission_commander.distribution import (
     Backoff,
     Distributor,
@@ -19,10 +29,11 @@ from mission_commander.distribution import (
     Target,
     check_reply,
 )
-from mission_commander.fleet import Fleet, Tally, coalitions, task_views
+from mission_commander.fleet import Fleet, Tally, Update, coalitions, task_views
 from mission_commander.lifecycle import (
     LiveRobot,
     MissionStateError,
+    StallWatch,
     UploadRejected,
     check_transition,
     distributed_mission,
@@ -30,6 +41,7 @@ from mission_commander.lifecycle import (
     unstaffable,
     validate_upload,
 )
+from mission_commander.store import MissionRow, Store
 from robot_agent.core.messages import Status
 from services import keys, wire
 from services.fabric import Received
@@ -45,6 +57,7 @@ from services.wire import (
     RobotState,
     RosterEntry,
     WireError,
+    WorldEvents,
     WorldState,
     decode,
     decode_message,
@@ -106,9 +119,69 @@ def test_fleet_tracks_liveliness_specs_and_states() -> None:
     row = fleet.robots["r1"].row(now=2.0)
     assert row["alive"] and row["role"] == "leader" and row["capabilities"] == ["lift"]
     assert row["last_seen"] == pytest.approx(0.7)
-    lost = fleet.apply(Received(keys.alive("r1"), b"", deleted=True), 3.0)
-    assert lost is not None and lost.kind == "lost"
-    assert fleet.robots["r1"].row(3.0)["role"] is None  # the dead lead nothing
+    # A deletion is a death once presence confirms it (the session stayed connected).
+    assert fleet.apply(Received(keys.alive("r1"), b"", deleted=True), 3.0) is None
+    assert fleet.robots["r1"].alive and fleet.poll(3.1, connected=True) == []
+    (lost,) = fleet.poll(3.31, connected=True)
+    assert (lost.kind, lost.robot) == ("lost", "r1")
+    assert fleet.robots["r1"].row(3.4)["role"] is None  # the dead lead nothing
+    assert fleet.alive_ids() == []
+
+
+def _alive(fleet: Fleet, rid: str, now: float, present: bool = True) -> Update | None:
+    return fleet.apply(Received(keys.alive(rid), b"", deleted=not present), now)
+
+
+def test_a_router_blink_loses_no_robot_and_a_real_kill_is_seen_within_a_second() -> None:
+    fleet = Fleet()
+    team = [f"r{i}" for i in range(1, 10)]
+    for rid in team:
+        assert _alive(fleet, rid, 0.0) == Update("alive", rid)
+    assert fleet.poll(1.0, connected=True) == []
+    # The router is SIGKILLed at 10.0: every token vanishes, the session drops.
+    for rid in team:
+        assert _alive(fleet, rid, 10.01, present=False) is None
+    t = 10.0
+    while t < 10.5:  # restarted in 0.35 s; the clients retry every 0.2-1 s
+        assert fleet.poll(t, connected=t < 10.05) == []
+        t += 0.05
+    # Reconnected at 10.5; the others come back over the next 1.5 s, r9 last.
+    for i, rid in enumerate(team):
+        assert fleet.poll(10.5 + i * 0.2, connected=True) == []
+        assert _alive(fleet, rid, 10.5 + i * 0.2) is None  # never seen lost
+    assert fleet.poll(20.0, connected=True) == []
+    assert fleet.alive_ids() == team
+    # A real SIGKILL of r7 while connected: lost within confirm_s (0.3 s).
+    assert _alive(fleet, "r7", 30.0, present=False) is None
+    assert fleet.poll(30.2, connected=True) == []
+    assert fleet.poll(30.35, connected=True) == [Update("lost", "r7")]
+    assert "r7" not in fleet.alive_ids()
+
+
+def test_a_robot_that_never_comes_back_after_a_blink_is_lost_after_the_rejoin_grace() -> None:
+    fleet = Fleet()
+    for rid in ("r1", "r2"):
+        _alive(fleet, rid, 0.0)
+    for rid in ("r1", "r2"):
+        _alive(fleet, rid, 5.0, present=False)
+    assert fleet.poll(5.1, connected=False) == []
+    assert fleet.poll(5.6, connected=True) == []  # reconnected
+    _alive(fleet, "r1", 6.0)
+    assert fleet.poll(8.0, connected=True) == []  # r2 may still be reconnecting
+    assert fleet.poll(8.7, connected=True) == [Update("lost", "r2")]  # 3 s after 5.6
+
+
+def test_a_robot_presumed_dead_that_comes_back_is_back() -> None:
+    fleet = Fleet()
+    _alive(fleet, "r4", 0.0)
+    _alive(fleet, "r4", 1.0, present=False)  # SIGSTOPped: its lease ran out
+    assert fleet.poll(1.5, connected=True) == [Update("lost", "r4")]
+    assert fleet.poll(10.0, connected=True) == []
+    assert _alive(fleet, "r4", 21.0) == Update("back", "r4")  # SIGCONT: it rejoined
+    assert fleet.robots["r4"].alive and fleet.alive_ids() == ["r4"]
+    assert fleet.poll(21.5, connected=True) == []
+    # A robot seen for the first time is merely alive.
+    assert _alive(fleet, "r5", 22.0) == Update("alive", "r5")
 
 
 def test_fleet_counts_malformed_and_foreign_payloads() -> None:
@@ -163,6 +236,25 @@ def test_tally_survives_agent_restarts() -> None:
     again = Tally(tally.dump())  # after a commander restart
     again.observe(_state("r1", sent=5))
     assert again.total("sent") == 15 + 5 + 4
+
+
+def test_tallies_start_from_zero_at_each_mission_and_survive_a_rejoin() -> None:
+    """Agents count from zero at each mission package: three missions in a row on one
+    deployment each add up their own messages only. A robot that rejoins as its next
+    incarnation keeps its message counters and starts a fresh core (warnings from 0)."""
+    totals = []
+    for mission in ("m-1", "m-2", "m-3"):
+        tally = Tally()  # the commander's, made at upload
+        for step, sent in enumerate((0, 4, 9, 12)):
+            for rid in ("r1", "r2"):
+                tally.observe(_state(rid, mission=mission, step=step, sent=sent, dropped=sent // 4))
+        totals.append((tally.total("sent"), tally.total("dropped")))
+    assert totals == [(24, 6)] * 3
+    tally = Tally()
+    tally.observe(_state("r1", sent=40, warnings=3, incarnation=0))
+    tally.observe(_state("r1", sent=41, warnings=0, incarnation=1))  # fresh core
+    tally.observe(_state("r1", sent=45, warnings=1, incarnation=1))
+    assert (tally.total("sent"), tally.total("warnings")) == (45, 3 + 1)
 
 
 # ---------------------------------------------------------------------- lifecycle
@@ -234,6 +326,99 @@ def test_mission_transitions_and_ids() -> None:
         check_transition("distributing", "completed")
     mid = new_mission_id("Construction 9 / night shift!")
     assert mid.startswith("Construction-9-night-shift-") and "/" not in mid
+
+
+# ---------------------------------------------------------------------- stalls
+
+
+def _run_for(
+    watch: StallWatch,
+    start: float,
+    end: float,
+    world: bool = True,
+    robots: bool = True,
+    link: bool = True,
+    step_of: Any = None,
+) -> list[tuple[float, Any]]:
+    """Feed `watch` 0.1 s ticks from `start` to `end`; the checks that said something."""
+    out = []
+    for k in range(round((end - start) * 10)):
+        t = start + k / 10
+        if world:
+            watch.world(step_of(t) if step_of else round(t * 10), t)
+        if robots:
+            watch.robot(t)
+        watch.link(link, t)
+        check = watch.check(t)
+        if check.reason or check.cleared_after is not None:
+            out.append((round(t, 1), check))
+    return out
+
+
+def test_a_mission_going_on_is_never_stalled_lossy_or_not() -> None:
+    # A lossy mission achieves nothing for a minute: its world steps, its robots report.
+    watch = StallWatch(warn_s=2.0, fail_s=8.0, origin=0.0)
+    assert _run_for(watch, 0.0, 60.0) == []
+
+
+def test_a_world_restart_is_a_stall_that_clears() -> None:
+    watch = StallWatch(warn_s=2.0, fail_s=8.0, origin=0.0)
+    assert _run_for(watch, 0.0, 10.0) == []
+    said = _run_for(watch, 10.0, 12.6, world=False)  # SIGKILLed, restarting
+    assert said and not any(c.fail for _, c in said)
+    first_t, first = said[0]
+    assert first.began and 11.9 <= first_t <= 12.1  # the last state was at 9.9
+    assert "the world's state of the mission stopped" in first.reason and "step 99" in first.reason
+    # Back, restored from its trace, at the step of the time base.
+    (cleared,) = _run_for(watch, 12.6, 20.0)
+    assert cleared[1].cleared_after is not None and cleared[1].reason == ""
+
+
+def test_a_world_that_lost_the_mission_fails_it_within_the_fail_time() -> None:
+    watch = StallWatch(warn_s=2.0, fail_s=8.0, origin=0.0)
+    _run_for(watch, 0.0, 5.0)
+    said = _run_for(watch, 5.0, 14.0, world=False)
+    fails = [t for t, c in said if c.fail]
+    assert fails and 12.9 <= fails[0] <= 13.1  # 8 s after the last state, at 4.9
+    assert [t for t, c in said if c.began] == [said[0][0]]  # warned once
+
+
+def test_a_world_stuck_at_one_step_is_stalled() -> None:
+    watch = StallWatch(warn_s=2.0, fail_s=8.0, origin=0.0)
+    said = _run_for(watch, 0.0, 4.0, step_of=lambda t: min(round(t * 10), 10))
+    assert said and "stuck at 10" in said[0][1].reason
+
+
+def test_robots_that_no_longer_hold_the_mission_fail_it() -> None:
+    # `mrcf up` restarted under a running mission: the world resumed it from its trace,
+    # the agents started afresh and report nothing of it.
+    watch = StallWatch(warn_s=2.0, fail_s=8.0, origin=100.0)
+    said = _run_for(watch, 100.0, 109.0, robots=False)
+    began = [t for t, c in said if c.began]
+    assert began and 102.0 <= began[0] <= 102.1
+    assert "no robot of the team has reported the mission" in said[0][1].reason
+    fails = [t for t, c in said if c.fail]
+    assert fails and 108.0 <= fails[0] <= 108.1
+
+
+def test_nothing_counts_while_the_commander_is_cut_off() -> None:
+    watch = StallWatch(warn_s=2.0, fail_s=8.0, origin=0.0)
+    _run_for(watch, 0.0, 5.0)
+    # The commander's own link is down for 20 s: it hears nobody, and blames nobody.
+    said = _run_for(watch, 5.0, 25.0, world=False, robots=False, link=False)
+    assert said and not any(c.fail for _, c in said)
+    assert all("cut off from the fabric" in c.reason for _, c in said)
+    assert not any("world" in c.reason or "robot" in c.reason for _, c in said)
+    # Reconnected: everyone else reconnects within a second or two; no failure.
+    (cleared,) = _run_for(watch, 25.0, 26.5, world=False, robots=False)
+    assert cleared[1].cleared_after is not None and not cleared[1].fail
+    assert _run_for(watch, 26.5, 40.0) == []
+
+
+def test_the_silence_counts_from_step_zero() -> None:
+    # Running with step 0 still 1 s away: nobody publishes before it.
+    watch = StallWatch(warn_s=2.0, fail_s=8.0, origin=51.0)
+    assert _run_for(watch, 50.0, 52.9, world=False, robots=False) == []
 
 
 # ---------------------------------------------------------------------- distribution
@@ -400,3 +585,363 @@ def test_a_mission_package_larger_than_a_message_decodes_as_a_package() -> None:
     assert got.mission_id == "big-1" and len(got.mission["tasks"]) == 2500
     with pytest.raises(WireError, match="exceeds"):
         decode(MissionPackage, data + b" " * (MAX_PACKAGE - len(data) + 1))
+
+
+# ---------------------------------------------------------------------- the commander
+
+
+class _Declared:
+    def undeclare(self) -> None:
+        pass
+
+
+class _Publisher(_Declared):
+    def __init__(self, out: list[tuple[str, bytes]], key: str) -> None:
+        self.out, self.key = out, key
+
+    def put(self, payload: bytes) -> None:
+        self.out.append((self.key, payload))
+
+
+class FakeSession:
+    """What the commander calls on a Zenoh session; `up` is its connection state.
+    Queries get no reply (recorded in `queries`); samples go in through `feed`."""
+
+    def __init__(self) -> None:
+        self.up = True
+        self.published: list[tuple[str, bytes]] = []
+        self.queries: list[tuple[str, bytes]] = []
+        self.info = self
+
+    def is_closed(self) -> bool:
+        return False
+
+    def routers_zid(self) -> list[str]:
+        return ["router"] if self.up else []
+
+    def peers_zid(self) -> list[str]:
+        return []
+
+    def liveliness(self) -> FakeSession:
+        return self
+
+    def declare_subscriber(self, *_args: Any, **_kw: Any) -> _Declared:
+        return _Declared()
+
+    def declare_publisher(self, key: str, **_kw: Any) -> _Publisher:
+        return _Publisher(self.published, key)
+
+    def get(self, key: str, payload: bytes = b"", timeout: float = 1.0) -> list[Any]:
+        self.queries.append((key, payload))
+        return []
+
+
+PAIR = {"name": "pair", "tasks": [_task("scan", ["sense"]), _task("lift", ["lift"], 2)]}
+ROSTER = [
+    RosterEntry(id="r1", capabilities=["lift", "sense"], speed=1.0, start=(0, 0)),
+    RosterEntry(id="r2", capabilities=["lift"], speed=1.0, start=(0, 0)),
+]
+
+
+class Deployment:
+    """The world and two robots as the commander hears them, every 0.1 s."""
+
+    def __init__(self, c: Commander, mission_id: str, start_at: float) -> None:
+        self.c, self.mission_id, self.start_at = c, mission_id, start_at
+        self.world = True  # the world publishes its state of the mission
+        self.reporting = {"r1", "r2"}  # robots that publish a RobotState of it
+        self.done = False
+
+    def feed(self, key: str, payload: bytes = b"", deleted: bool = False) -> None:
+        self.c._inbox._queue.put(Received(key, payload, deleted))
+
+    def token(self, rid: str, present: bool) -> None:
+        self.feed(keys.alive(rid), deleted=not present)
+
+    def announce(self) -> None:
+        for r in ROSTER:
+            ann = RobotAnnounce(
+                id=r.id, capabilities=r.capabilities, speed=1.0, start=(0, 0), pid=1, host="h"
+            )
+            self.feed(keys.spec(r.id), encode(ann))
+
+    async def run(self) -> None:
+        while True:
+            step = int((time.time() - self.start_at) / 0.1)
+            if self.world:
+                tasks = ["scan", "lift"] if self.done else []
+                world = WorldState(
+                    mission=self.mission_id,
+                    step=step,
+                    progress={},
+                    achieved=tasks,
+                    completed=self.done,
+                )
+                self.feed(keys.WORLD_STATE, encode(world))
+            for rid in sorted(self.reporting):
+                st = _state(rid, mission=self.mission_id, step=step)
+                self.feed(keys.state(rid), encode(st))
+            await asyncio.sleep(0.1)
+
+
+def _store_running(store: Store, mission_id: str, start_at: float) -> None:
+    store.insert_mission(
+        MissionRow(
+            id=mission_id,
+            name="pair",
+            body=PAIR,
+            state="running",
+            created_at=start_at - 2,
+            start_at=start_at,
+            package={
+                "roster": [r.model_dump(exclude={"v"}) for r in ROSTER],
+                "seed": 1,
+                "tick_s": 0.1,
+            },
+        )
+    )
+
+
+def _scenario(
+    tmp_path: Path,
+    body: Callable[[Commander, Deployment, FakeSession], Awaitable[None]],
+    start_at: float | None = None,
+    **settings: Any,
+) -> Store:
+    """Run `body` against a Commander on a fake session, over a store holding mission
+    m-1 running since `start_at`, with the world and both robots reporting it."""
+    store = Store(tmp_path / "commander.sqlite")
+    if store.get_mission("m-1") is None:
+        _store_running(store, "m-1", start_at if start_at is not None else time.time())
+    row = store.get_mission("m-1")
+    assert row is not None and row.start_at is not None
+    step_zero = row.start_at
+    fields: dict[str, Any] = {"observe_period_s": 0.01, "stall_warn_s": 0.3, "stall_fail_s": 1.0}
+    conf = CommanderSettings(data_dir=tmp_path, tick_s=0.1, **(fields | settings))
+    session = FakeSession()
+
+    async def main() -> None:
+        c = Commander(conf, cast(zenoh.Session, session), store)
+        await c.start()
+        dep = Deployment(c, "m-1", step_zero)
+        dep.announce()
+        for r in ROSTER:
+            dep.token(r.id, True)
+        feeder = asyncio.get_running_loop().create_task(dep.run())
+        try:
+            await body(c, dep, session)
+        finally:
+            feeder.cancel()
+            await c.stop()
+
+    try:
+        asyncio.run(main())
+    except BaseException:
+        store.close()
+        raise
+    return store
+
+
+async def _until(what: str, check: Callable[[], Any], timeout: float = 10.0) -> Any:
+    deadline = time.monotonic() + timeout
+    while not (value := check()):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        await asyncio.sleep(0.01)
+    return value
+
+
+def _kinds(store: Store, mission_id: str = "m-1") -> list[str]:
+    return [e.kind for e in store.events(mission_id, limit=10_000)]
+
+
+def test_a_router_blink_is_no_death_for_the_commander(tmp_path: Path) -> None:
+    async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
+        await _until("the robots alive", lambda: c.fleet.alive_ids() == ["r1", "r2"])
+        await asyncio.sleep(0.5)
+        # The router is SIGKILLed: every token vanishes, nobody is heard, the session
+        # drops; it is back 0.5 s later, and the robots' tokens 0.3 and 0.9 s after that.
+        dep.world, reporting, dep.reporting = False, dep.reporting, set()
+        for rid in ("r1", "r2"):
+            dep.token(rid, False)
+        session.up = False
+        await asyncio.sleep(0.5)
+        session.up = True
+        await asyncio.sleep(0.3)
+        dep.token("r1", True)
+        await asyncio.sleep(0.6)
+        dep.token("r2", True)
+        dep.world, dep.reporting = True, reporting
+        await asyncio.sleep(3.5)  # past presence's rejoin grace
+        assert c.fleet.alive_ids() == ["r1", "r2"]
+        assert c.get("m-1").state == "running"
+
+    store = _scenario(tmp_path, body, stall_warn_s=2.0, stall_fail_s=8.0)
+    try:
+        kinds = _kinds(store)
+        assert "robot_lost" not in kinds and "stalled" not in str(store.events("m-1"))
+    finally:
+        store.close()
+
+
+def test_a_robot_killed_is_seen_lost_within_a_second_and_counted_again_when_back(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(commander_module, "STARTUP_SETTLE_S", 0.2)
+    seen: dict[str, float] = {}
+
+    async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
+        await _until("the robots alive", lambda: c.fleet.alive_ids() == ["r1", "r2"])
+        await asyncio.sleep(0.5)
+        dep.reporting.discard("r2")
+        dep.token("r2", False)  # SIGSTOPped: its lease ran out
+        t0 = time.monotonic()
+        await _until("r2 lost", lambda: not c.fleet.robots["r2"].alive)
+        seen["lost"] = time.monotonic() - t0
+        # lift needs both lifters: unstaffable (failing only after the 30 s grace)
+        await _until("unstaffable", lambda: c._unstaffable_since is not None)
+        dep.token("r2", True)  # SIGCONT: its agent rejoins, the world revives it
+        dep.reporting.add("r2")
+        await _until("r2 back and able", lambda: c._unstaffable_since is None)
+        row = next(r for r in c.robots() if r["id"] == "r2")
+        assert row["alive"] and c.get("m-1").state == "running"
+
+    store = _scenario(tmp_path, body, unstaffable_grace_s=30.0)
+    try:
+        assert seen["lost"] < 1.0
+        kinds = _kinds(store)
+        assert kinds.index("robot_lost") < kinds.index("robot_back") < kinds.index("staffable")
+        (back,) = [e for e in store.events("m-1") if e.kind == "robot_back"]
+        assert back.data == {"robot": "r2"}
+    finally:
+        store.close()
+
+
+def test_a_mission_nobody_holds_any_more_fails_as_stalled(tmp_path: Path) -> None:
+    """`mrcf up` stopped and started again under a running mission: the world resumed it
+    from its trace, the agents started afresh and report nothing of it."""
+    said: dict[str, Any] = {}
+
+    async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
+        dep.reporting = set()
+        t0 = time.monotonic()
+        stalled = await _until("stalled", lambda: c.status(c.get("m-1"))["stalled"])
+        said["stalled"] = (time.monotonic() - t0, stalled, c.status(c.get("m-1")))
+        with pytest.raises(MissionConflict):
+            c.submit(PAIR)
+        await _until("failed", lambda: c.get("m-1").state == "failed")
+        said["failed"] = time.monotonic() - t0
+        aborts = [json.loads(p) for k, p in session.queries if k.endswith("/control")]
+        assert {"robot/r1", "robot/r2", "world"} <= {
+            k.split("/", 1)[1].rsplit("/", 1)[0] for k, _ in session.queries
+        }
+        assert aborts and all(a["op"] == "abort" and a["mission_id"] == "m-1" for a in aborts)
+        assert c.submit(PAIR).state == "distributing"  # the next upload is accepted
+
+    store = _scenario(tmp_path, body, start_at=time.time() - 60)
+    try:
+        took, stalled, status = said["stalled"]
+        assert 0.25 < took < 0.8 and "no robot of the team has reported the mission" in stalled
+        assert status["state"] == "running" and status["reason"] == stalled
+        assert 0.9 < said["failed"] < 1.6
+        row = store.get_mission("m-1")
+        assert row is not None and row.state == "failed"
+        assert row.reason.startswith("stalled for more than 1 s: no robot of the team")
+        warnings = [e.data for e in store.events("m-1") if e.kind == "warning"]
+        assert [w["kind"] for w in warnings] == ["stalled", "mission_failed"]
+    finally:
+        store.close()
+
+
+def test_a_stall_that_clears_is_logged_and_the_mission_goes_on(tmp_path: Path) -> None:
+    async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
+        await asyncio.sleep(0.5)
+        dep.world = False  # the world restarts
+        await _until("stalled", lambda: c.status(c.get("m-1"))["stalled"])
+        assert "the world's state of the mission stopped" in c.status(c.get("m-1"))["reason"]
+        dep.world = True  # back, restored from its trace
+        await _until("cleared", lambda: not c.status(c.get("m-1"))["stalled"])
+        assert c.status(c.get("m-1"))["reason"] == "" and c.get("m-1").state == "running"
+
+    store = _scenario(tmp_path, body, stall_fail_s=5.0)
+    try:
+        kinds = _kinds(store)
+        assert kinds.count("stall_cleared") == 1
+        assert kinds.index("warning") < kinds.index("stall_cleared")
+    finally:
+        store.close()
+
+
+def _trace(tmp_path: Path, n: int) -> list[dict[str, Any]]:
+    """world.jsonl and r1.jsonl of m-1 up to its `n` first steps; the world's events."""
+    world: list[dict[str, Any]] = []
+    r1: list[dict[str, Any]] = []
+    for step in range(n):
+        world.append({"ev": "pose", "step": step, "robot": "r1", "x": step * 0.5, "y": 1.0})
+        if step == 10:
+            r1.append(
+                {
+                    "ev": "role",
+                    "step": step,
+                    "robot": "r1",
+                    "op": "begin",
+                    "role": "leader",
+                    "task": "scan",
+                }
+            )
+        if step == 30:
+            world.append({"ev": "achieved", "step": step, "task": "scan"})
+        if step == 60:
+            world.append({"ev": "achieved", "step": step, "task": "lift"})
+    trace = tmp_path / "traces" / "m-1"
+    trace.mkdir(parents=True, exist_ok=True)
+    for name, events in (("world", world), ("r1", r1)):
+        lines = "".join(json.dumps(e, sort_keys=True) + "\n" for e in events)
+        (trace / f"{name}.jsonl").write_text(lines)
+    return world
+
+
+def test_a_restarted_commander_logs_what_it_missed_once(tmp_path: Path) -> None:
+    start_at = time.time() - 8
+    store = Store(tmp_path / "commander.sqlite")
+    try:
+        _store_running(store, "m-1", start_at)
+        before = _trace(tmp_path, 20)
+        # The commander logged the first 20 steps live, then was SIGKILLed.
+        live = [(start_at, ev["ev"], {"source": "world", "mission": "m-1"} | ev) for ev in before]
+        store.append_events("m-1", live)
+    finally:
+        store.close()
+    world = _trace(tmp_path, 70)  # what happened while it was down: the mission ended
+    in_flight = world[-3:]
+
+    async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
+        # The last events, published just as it subscribed, also arrive live.
+        dep.feed(keys.WORLD_EVENTS, encode(WorldEvents(mission="m-1", events=in_flight)))
+        dep.done = True
+        await _until("completed", lambda: c.get("m-1").state == "completed")
+        await asyncio.sleep(0.3)
+
+    store = _scenario(tmp_path, body)
+    try:
+        events = store.events("m-1", limit=10_000)
+        logged = [e.data for e in events if e.data.get("source") == "world"]
+        assert [
+            {k: v for k, v in d.items() if k not in ("source", "mission")} for d in logged
+        ] == world
+        (recovered,) = [e for e in events if e.kind == "recovered"]
+        assert recovered.data["events"] == len(world) - len(before) + 1  # + r1's role
+        assert [e.kind for e in events if e.data.get("source") == "r1"] == ["role"]
+        assert events[-1].seq > recovered.seq
+        count = store.count_events("m-1")
+    finally:
+        store.close()
+
+    async def idle(c: Commander, dep: Deployment, session: FakeSession) -> None:
+        await asyncio.sleep(0.3)
+
+    store = _scenario(tmp_path, idle)  # and once more: nothing new to recover
+    try:
+        assert store.count_events("m-1") == count
+    finally:
+        store.close()
