@@ -8,8 +8,9 @@ owns a seeded `random.Random`, so a seed fixes which deliveries an agent drops.
 from __future__ import annotations
 
 import random
+import time
 
-from netem.rules import FaultRules
+from netem.rules import MAX_AHEAD_MS, FaultRules
 
 
 class DropLayer:
@@ -20,8 +21,13 @@ class DropLayer:
         self.dropped_in = 0
         self.delayed_out = 0
 
-    def update(self, rules: FaultRules) -> bool:
-        """Adopt a newer rule set; returns whether it was newer."""
+    def update(self, rules: FaultRules, now_s: float | None = None) -> bool:
+        """Adopt a newer rule set; returns whether it was adopted. A version more than
+        MAX_AHEAD_MS ahead of this clock is no injector's (they are its clock in ms): a
+        forgery that would lock out every later set, refused."""
+        now_ms = (time.time() if now_s is None else now_s) * 1000
+        if rules.version > now_ms + MAX_AHEAD_MS:
+            return False
         if rules.version <= self.rules.version and self.rules.version:
             return False
         self.rules = rules

@@ -6,7 +6,14 @@ Rules:
   set is also re-published every `publish_every_s` (1 s) so that late agents catch up.
 - `version` starts at the start time in milliseconds and grows by at least one per
   change (`max(version + 1, now_ms)`): a restarted injector's set supersedes the old one
-  at every agent (netem/drop.py adopts only newer versions).
+  at every agent (netem/drop.py adopts only newer versions, and none more than
+  MAX_AHEAD_MS ahead of its clock).
+- The injector is the one source of the rule set: a set on `mrcf/faults/rules` that is
+  not its own (a stale copy, a forgery) is counted as malformed and answered at once with
+  its own set under a version above it, so the agents follow the injector again.
+- With a `state_path`, the set (rules and version) is saved on every change and read
+  back at start: a restarted injector's rules come back (those expired meanwhile
+  excepted), under a newer version.
 - Expired rules (`expires_at <= now`) are pruned by `tick()`; agents also stop applying
   them on their own at `expires_at`.
 - A kill is not a rule: it acts at once (netem/killer.py) and is kept in a bounded list of
@@ -18,17 +25,20 @@ Rules:
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import os
 import threading
 import time
 import uuid
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from netem import killer
-from netem.rules import FaultRule, FaultRules
+from netem.rules import MAX_AHEAD_MS, FaultRule, FaultRules
 from netem.schedule import Schedule, ScheduleEntry
 from netem.schemas import (
     AgentView,
@@ -93,6 +103,7 @@ class FaultInjector:
         clock: Callable[[], float] = time.time,
         hostname: str | None = None,
         publish_every_s: float = PUBLISH_EVERY_S,
+        state_path: Path | None = None,
     ) -> None:
         self._publish = publish
         self._clock = clock
@@ -110,6 +121,8 @@ class FaultInjector:
         self._run: tuple[str, float] | None = None
         self._next = 0
         self._items: list[ScheduleItem] = self._fresh_items()
+        self._state_path = state_path
+        self._restore()
 
     # ------------------------------------------------------------------ API
 
@@ -226,6 +239,10 @@ class FaultInjector:
 
     def _handle(self, item: Received) -> None:
         key = item.key
+        if key == keys.FAULT_RULES:
+            if not item.deleted:
+                self._on_rules(decode(FaultRules, item.payload))
+            return
         if key == keys.MISSION_CURRENT:
             if not item.deleted:
                 self._on_mission(decode(MissionAnnounce, item.payload))
@@ -244,6 +261,44 @@ class FaultInjector:
     def _changed(self, now: float) -> None:
         self._version = max(self._version + 1, int(now * 1000))
         self._publish_rules(now)
+        self._save()
+
+    def _on_rules(self, rules: FaultRules) -> None:
+        """A rule set on the fabric: ours (a re-publication) or not (module docstring)."""
+        if rules.version == self._version and rules.rules == list(self._rules.values()):
+            return
+        self._malformed += 1
+        now = self._clock()
+        log.warning("a rule set not the injector's (version %d): superseding it", rules.version)
+        if rules.version <= int(now * 1000) + MAX_AHEAD_MS:
+            self._version = max(self._version, rules.version)
+        self._changed(now)
+
+    def _save(self) -> None:
+        if self._state_path is None:
+            return
+        path = self._state_path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_bytes(encode(FaultRules(version=self._version, rules=list(self._rules.values()))))
+        os.replace(tmp, path)
+
+    def _restore(self) -> None:
+        if self._state_path is None:
+            return
+        try:
+            saved = decode(FaultRules, self._state_path.read_bytes())
+        except FileNotFoundError:
+            return
+        except WireError as exc:
+            log.error("%s unreadable, starting with no rules: %s", self._state_path, exc)
+            with contextlib.suppress(OSError):
+                self._state_path.unlink()
+            return
+        now = self._clock()
+        self._rules = {r.id: r for r in saved.rules if r.active(now)}
+        self._version = max(self._version, saved.version + 1)
+        log.info("%d rules restored from %s", len(self._rules), self._state_path)
 
     def _publish_rules(self, now: float) -> None:
         self._last_publish = now

@@ -20,6 +20,10 @@ from pydantic import Field
 
 from services.wire import Id, WireModel
 
+# How far ahead of a receiver's clock a rule set's version (its injector's clock in ms)
+# may be: clocks of one deployment agree within seconds; beyond is a forgery.
+MAX_AHEAD_MS = 10_000
+
 FaultType = Literal["drop", "delay", "partition", "kill"]
 Target = Annotated[str, Field(pattern=r"^(\*|[A-Za-z0-9][A-Za-z0-9_.\-]*)$", max_length=64)]
 

@@ -25,7 +25,7 @@ import zenoh
 from netem.injector import FaultInjector
 from netem.schedule import Schedule
 from services import keys
-from services.config import FabricSettings
+from services.config import DeploymentSettings, FabricSettings
 from services.fabric import Inbox, Publishers, session_config
 
 log = logging.getLogger("netem")
@@ -65,8 +65,15 @@ class InjectorService:
         self._inbox = Inbox(self.session)
         self._pubs = Publishers(self.session)
         self._stop = threading.Event()
-        self.injector = FaultInjector(self._put, schedule=schedule)
+        # The rule set survives a restart of the injector (DATA_DIR/faults/rules.json).
+        state = (
+            settings.data_dir / "faults" / "rules.json"
+            if isinstance(settings, DeploymentSettings)
+            else None
+        )
+        self.injector = FaultInjector(self._put, schedule=schedule, state_path=state)
         try:
+            self._inbox.subscribe(keys.FAULT_RULES)  # anyone else's set is superseded
             self._inbox.subscribe(keys.SPEC_ALL)
             self._inbox.subscribe(keys.MISSION_CURRENT)
             self._inbox.subscribe_liveliness(keys.ALIVE_ALL, history=True)

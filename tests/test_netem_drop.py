@@ -140,3 +140,13 @@ def test_same_seed_same_drops_other_seed_other_drops() -> None:
 
     assert pattern(7) == pattern(7)
     assert pattern(7) != pattern(8)
+
+
+def test_a_version_far_ahead_of_the_clock_is_refused() -> None:
+    """Versions are an injector's clock in ms: a forged 1e15 would lock out every later
+    set (and POST /reset) for good."""
+    d = DropLayer("r1", random.Random(1))
+    now = 1_800_000_000.0
+    assert not d.update(FaultRules(version=10**15, rules=[rule("a", "drop", ["*"], rate=1.0)]), now)
+    assert d.rules.rules == []
+    assert d.update(FaultRules(version=int(now * 1000), rules=[]), now)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from netem.injector import FaultInjector, UnknownRobots, UnknownRule
@@ -69,6 +71,45 @@ def test_a_restarted_injector_supersedes_the_old_version() -> None:
     clock.now += 1.0
     new = FaultInjector(Wire(), clock=clock)
     assert new.version > old.version
+
+
+def test_a_restarted_injector_takes_its_rules_back(tmp_path: Path) -> None:
+    state = tmp_path / "faults" / "rules.json"
+    clock, wire = Clock(), Wire()
+    old = FaultInjector(wire, clock=clock, state_path=state)
+    kept = old.add(drop(0.3))
+    old.add(drop(0.9, duration_s=2.0))
+    clock.now += 5.0  # the second rule expires while the injector is down
+    new = FaultInjector(Wire(), clock=clock, state_path=state)
+    view = new.view()
+    assert [r.id for r in view.rules] == [kept.id]
+    assert view.version > old.version
+    new.remove(kept.id)
+    again = FaultInjector(Wire(), clock=clock, state_path=state)
+    assert again.view().rules == [] and again.version > new.version
+
+
+def test_an_unreadable_state_file_starts_empty(tmp_path: Path) -> None:
+    state = tmp_path / "rules.json"
+    state.write_text("{not json")
+    inj = FaultInjector(Wire(), clock=Clock(), state_path=state)
+    assert inj.view().rules == []
+
+
+def test_a_rule_set_not_the_injectors_is_superseded_at_once() -> None:
+    inj, _, wire = make()
+    inj.add(drop(0.2))
+    own = wire.rules()[-1]
+    inj.handle(Received(keys.FAULT_RULES, encode(own)))  # its own re-publication: nothing
+    assert len(wire.rules()) == 1 and inj.health().malformed == 0
+    forged = FaultRules(version=own.version + 5_000, rules=[])
+    inj.handle(Received(keys.FAULT_RULES, encode(forged)))
+    answer = wire.rules()[-1]
+    assert answer.version > forged.version and answer.rules == own.rules
+    assert inj.health().malformed == 1
+    # a version far ahead of every clock is not followed (agents refuse it anyway)
+    inj.handle(Received(keys.FAULT_RULES, encode(FaultRules(version=10**15, rules=[]))))
+    assert wire.rules()[-1].version < 10**15 and wire.rules()[-1].rules == own.rules
 
 
 def test_tick_republishes_every_second_without_a_new_version() -> None:
