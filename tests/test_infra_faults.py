@@ -1,8 +1,9 @@
 """The deployment's own infrastructure fails mid-mission, end to end (`mrcf up`, real
 processes, real HTTP), on one deployment, one construction-9 mission per fault in a row:
 
-1. 20% drop, and the world SIGKILLed: the launcher restarts it, it takes its mission
-   back (package, progress, achievements) and the mission completes with a valid trace.
+1. 20% drop, the world SIGKILLed, then the fault injector: the launcher restarts both;
+   the world takes its mission back (package, progress, achievements), the injector its
+   drop rule, and the mission completes with a valid trace.
 2. A robot leading a coalition is SIGSTOPped past its lease, then SIGCONTed: the world
    takes it for dead, it comes back as its next incarnation (`revive`), shows alive, and
    the mission completes with a valid trace. The mission's figures start from zero: no
@@ -94,6 +95,21 @@ def test_the_world_killed_mid_mission_resumes_it(dep: Deployment) -> None:
         achieved_before = mission(dep, mission_id)["achieved"]  # type: ignore[index]
         os.kill(before, signal.SIGKILL)
         wait_for("the launcher to restart the world", lambda: restarted(dep, "world", before), 30)
+        injector = dep.pid("faults")
+        os.kill(injector, signal.SIGKILL)
+        wait_for("the injector back", lambda: restarted(dep, "faults", injector), 30)
+
+        def rules() -> list[dict[str, Any]] | None:
+            try:
+                got: list[dict[str, Any]] = httpx.get(
+                    f"{dep.faults}/api/v1/faults", timeout=5
+                ).json()["rules"]
+            except (httpx.HTTPError, ValueError):
+                return None
+            return got
+
+        kept = wait_for("the injector's rules", rules, 30)
+        assert [(r["type"], r["rate"]) for r in kept] == [("drop", 0.2)]
         done = completed(dep, mission_id)
     finally:
         httpx.post(f"{dep.faults}/api/v1/reset", headers=dep.auth, timeout=10)
