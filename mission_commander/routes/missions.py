@@ -11,19 +11,27 @@ Rules:
   before it is read), needs `application/json` (415) and the token before it is parsed
   (401); `after` is bounded to SQLite's integers (0 .. 2**63-1) and `limit` to 1 .. 10,000,
   so a query parameter is a 422 naming it, never a 500.
+- Validation stays off the event loop: a mission of more than MAX_TASKS tasks is refused
+  at once (the fabric's limit, checked before the per-task checks, whose cost grows faster
+  than the tasks), and the upload is first validated in a worker thread against a
+  snapshot of the fleet (an invalid upload of a few MiB can take seconds to explain);
+  only one that passes goes on to `Commander.submit`, which validates it again against
+  the fleet of that moment.
 """
 
 from __future__ import annotations
 
+import asyncio
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, HTTPException, Query, status
 
-from mission_commander.commander import MissionConflict, UnknownMission
+from mission_commander.commander import Commander, MissionConflict, UnknownMission
 from mission_commander.deps import CommanderDep, MissionId, TokenDep
-from mission_commander.lifecycle import MissionRecord, UploadRejected
+from mission_commander.lifecycle import LiveRobot, MissionRecord, UploadRejected, validate_upload
 from mission_commander.schemas import EventOut, MissionOut, Submitted
 from services.http_limits import GuardedRoute, error_responses
+from services.wire import MAX_TASKS, fabric_limits
 
 router = APIRouter(prefix="/missions", tags=["missions"], route_class=GuardedRoute)
 
@@ -63,6 +71,25 @@ def _find(commander: CommanderDep, mission_id: str) -> MissionRecord:
         ) from None
 
 
+async def _prevalidate(commander: Commander, mission: dict[str, Any]) -> None:
+    """Refuse off the event loop what `Commander.submit` would refuse (see the rules)."""
+    tasks = mission.get("tasks")
+    if isinstance(tasks, list) and len(tasks) > MAX_TASKS:
+        limits = fabric_limits([("t", 1)] * len(tasks), 0)  # the fabric's own wording
+        errors = [
+            {"loc": ["body", "tasks"], "msg": msg, "type": kind}
+            for _where, kind, msg in limits
+            if kind == "too_many_tasks"
+        ]
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, errors)
+    fleet = commander.fleet.robots.items()
+    robots = {rid: LiveRobot(rid, v.alive, v.announce) for rid, v in fleet}
+    try:
+        await asyncio.to_thread(validate_upload, mission, robots)
+    except UploadRejected as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, exc.errors) from None
+
+
 @router.post(
     "",
     status_code=status.HTTP_202_ACCEPTED,
@@ -85,6 +112,7 @@ async def submit_mission(
     ] = None,
 ) -> Submitted:
     await commander.settle_specs()
+    await _prevalidate(commander, mission)
     try:
         rec = commander.submit(mission, seed)
     except UploadRejected as exc:
