@@ -33,8 +33,12 @@ Rules:
   that no team robot reports, for `stall_warn_s` is *stalled*: a `warning` of kind
   `stalled` in its log, the reason in its status (`stalled`, and `reason` while it runs);
   `stall_cleared` when it goes on again; failed with that reason once it lasts
-  `stall_fail_s` (a world that lost the mission, robots restarted without it: a
-  deployment restarted under a running mission is failed this way).
+  `stall_fail_s` (a world that lost the mission, robots restarted without it).
+- A running mission reloaded at start is checked with its robots: each is sent its
+  Control(start) again (idempotent for a holder; an agent that does not hold it answers
+  "mission not received"), retried until it answers or HOLDERS_WAIT_S. Robots that do
+  not hold it cannot staff it; when none of the team does (the deployment was restarted
+  under the mission), it fails at once, and the next upload is accepted.
 - What the commander missed is taken from the deployment's trace (store.trace_log_events,
   deduplicated by content): at start for every active mission and the latest one, again
   STARTUP_SETTLE_S later (what was in flight when it subscribed), and RESYNC_AFTER_S
@@ -49,6 +53,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import random
 import secrets
 import time
 from collections import Counter
@@ -65,6 +70,7 @@ from mission_commander.distribution import (
     Delivery,
     Distributor,
     Op,
+    Reply,
     Target,
     zenoh_query,
 )
@@ -95,7 +101,16 @@ from mission_commander.store import MissionRow, Store, log_key, trace_log_events
 from services import keys
 from services.fabric import Inbox, Publishers, connected
 from services.mission import Mission
-from services.wire import Control, MissionAnnounce, MissionPackage, RosterEntry, encode
+from services.wire import (
+    Ack,
+    Control,
+    MissionAnnounce,
+    MissionPackage,
+    RosterEntry,
+    WireError,
+    decode,
+    encode,
+)
 
 log = logging.getLogger("mrcf.commander")
 
@@ -110,6 +125,7 @@ LINK_STALE_S = 1.0  # a connection state older than this counts as disconnected
 RESYNC_AFTER_S = 3.0  # after a reconnection, everyone has reconnected too (presence rejoin_s)
 SYNC_WINDOW_S = 10.0  # live events a trace sync inserted are skipped this long
 SYNC_WINDOW_STEPS = 50  # ... for the sync's last steps only (what can still be in flight)
+HOLDERS_WAIT_S = 10.0  # a reloaded running mission's robots are asked this long if they hold it
 
 
 class MissionConflict(Exception):
@@ -157,8 +173,10 @@ class Commander:
         self._watch: StallWatch | None = None
         self._watch_id = ""
         self._stall = ""  # why the running mission is stalled, "" when it is not
+        self._not_holding: dict[str, set[str]] = {}  # mission -> robots that do not hold it
+        self._query = zenoh_query(session)
         self.distributor = Distributor(
-            zenoh_query(session),
+            self._query,
             self._io,
             Backoff(settings.retry_initial_s, settings.retry_max_s),
             settings.query_timeout_s,
@@ -186,6 +204,8 @@ class Commander:
             if rec.state == "distributing":
                 log.info("resuming the distribution of %s", rec.id)
                 self._start_distribution(rec)
+            elif rec.state == "running":
+                self._spawn(self._check_holders(rec), f"holders {rec.id}")
 
     def _declare(self) -> None:
         self._inbox.subscribe_liveliness(keys.ALIVE_ALL, history=True)
@@ -438,6 +458,59 @@ class Commander:
         self._distributing[rec.id] = task
         task.add_done_callback(lambda _t: self._distributing.pop(rec.id, None))
 
+    async def _check_holders(self, rec: MissionRecord) -> None:
+        """Ask the team of a running mission reloaded at start whether they still hold it
+        (see the module rules)."""
+        loop = asyncio.get_running_loop()
+        control = encode(Control(op="start", mission_id=rec.id, start_at=rec.start_at or 0.0))
+        backoff = Backoff(self.settings.retry_initial_s, self.settings.retry_max_s)
+        rng = random.Random(f"{rec.seed}:holders")
+        answers: dict[str, bool] = {}
+        deadline = time.monotonic() + HOLDERS_WAIT_S
+        attempt = 0
+        while rec.state == "running" and time.monotonic() < deadline:
+            todo = [r for r in rec.team if r not in answers]
+            if not todo:
+                break
+            attempt += 1
+            timeout = self.settings.query_timeout_s
+            results = await asyncio.gather(
+                *(
+                    loop.run_in_executor(
+                        self._io, self._query, keys.control_query(r), control, timeout
+                    )
+                    for r in todo
+                ),
+                return_exceptions=True,
+            )
+            for rid, res in zip(todo, results, strict=True):
+                held = None if isinstance(res, BaseException) else holds(res, rid, rec.id)
+                if held is not None:
+                    answers[rid] = held
+            if len(answers) < len(rec.team):
+                await asyncio.sleep(backoff.delay(attempt, rng))
+        if rec.state != "running":
+            return
+        without = sorted(r for r, held in answers.items() if not held)
+        log.info(
+            "mission %s: held by %s, not by %s, no answer from %s",
+            rec.id,
+            sorted(r for r, held in answers.items() if held) or "nobody",
+            without or "nobody",
+            sorted(set(rec.team) - set(answers)) or "nobody",
+        )
+        if not without:
+            return
+        self._not_holding[rec.id] = self._not_holding.get(rec.id, set()) | set(without)
+        self._log(rec.id, "not_holding", {"source": "commander", "robots": without})
+        if len(without) == len(rec.team):
+            self._fail(
+                rec,
+                "nobody holds the mission any more: every robot of the team"
+                f" ({', '.join(without)}) answered that it has not received it (the"
+                " deployment was restarted under it)",
+            )
+
     def _targets(self, rec: MissionRecord, control: bool) -> list[Target]:
         world = keys.WORLD_CONTROL if control else keys.WORLD_MISSION
         robot_key = keys.control_query if control else keys.mission_query
@@ -551,6 +624,7 @@ class Commander:
         self._mission_changed(rec)
         if new in TERMINAL:
             self._tallies.pop(rec.id, None)
+            self._not_holding.pop(rec.id, None)
             self._unstaffable_since = None
             if rec.id == self._watch_id:
                 self._watch, self._watch_id, self._stall = None, "", ""
@@ -672,6 +746,7 @@ class Commander:
                     tally.observe(state)
                 if _running(cur, u.mission) and cur is not None and u.robot in cur.team:
                     self._watch_of(cur, now).robot(now)
+                    self._not_holding.get(cur.id, set()).discard(u.robot)
         elif u.kind == "world" and u.mission is not None:
             world = self.fleet.worlds.get(u.mission)
             if _running(cur, u.mission) and cur is not None and world is not None:
@@ -736,6 +811,7 @@ class Commander:
             return  # the fleet view is still filling in (commander just started)
         achieved = achieved_tasks(world, self.fleet.mission_states(rec.id))
         gone = set(world.dead) | set(world.malfunctioning) if world is not None else set()
+        gone |= self._not_holding.get(rec.id, set())
         able: list[RosterEntry] = []
         for r in rec.roster:
             view = self.fleet.robots.get(r.id)
@@ -851,6 +927,21 @@ class Commander:
             by_mission.setdefault(mid, []).append((ts, kind, data))
         for mid, events in by_mission.items():
             self.store.append_events(mid, events)
+
+
+def holds(replies: list[Reply], robot: str, mission_id: str) -> bool | None:
+    """What a robot's replies to Control(start) say: it holds the mission (True), it does
+    not (False: it refused, "mission not received"), or nothing usable (None)."""
+    for r in replies:
+        if not r.ok:
+            continue
+        try:
+            ack = decode(Ack, r.payload)
+        except WireError:
+            continue
+        if ack.robot == robot and ack.mission_id == mission_id and ack.op == "start":
+            return ack.ok
+    return None
 
 
 def _running(rec: MissionRecord | None, mission_id: str | None) -> bool:

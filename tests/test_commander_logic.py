@@ -52,6 +52,7 @@ from services.wire import (
     MAX_PAYLOAD,
     MAX_TASKS,
     Ack,
+    Control,
     MissionPackage,
     RobotAnnounce,
     RobotState,
@@ -59,6 +60,7 @@ from services.wire import (
     WireError,
     WorldEvents,
     WorldState,
+    control_reply,
     decode,
     decode_message,
     encode,
@@ -603,14 +605,31 @@ class _Publisher(_Declared):
         self.out.append((self.key, payload))
 
 
+class _Bytes:
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+class _Reply:
+    """A zenoh Reply's outside: `ok.payload.to_bytes()`."""
+
+    def __init__(self, payload: bytes) -> None:
+        self.ok, self.err, self.payload = self, None, _Bytes(payload)
+
+
 class FakeSession:
     """What the commander calls on a Zenoh session; `up` is its connection state.
-    Queries get no reply (recorded in `queries`); samples go in through `feed`."""
+    Queries are recorded in `queries` and answered by `answer` (no reply by default);
+    samples go in through the Deployment's `feed`."""
 
     def __init__(self) -> None:
         self.up = True
         self.published: list[tuple[str, bytes]] = []
         self.queries: list[tuple[str, bytes]] = []
+        self.answer: Callable[[str, bytes], list[_Reply]] = lambda _key, _payload: []
         self.info = self
 
     def is_closed(self) -> bool:
@@ -631,9 +650,24 @@ class FakeSession:
     def declare_publisher(self, key: str, **_kw: Any) -> _Publisher:
         return _Publisher(self.published, key)
 
-    def get(self, key: str, payload: bytes = b"", timeout: float = 1.0) -> list[Any]:
+    def get(self, key: str, payload: bytes = b"", timeout: float = 1.0) -> list[_Reply]:
         self.queries.append((key, payload))
-        return []
+        return self.answer(key, payload)
+
+
+def _agents_answer(holding: set[str]) -> Callable[[str, bytes], list[_Reply]]:
+    """Agents that answer Control queries as robot_agent does (wire.control_reply):
+    those in `holding` hold mission m-1, the others hold nothing."""
+
+    def answer(key: str, payload: bytes) -> list[_Reply]:
+        parts = key.split("/")
+        if parts[1] != "robot" or parts[3] != "control":
+            return []
+        control = decode(Control, payload)
+        ack = control_reply(parts[2], control, parts[2] in holding)
+        return [_Reply(encode(ack))]
+
+    return answer
 
 
 PAIR = {"name": "pair", "tasks": [_task("scan", ["sense"]), _task("lift", ["lift"], 2)]}
@@ -711,14 +745,17 @@ def _scenario(
     """Run `body` against a Commander on a fake session, over a store holding mission
     m-1 running since `start_at`, with the world and both robots reporting it."""
     store = Store(tmp_path / "commander.sqlite")
-    if store.get_mission("m-1") is None:
+    if store.get_mission("m-1") is None:  # (a test may have stored it already)
         _store_running(store, "m-1", start_at if start_at is not None else time.time())
     row = store.get_mission("m-1")
     assert row is not None and row.start_at is not None
     step_zero = row.start_at
     fields: dict[str, Any] = {"observe_period_s": 0.01, "stall_warn_s": 0.3, "stall_fail_s": 1.0}
+    answer = settings.pop("answer", None)
     conf = CommanderSettings(data_dir=tmp_path, tick_s=0.1, **(fields | settings))
     session = FakeSession()
+    if answer is not None:
+        session.answer = answer
 
     async def main() -> None:
         c = Commander(conf, cast(zenoh.Session, session), store)
@@ -831,11 +868,17 @@ def test_a_mission_nobody_holds_any_more_fails_as_stalled(tmp_path: Path) -> Non
             c.submit(PAIR)
         await _until("failed", lambda: c.get("m-1").state == "failed")
         said["failed"] = time.monotonic() - t0
-        aborts = [json.loads(p) for k, p in session.queries if k.endswith("/control")]
-        assert {"robot/r1", "robot/r2", "world"} <= {
-            k.split("/", 1)[1].rsplit("/", 1)[0] for k, _ in session.queries
-        }
-        assert aborts and all(a["op"] == "abort" and a["mission_id"] == "m-1" for a in aborts)
+
+        def aborted() -> set[str]:
+            return {
+                k.split("/", 1)[1].rsplit("/", 1)[0]  # robot/r1, world
+                for k, p in list(session.queries)
+                if k.endswith("/control") and json.loads(p)["op"] == "abort"
+            }
+
+        await _until(
+            "the abort sent to all", lambda: aborted() == {"robot/r1", "robot/r2", "world"}
+        )
         assert c.submit(PAIR).state == "distributing"  # the next upload is accepted
 
     store = _scenario(tmp_path, body, start_at=time.time() - 60)
@@ -943,5 +986,52 @@ def test_a_restarted_commander_logs_what_it_missed_once(tmp_path: Path) -> None:
     store = _scenario(tmp_path, idle)  # and once more: nothing new to recover
     try:
         assert store.count_events("m-1") == count
+    finally:
+        store.close()
+
+
+def test_a_reloaded_mission_that_no_robot_holds_fails_at_once(tmp_path: Path) -> None:
+    """`mrcf up` restarted under a running mission: asked, every agent of the team says it
+    has not received the mission; the commander does not wait for the stall."""
+    took: dict[str, float] = {}
+
+    async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
+        dep.reporting = set()
+        t0 = time.monotonic()
+        await _until("failed", lambda: c.get("m-1").state == "failed")
+        took["failed"] = time.monotonic() - t0
+        assert c.submit(PAIR).state == "distributing"
+
+    answer = _agents_answer(holding=set())
+    store = _scenario(tmp_path, body, time.time() - 60, stall_fail_s=5.0, answer=answer)
+    try:
+        assert took["failed"] < 1.0
+        row = store.get_mission("m-1")
+        assert row is not None and row.reason.startswith("nobody holds the mission any more")
+        assert "(r1, r2)" in row.reason
+        (event,) = [e for e in store.events("m-1") if e.kind == "not_holding"]
+        assert event.data["robots"] == ["r1", "r2"]
+    finally:
+        store.close()
+
+
+def test_robots_that_do_not_hold_a_reloaded_mission_cannot_staff_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(commander_module, "STARTUP_SETTLE_S", 0.2)
+
+    async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
+        dep.reporting = {"r1"}  # r2's agent restarted: it holds nothing
+        await _until("unstaffable", lambda: c._unstaffable_since is not None)
+        assert c.get("m-1").state == "running"  # r1 holds it: the grace runs
+        assert c.fleet.robots["r2"].alive
+
+    answer = _agents_answer(holding={"r1"})
+    store = _scenario(tmp_path, body, time.time() - 60, unstaffable_grace_s=30.0, answer=answer)
+    try:
+        (event,) = [e for e in store.events("m-1") if e.kind == "not_holding"]
+        assert event.data["robots"] == ["r2"]
+        warnings = [e.data for e in store.events("m-1") if e.kind == "warning"]
+        assert [w["kind"] for w in warnings] == ["unstaffable"]
     finally:
         store.close()

@@ -1,0 +1,224 @@
+"""The commander under the infrastructure's faults, end to end (`mrcf up`, real processes,
+real HTTP; tests/deployment.py):
+
+1. The commander SIGKILLed mid-mission: the launcher restarts it, the mission completes,
+   and its event log holds every event of the world's trace exactly once, those of the
+   commander's downtime included (recovered from the deployment's trace).
+2. The Zenoh router SIGKILLed mid-mission: the commander takes nobody for dead (no
+   `robot_lost` in the log, every robot alive), the mission completes, and the world's
+   events published while the fabric was down reach the log too.
+3. `mrcf up` stopped (SIGINT, as Ctrl-C) mid-mission and started again on the same data
+   directory: the mission left "running" is failed (nobody holds it any more: the agents
+   say so, or report nothing of it) and the next upload is accepted.
+
+Each prints what it measured (run with -s to see it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import psutil
+import pytest
+
+from services.testbed import ROOT, wait_for
+from tests.deployment import Deployment, deployed, running
+
+MISSION = ROOT / "missions" / "construction-9.json"
+PAGE = 10_000
+
+
+@pytest.fixture(scope="module")
+def dep(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]:
+    with deployed(tmp_path_factory.mktemp("resilience")) as d:
+        yield d
+
+
+def try_upload(dep: Deployment) -> httpx.Response | None:
+    body = json.loads(MISSION.read_text())
+    try:
+        return httpx.post(f"{dep.api}/api/v1/missions", json=body, headers=dep.auth, timeout=10)
+    except httpx.HTTPError:
+        return None
+
+
+def upload(dep: Deployment) -> str:
+    r = try_upload(dep)
+    assert r is not None and r.status_code == 202, r.text if r is not None else "no answer"
+    mission_id: str = r.json()["id"]
+    return mission_id
+
+
+def mission(dep: Deployment, mission_id: str) -> dict[str, Any] | None:
+    m: dict[str, Any] | None = dep.try_get(f"/api/v1/missions/{mission_id}")
+    return m
+
+
+def achieved_at_least(dep: Deployment, mission_id: str, n: int) -> bool:
+    m = mission(dep, mission_id)
+    return m is not None and m["state"] == "running" and m["achieved"] >= n
+
+
+def completed(dep: Deployment, mission_id: str) -> dict[str, Any]:
+    def done() -> dict[str, Any] | None:
+        m = mission(dep, mission_id)
+        assert m is None or m["state"] in ("running", "completed"), m
+        return m if m is not None and m["state"] == "completed" else None
+
+    m: dict[str, Any] = wait_for("the mission to complete", done, 300, every=0.5)
+    return m
+
+
+def logged(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:
+    """The mission's whole event log, page by page."""
+    out: list[dict[str, Any]] = []
+    while True:
+        after = out[-1]["seq"] if out else 0
+        page: list[dict[str, Any]] = dep.get(
+            f"/api/v1/missions/{mission_id}/events?after={after}&limit={PAGE}"
+        )
+        out.extend(page)
+        if len(page) < PAGE:
+            return out
+
+
+def world_trace(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:
+    path = dep.data / "traces" / mission_id / "world.jsonl"
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def world_events_in_log(dep: Deployment, mission_id: str) -> list[str]:
+    """What is wrong with the log against the world's trace ([] when nothing is): every
+    world event logged exactly once, as the commander logs it live."""
+    want: dict[str, int] = {}
+    for e in world_trace(dep, mission_id):
+        key = json.dumps({"source": "world", "mission": mission_id} | e, sort_keys=True)
+        want[key] = want.get(key, 0) + 1
+    have: dict[str, int] = {}
+    for row in logged(dep, mission_id):
+        if row["data"].get("source") == "world":
+            key = json.dumps(row["data"], sort_keys=True)
+            have[key] = have.get(key, 0) + 1
+    problems = [
+        f"missing x{n - have.get(k, 0)}: {k}" for k, n in want.items() if have.get(k, 0) < n
+    ]
+    problems += [
+        f"logged x{n} (trace x{want.get(k, 0)}): {k}" for k, n in have.items() if n > want.get(k, 0)
+    ]
+    return problems
+
+
+def restarted(dep: Deployment, service: str, before: int) -> bool:
+    pid = dep.pid(service)
+    return pid != before and running(pid)
+
+
+def test_the_commander_killed_mid_mission_logs_what_it_missed(dep: Deployment) -> None:
+    mission_id = upload(dep)
+    wait_for("three tasks achieved", lambda: achieved_at_least(dep, mission_id, 3), 120)
+    before = dep.pid("commander")
+    killed = time.monotonic()
+    os.kill(before, signal.SIGKILL)
+    wait_for(
+        "the launcher to restart the commander", lambda: restarted(dep, "commander", before), 60
+    )
+    back = wait_for("the commander to answer", lambda: mission(dep, mission_id), 60)
+    down_s = time.monotonic() - killed
+    assert back["state"] in ("running", "completed"), back
+    done = completed(dep, mission_id)
+    assert done["achieved"] == len(done["tasks"])
+    achieved = [e for e in world_trace(dep, mission_id) if e["ev"] == "achieved"]
+    assert len(achieved) == len(done["tasks"])
+    # The last achievements arrive a moment after the completed state.
+    wait_for(
+        "every world event in the log once", lambda: not world_events_in_log(dep, mission_id), 30
+    )
+    events = logged(dep, mission_id)
+    recovered = [e["data"] for e in events if e["kind"] == "recovered"]
+    assert recovered and recovered[0]["why"] == "commander start", [e["kind"] for e in events]
+    print(
+        f"\ncommander down {down_s:.1f} s; recovered {sum(r['events'] for r in recovered)}"
+        f" events from the trace ({recovered})"
+    )
+
+
+def test_the_router_killed_mid_mission_is_no_death_for_the_commander(dep: Deployment) -> None:
+    mission_id = upload(dep)
+    wait_for("three tasks achieved", lambda: achieved_at_least(dep, mission_id, 3), 120)
+    before = dep.pid("router")
+    killed = time.monotonic()
+    os.kill(before, signal.SIGKILL)
+    wait_for("the launcher to restart the router", lambda: restarted(dep, "router", before), 30)
+    router_s = time.monotonic() - killed
+
+    def zenoh_back() -> bool:
+        health = dep.try_get("/api/v1/health")
+        return bool(health and health["zenoh"] and health["robots_alive"] == 9)
+
+    wait_for("the commander reconnected, nine robots alive", zenoh_back, 30)
+    reconnected_s = time.monotonic() - killed
+    done = completed(dep, mission_id)
+    assert done["achieved"] == len(done["tasks"])
+    robots = dep.get("/api/v1/robots")
+    assert len(robots) == 9 and all(r["alive"] for r in robots)
+    wait_for(
+        "every world event in the log once", lambda: not world_events_in_log(dep, mission_id), 30
+    )
+    events = logged(dep, mission_id)
+    kinds = [e["kind"] for e in events]
+    assert "robot_lost" not in kinds, [e for e in events if e["kind"] == "robot_lost"]
+    assert not any(e["kind"] == "kill" for e in events), "a router restart killed a robot"
+    stalls = [e["data"]["detail"] for e in events if e["data"].get("kind") == "stalled"]
+    recovered = [e["data"] for e in events if e["kind"] == "recovered"]
+    print(
+        f"\nrouter back (pid) after {router_s:.2f} s, commander reconnected with 9 robots"
+        f" after {reconnected_s:.2f} s; stalls {stalls}; recovered {recovered}"
+    )
+
+
+def test_a_deployment_restarted_under_a_running_mission_fails_it_and_takes_the_next(
+    tmp_path: Path,
+) -> None:
+    with deployed(tmp_path) as first:
+        old = upload(first)
+        wait_for("two tasks achieved", lambda: achieved_at_least(first, old, 2), 120)
+        first.proc.send_signal(signal.SIGINT)  # Ctrl-C
+        assert first.proc.wait(timeout=60) == 0
+    assert json.loads(first.data.joinpath("launcher.json").read_text())["services"]
+    started = time.monotonic()
+    with deployed(tmp_path) as again:
+        commander_started = psutil.Process(again.pid("commander")).create_time()
+
+        def accepted() -> httpx.Response | None:
+            r = try_upload(again)
+            assert r is None or r.status_code in (202, 409), r.text
+            return r if r is not None and r.status_code == 202 else None
+
+        wait_for("the next upload to be accepted", accepted, 60, every=0.25)
+        took = time.monotonic() - started
+        m = mission(again, old)
+        assert m is not None and m["state"] == "failed", m
+        # Asked, every agent said it has not received the mission (or, if they did not
+        # answer in time, none of them reported it for 8 s).
+        assert m["reason"].startswith(
+            ("nobody holds the mission any more", "stalled for more than 8 s: no robot")
+        ), m["reason"]
+        failed_after = float(m["finished_at"]) - commander_started
+        print(
+            f"\nupload accepted {took:.1f} s after `mrcf up` again; the old mission failed"
+            f" {failed_after:.1f} s after the new commander process started: {m['reason']}"
+        )
+        assert failed_after < 15, failed_after
