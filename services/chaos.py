@@ -24,9 +24,12 @@ Rules:
   delay (every robot, 50-300 ms, 10-20 s), and router_kill, world_kill, commander_kill,
   faults_kill (SIGKILL of the service's pid in launcher.json; the launcher restarts it).
 - Nothing is retried and nothing is hidden: a fault that cannot be applied (no pid, the
-  injector refused or is down) keeps its `error`; a fault due after the mission ended is
-  recorded as not applied. Every wait has a deadline; a run that hits one is recorded as
-  not completed with the reason (which wait, the last state seen).
+  injector refused) keeps its `error`; a rule (partition, drop, delay) due while the
+  injector is down (after a faults_kill) waits for it at most INJECTOR_WAIT_S and its
+  `method` says how late it came, else it keeps the error; a robot_kill then SIGKILLs the
+  pid and says so; a fault due after the mission ended is recorded as not applied. Every
+  wait has a deadline; a run that hits one is recorded as not completed with the reason
+  (which wait, the last state seen).
 - A monitor samples every SAMPLE_S: GET /api/v1/missions/{id} (state, steps, achieved),
   each infrastructure service's pid (launcher.json) and whether it is up (commander: it
   answers; faults: GET /health; router: its port accepts; world: its process runs).
@@ -119,6 +122,7 @@ DELAY_MS = (50, 300)
 RULE_S = (10.0, 20.0)
 WINDOW = (0.1, 0.6)  # of the expected duration
 MIN_AT_S = 2.0
+INJECTOR_WAIT_S = 20.0  # a rule due while the fault injector is down waits this long for it
 
 SAMPLE_S = 0.25
 READY_TIMEOUT_S = 120.0
@@ -676,7 +680,9 @@ class _Run:
                 )
                 break
             while pending and pending[0].fault.at_s <= now:
-                self._apply(dep, pending.pop(0))
+                if not self._apply(dep, pending[0]):
+                    break  # the injector is down: again on the next pass
+                pending.pop(0)
             for a in self.faults:
                 if a.cont_at is not None and a.cont_at <= now:
                     self._continue(a, None)
@@ -685,7 +691,7 @@ class _Run:
             due = [a.fault.at_s for a in pending] + [
                 a.cont_at for a in self.faults if a.cont_at is not None
             ]
-            wait = min([0.1, *(d - now for d in due)])
+            wait = min([0.1, *(d - now for d in due if d > now)])
             time.sleep(max(0.01, wait))
         ended = "the mission ended first" if self.result["reason"] == "" else "the deadline"
         for a in pending:
@@ -693,10 +699,10 @@ class _Run:
 
     # -- faults
 
-    def _apply(self, dep: LocalDeployment, a: _Applied) -> None:
+    def _apply(self, dep: LocalDeployment, a: _Applied) -> bool:
+        """Apply `a` now; False to try again later (a rule while the injector is down)."""
         f, rec = a.fault, a.record
         at = round(self.now_s(), 2)
-        say(f"    {at:6.1f} s  {f.kind} {f.target}")
         if f.kind in ("partition", "drop", "delay"):
             body: dict[str, Any] = {"type": f.kind, "targets": [f.target]}
             body["duration_s"] = f.duration_s
@@ -704,10 +710,21 @@ class _Run:
                 body["rate"] = f.rate
             if f.ms is not None:
                 body["ms"] = f.ms
+            rec["error"] = None
             created = self._post_fault(dep, body, rec)
+            if created is None and rec.get("unreachable") and at < f.at_s + INJECTOR_WAIT_S:
+                return False
+            rec.pop("unreachable", None)
+            late = round(at - f.at_s, 2)
+            say(
+                f"    {at:6.1f} s  {f.kind} {f.target}"
+                + (f": {rec['error']}" if rec["error"] else "")
+            )
             if created is not None:
                 rec.update(applied_at_s=at, ended_at_s=round(at + (f.duration_s or 0), 2))
                 rec["method"] = f"fault injector rule {created.get('id')}"
+                if late >= 1.0:
+                    rec["method"] += f", {late:g} s late: the fault injector was down"
                 expires = created.get("expires_at")
                 self.rules.append(
                     (
@@ -717,9 +734,11 @@ class _Run:
                         time.time(),
                     )
                 )
-            return
+            return True
+        say(f"    {at:6.1f} s  {f.kind} {f.target}")
         if f.kind == "robot_kill":
             created = self._post_fault(dep, {"type": "kill", "targets": [f.target]}, rec)
+            rec.pop("unreachable", None)
             if created is not None:
                 kills = created.get("kills") or [{}]
                 rec["method"] = f"fault injector ({kills[0].get('method', '?')})"
@@ -727,31 +746,32 @@ class _Run:
                 pid = dep.pid(f.target)
                 if pid is None:
                     rec["error"] = f"{rec['error']}; no pid of {f.target} in launcher.json"
-                    return
+                    return True
                 _signal(pid, signal.SIGKILL, group=False)
                 rec["method"] = f"SIGKILL pid {pid} (the fault injector failed: {rec['error']})"
                 rec["error"] = None
             rec.update(applied_at_s=at, ended_at_s=at)
-            return
+            return True
         if f.kind == "robot_stop":
             pid = dep.pid(f.target)
             if pid is None or not process_running(pid):
                 rec["error"] = f"no running process of {f.target} in launcher.json"
-                return
+                return True
             _signal(pid, signal.SIGSTOP, group=True)
             a.pgid = pid
             a.cont_at = at + (f.duration_s or 0.0)
             rec.update(applied_at_s=at, method=f"SIGSTOP process group {pid}")
-            return
+            return True
         service = INFRA[f.kind]
         pid = dep.pid(service)
         if pid is None or not process_running(pid):
             rec["error"] = f"no running {service} process in launcher.json"
-            return
+            return True
         _signal(pid, signal.SIGKILL, group=False)
         rec.update(applied_at_s=at, ended_at_s=at, method=f"SIGKILL pid {pid}", old_pid=pid)
         if f.kind == "faults_kill":
             self.rule_checks.append((pid, time.time()))
+        return True
 
     def _post_fault(
         self, dep: LocalDeployment, body: dict[str, Any], rec: dict[str, Any]
@@ -762,6 +782,7 @@ class _Run:
             )
         except httpx.HTTPError as exc:
             rec["error"] = f"fault injector unreachable: {type(exc).__name__}"
+            rec["unreachable"] = True
             return None
         if r.status_code != 201:
             rec["error"] = f"fault injector answered {r.status_code}: {r.text[:200]}"
@@ -942,10 +963,12 @@ def _median(values: Sequence[float]) -> float | None:
 def summarize(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Completed, zero-violation runs, recovery per kind, steps with vs without faults."""
     kinds: dict[str, list[float | None]] = {}
+    in_runs: dict[str, list[Mapping[str, Any]]] = {}
     for r in runs:
         for f in r["faults"]:
             if f.get("applied_at_s") is not None:
                 kinds.setdefault(str(f["kind"]), []).append(f.get("recovery_s"))
+                in_runs.setdefault(str(f["kind"]), []).append(r)
     recovery_by_kind = {}
     for kind in [k for k in KINDS if k in kinds]:
         values = [v for v in kinds[kind] if v is not None]
@@ -954,6 +977,12 @@ def summarize(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             "recovered": len(values),
             "median_s": _median(values),
             "worst_s": max(values) if values else None,
+            # The runs this kind was applied in: completed, and clean (completed, no
+            # violation, nothing lost). A run has several kinds: attribution is shared.
+            "runs_completed": sum(1 for r in in_runs[kind] if r["completed"]),
+            "runs_clean": sum(
+                1 for r in in_runs[kind] if r["completed"] and not r["violations"] and not r["lost"]
+            ),
         }
     with_faults = [int(r["steps"]) for r in runs if r["completed"] and r["steps"] is not None]
     baseline = [
@@ -1006,7 +1035,8 @@ def summary_lines(summary: Mapping[str, Any]) -> list[str]:
     for kind, rec in summary["recovery_s"].items():
         lines.append(
             f"recovery {kind:<15} median {_cell(rec['median_s'])} s, worst"
-            f" {_cell(rec['worst_s'])} s ({rec['recovered']} of {rec['faults']} recovered)"
+            f" {_cell(rec['worst_s'])} s ({rec['recovered']} of {rec['faults']} recovered;"
+            f" runs with it: {rec['runs_completed']} completed, {rec['runs_clean']} clean)"
         )
     return lines
 
@@ -1074,13 +1104,21 @@ def render_markdown(runs: Sequence[Mapping[str, Any]], summary: Mapping[str, Any
         f" with faults, {_cell(summary['steps_baseline_median'])} without |"
     )
     out.append("")
-    out.append("| fault kind | faults | recovered | median recovery_s | worst recovery_s |")
-    out.append("|---|---|---|---|---|")
+    out.append(
+        "| fault kind | faults | recovered | median recovery_s | worst recovery_s"
+        " | its runs completed | its runs clean |"
+    )
+    out.append("|---|---|---|---|---|---|---|")
     for kind, rec in summary["recovery_s"].items():
         out.append(
             f"| {kind} | {rec['faults']} | {rec['recovered']} | {_cell(rec['median_s'])}"
-            f" | {_cell(rec['worst_s'])} |"
+            f" | {_cell(rec['worst_s'])} | {rec['runs_completed']} | {rec['runs_clean']} |"
         )
+    out.append("")
+    out.append(
+        "Clean: completed, no violation, nothing lost. A run applies several kinds, so a"
+        " failure counts against each of them."
+    )
     out.append("")
     out.append(
         "recovery_s: seconds from the fault's end (the kill, the SIGCONT, the rule's expiry)"

@@ -208,11 +208,12 @@ def test_summary_and_markdown_of_runs() -> None:
     assert summary["completed"] == 1 and summary["zero_violations"] == 1
     assert summary["recovery_s"]["robot_kill"] == {
         "faults": 2, "recovered": 1, "median_s": 2.0, "worst_s": 2.0,
+        "runs_completed": 1, "runs_clean": 1,
     }  # fmt: skip
     assert summary["steps_with_faults_median"] == 250 and summary["steps_baseline_median"] == 220
     md = render_markdown([run, stuck], summary)
     assert "## Seed 2: NOT completed" in md and "r3: marked dead" in md
-    assert "| robot_kill | 2 | 1 | 2.0 | 2.0 |" in md
+    assert "| robot_kill | 2 | 1 | 2.0 | 2.0 | 1 | 1 |" in md
 
 
 # --------------------------------------------------------------------------- end to end
