@@ -13,10 +13,13 @@ from __future__ import annotations
 import json
 import math
 import socket
+import sys
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -167,14 +170,20 @@ class Watch:
 # --------------------------------------------------------------------- fixtures
 
 
-@pytest.fixture(scope="module")
-def endpoint() -> Iterator[str]:
+@contextmanager
+def zenoh_router() -> Iterator[str]:
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh.open(session_config("router", ep))
     try:
         yield ep
     finally:
         router.close()
+
+
+@pytest.fixture(scope="module")
+def endpoint() -> Iterator[str]:
+    with zenoh_router() as ep:
+        yield ep
 
 
 @dataclass
@@ -188,11 +197,11 @@ class CommanderProcess:
         return f"http://127.0.0.1:{self.port}/api/v1"
 
 
-@pytest.fixture(scope="module")
-def commander(
-    endpoint: str, tmp_path_factory: pytest.TempPathFactory
+@contextmanager
+def commander_process(
+    endpoint: str, tmp: Path, env_extra: dict[str, str] | None = None
 ) -> Iterator[CommanderProcess]:
-    tmp = tmp_path_factory.mktemp("commander")
+    """`python -m mission_commander` on a free port (its log in tmp/logs)."""
     port = free_port()
     env = {
         "MRCF_ZENOH_ENDPOINT": endpoint,
@@ -202,7 +211,7 @@ def commander(
         "MRCF_DATA_DIR": str(tmp / "data"),
         "MRCF_API_TOKEN": TOKEN,
         "MRCF_BIND": "127.0.0.1",
-    }
+    } | (env_extra or {})
     procs = ProcessSet(tmp / "logs", env)
     try:
         proc = procs.start("commander", "-m", "mission_commander")
@@ -219,6 +228,14 @@ def commander(
         yield CommanderProcess(port, proc.pid, openapi)
     finally:
         procs.close()
+
+
+@pytest.fixture(scope="module")
+def commander(
+    endpoint: str, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[CommanderProcess]:
+    with commander_process(endpoint, tmp_path_factory.mktemp("commander")) as proc:
+        yield proc
 
 
 @pytest.fixture(scope="module")
@@ -273,29 +290,54 @@ def injector(endpoint: str) -> Iterator[Injector]:
 # --------------------------------------------------------------------- size limit
 
 
-@pytest.mark.parametrize("framing", ["content-length", "chunked"])
-def test_a_30_mb_upload_is_refused_quickly_without_memory_or_stalls(
-    commander: CommanderProcess, framing: str
-) -> None:
-    size, chunks = mission_chunks(UPLOAD)
+@dataclass
+class Upload:
+    """What one 30 MB upload did: its answer, time, the RSS growth and /health meanwhile."""
+
+    response: httpx.Response
+    seconds: float
+    rss_growth: int
+    health: list[tuple[float, float, int]]  # answers that completed while it ran (+0.5 s)
+
+    def summary(self) -> str:
+        lat = sorted(latency for _, latency, _ in self.health)
+        median = lat[len(lat) // 2] * 1000 if lat else math.nan
+        worst = lat[-1] * 1000 if lat else math.nan
+        return (
+            f"{self.response.status_code} after {self.seconds:.2f} s, RSS +"
+            f"{self.rss_growth / MiB:.1f} MiB, /health {len(lat)} answers meanwhile"
+            f" (median {median:.0f} ms, max {worst:.0f} ms)"
+        )
+
+
+def upload(commander: CommanderProcess, framing: str, total: int = UPLOAD) -> Upload:
+    """POST a `total`-byte JSON mission (with the token) while watching the commander."""
+    size, chunks = mission_chunks(total)
     headers = AUTH | JSON | ({"Content-Length": str(size)} if framing == "content-length" else {})
     with (
         Watch(commander.pid, f"{commander.url}/health") as watch,
-        httpx.Client(timeout=60) as client,
+        httpx.Client(timeout=300) as client,
     ):
         start = time.monotonic()
         r = client.post(f"{commander.url}/missions", content=chunks, headers=headers)
         end = time.monotonic()
-        # /health answers while the body streams in (and after it)
-        wait_for("a /health answer after the upload", lambda: watch.during(end, math.inf), 10)
-    detail = assert_small_error(r, 413)["detail"]
+        # /health answers after the upload too (and has been polled all along)
+        wait_for("a /health answer after the upload", lambda: watch.during(end, math.inf), 60)
+    return Upload(r, end - start, watch.growth(), watch.during(start, end + 0.5))
+
+
+@pytest.mark.parametrize("framing", ["content-length", "chunked"])
+def test_a_30_mb_upload_is_refused_quickly_without_memory_or_stalls(
+    commander: CommanderProcess, framing: str
+) -> None:
+    done = upload(commander, framing)
+    detail = assert_small_error(done.response, 413)["detail"]
     assert str(MAX_PACKAGE) in detail
     assert ("Content-Length" in detail) == (framing == "content-length")
-    assert end - start < 10, f"413 after {end - start:.1f} s"
-    assert watch.growth() < 50 * MiB, f"RSS grew {watch.growth() / MiB:.0f} MiB"
-    meanwhile = watch.during(start, end + 0.5)
-    assert meanwhile and all(code == 200 for _, _, code in meanwhile), watch.health
-    assert max(latency for _, latency, _ in meanwhile) < 2.0, meanwhile
+    assert done.seconds < 10, done.summary()
+    assert done.rss_growth < 50 * MiB, done.summary()
+    assert done.health and all(code == 200 for _, _, code in done.health), done.health
+    assert max(latency for _, latency, _ in done.health) < 2.0, done.summary()
     assert documented(commander.openapi, "POST", "/api/v1/missions", 413)
 
 
@@ -598,3 +640,26 @@ def test_one_openapi_convention(commander: CommanderProcess, injector: Injector)
         assert httpx.get(f"{base}/openapi.json").status_code == 404
         docs = httpx.get(f"{base}/docs")
         assert docs.status_code == 200 and "/api/v1/openapi.json" in docs.text
+
+
+# --------------------------------------------------------------------- measurement
+
+
+def main() -> int:
+    """`python -m tests.test_rest_hostile`: the 30 MB figures of docs/results.md, with the
+    default limit and with the largest MRCF_MAX_BODY_BYTES (64 MiB, so 30 MB is read)."""
+    import tempfile
+
+    with zenoh_router() as ep, tempfile.TemporaryDirectory() as tmp:
+        for label, extra in (
+            ("8 MiB limit", {}),
+            ("64 MiB limit", {"MRCF_MAX_BODY_BYTES": str(64 * MiB)}),
+        ):
+            with commander_process(ep, Path(tmp) / label.split()[0], extra) as proc:
+                for framing in ("content-length", "chunked"):
+                    print(f"{label:13} {framing:15} {upload(proc, framing).summary()}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
