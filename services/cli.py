@@ -461,6 +461,9 @@ def cmd_status(args: argparse.Namespace) -> int:
         print(
             f"mission   {detail.get('id', current.get('id'))} {name} {detail.get('state')}".rstrip()
         )
+        reason = detail.get("reason")
+        if reason:  # why it failed or was aborted; while it runs, why it is stalled
+            print(f"reason    {reason}")
         tasks = _rows(detail.get("tasks"), "tasks")
         if tasks:
             _print_rows("tasks", tasks, TASK_COLUMNS)
