@@ -7,7 +7,10 @@ real HTTP; tests/deployment.py):
 2. The Zenoh router SIGKILLed mid-mission: the commander takes nobody for dead (no
    `robot_lost` in the log, every robot alive), the mission completes, and the world's
    events published while the fabric was down reach the log too.
-3. `mrcf up` stopped (SIGINT, as Ctrl-C) mid-mission and started again on the same data
+3. A robot SIGSTOPped past its lease and SIGCONTed: shown dead, then alive again with
+   `robot_back` in the log (the world revives it), and the mission completes.
+4. Those missions, one after the other on the same agents, each count their own messages.
+5. `mrcf up` stopped (SIGINT, as Ctrl-C) mid-mission and started again on the same data
    directory: the mission left "running" is failed (nobody holds it any more: the agents
    say so, or report nothing of it) and the next upload is accepted.
 
@@ -189,6 +192,51 @@ def test_the_router_killed_mid_mission_is_no_death_for_the_commander(dep: Deploy
     )
 
 
+def test_a_robot_presumed_dead_and_back_is_shown_alive_and_logged_back(dep: Deployment) -> None:
+    """A robot SIGSTOPped past its lease is lost for everyone; SIGCONTed, it rejoins as its
+    next incarnation: the commander shows it alive again and logs `robot_back`."""
+    mission_id = upload(dep)
+    wait_for("a task achieved", lambda: achieved_at_least(dep, mission_id, 1), 120)
+
+    def alive(rid: str) -> bool | None:
+        rows = dep.try_get("/api/v1/robots") or []
+        return next((r["alive"] for r in rows if r["id"] == rid), None)
+
+    victim = "r5"
+    pid = dep.pid(victim)
+    os.kill(pid, signal.SIGSTOP)
+    stopped = time.monotonic()
+    try:
+        wait_for(f"{victim} to be taken for dead", lambda: alive(victim) is False, 30)
+        lost_s = time.monotonic() - stopped
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    resumed = time.monotonic()
+    wait_for(f"{victim} alive again", lambda: alive(victim) is True, 30)
+    back_s = time.monotonic() - resumed
+    done = completed(dep, mission_id)
+    assert done["achieved"] == len(done["tasks"])
+    kinds = [(e["kind"], e["data"].get("robot")) for e in logged(dep, mission_id)]
+    assert kinds.index(("robot_lost", victim)) < kinds.index(("robot_back", victim)), kinds
+    assert ("revive", victim) in kinds  # the world took it back
+    print(
+        f"\n{victim} SIGSTOPped: shown dead after {lost_s:.1f} s; SIGCONTed: alive again"
+        f" after {back_s:.1f} s"
+    )
+
+
+def test_each_mission_counts_its_own_messages(dep: Deployment) -> None:
+    """The missions above ran one after the other on the same agents: each one's figures
+    are its own (the agents count from zero at each mission; the commander's tally is per
+    mission, across its own restart), not everything since the agents started."""
+    missions = [m for m in dep.get("/api/v1/missions")[::-1] if m["state"] == "completed"]
+    assert len(missions) >= 3, [m["state"] for m in dep.get("/api/v1/missions")]
+    sent = [m["messages"] for m in missions]
+    assert all(n > 0 for n in sent) and all(m["dropped"] == 0 for m in missions), missions
+    assert max(sent) < 2 * min(sent), sent  # cumulative counts would grow 1x, 2x, 3x, ...
+    print(f"\nmessages per mission {sent}")
+
+
 def test_a_deployment_restarted_under_a_running_mission_fails_it_and_takes_the_next(
     tmp_path: Path,
 ) -> None:
@@ -197,6 +245,7 @@ def test_a_deployment_restarted_under_a_running_mission_fails_it_and_takes_the_n
         wait_for("two tasks achieved", lambda: achieved_at_least(first, old, 2), 120)
         first.proc.send_signal(signal.SIGINT)  # Ctrl-C
         assert first.proc.wait(timeout=60) == 0
+        stopped_at = time.time()  # everything it ran has exited
     assert json.loads(first.data.joinpath("launcher.json").read_text())["services"]
     started = time.monotonic()
     with deployed(tmp_path) as again:
@@ -216,9 +265,13 @@ def test_a_deployment_restarted_under_a_running_mission_fails_it_and_takes_the_n
         assert m["reason"].startswith(
             ("nobody holds the mission any more", "stalled for more than 8 s: no robot")
         ), m["reason"]
-        failed_after = float(m["finished_at"]) - commander_started
+        failed_at = float(m["finished_at"])
+        # The new commander's first word on the old mission (robot_alive, as the agents'
+        # tokens arrive): it is up and observing.
+        up_at = min(e["ts"] for e in logged(again, old) if e["ts"] > stopped_at)
         print(
             f"\nupload accepted {took:.1f} s after `mrcf up` again; the old mission failed"
-            f" {failed_after:.1f} s after the new commander process started: {m['reason']}"
+            f" {failed_at - commander_started:.1f} s after the new commander process started,"
+            f" {failed_at - up_at:.1f} s after it was up: {m['reason']}"
         )
-        assert failed_after < 15, failed_after
+        assert failed_at - up_at < 10, failed_at - up_at
