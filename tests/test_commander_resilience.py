@@ -7,10 +7,13 @@ real HTTP; tests/deployment.py):
 2. The Zenoh router SIGKILLed mid-mission: the commander takes nobody for dead (no
    `robot_lost` in the log, every robot alive), the mission completes, and the world's
    events published while the fabric was down reach the log too.
-3. A robot SIGSTOPped past its lease and SIGCONTed: shown dead, then alive again with
+3. The world SIGKILLed mid-mission: restarted, it resumes the mission, which completes;
+   a stall shown meanwhile, if any, is cleared.
+4. A robot SIGSTOPped past its lease and SIGCONTed: shown dead, then alive again with
    `robot_back` in the log (the world revives it), and the mission completes.
-4. Those missions, one after the other on the same agents, each count their own messages.
-5. `mrcf up` stopped (SIGINT, as Ctrl-C) mid-mission and started again on the same data
+5. Those missions, one after the other on the same agents, each count their own messages.
+6. A robot SIGKILLed is shown dead within about a second (presence forgives blinks only).
+7. `mrcf up` stopped (SIGINT, as Ctrl-C) mid-mission and started again on the same data
    directory: the mission left "running" is failed (nobody holds it any more: the agents
    say so, or report nothing of it) and the next upload is accepted.
 
@@ -192,6 +195,39 @@ def test_the_router_killed_mid_mission_is_no_death_for_the_commander(dep: Deploy
     )
 
 
+def test_the_world_killed_mid_mission_is_a_stall_at_most(dep: Deployment) -> None:
+    """The launcher restarts the world, which takes its mission back from its trace: the
+    mission goes on and completes, every world event logged once; a stall, if the restart
+    was slow enough to show one, cleared."""
+    mission_id = upload(dep)
+    wait_for("three tasks achieved", lambda: achieved_at_least(dep, mission_id, 3), 120)
+    before = dep.pid("world")
+    killed = time.monotonic()
+    os.kill(before, signal.SIGKILL)
+    wait_for("the launcher to restart the world", lambda: restarted(dep, "world", before), 30)
+    step = (mission(dep, mission_id) or {}).get("steps", 0)
+
+    def stepping() -> bool:
+        m = mission(dep, mission_id)
+        return m is not None and (m["steps"] > step + 5 or m["state"] == "completed")
+
+    wait_for("the world stepping the mission again", stepping, 60)
+    back_s = time.monotonic() - killed
+    done = completed(dep, mission_id)
+    assert done["achieved"] == len(done["tasks"])
+    wait_for(
+        "every world event in the log once", lambda: not world_events_in_log(dep, mission_id), 30
+    )
+    events = logged(dep, mission_id)
+    stalls = [e["data"]["detail"] for e in events if e["data"].get("kind") == "stalled"]
+    cleared = [e["data"]["after_s"] for e in events if e["kind"] == "stall_cleared"]
+    assert len(cleared) == len(stalls), (stalls, cleared)
+    print(
+        f"\nworld stepping again {back_s:.1f} s after its SIGKILL; stalls {stalls}, cleared"
+        f" after {cleared} s"
+    )
+
+
 def test_a_robot_presumed_dead_and_back_is_shown_alive_and_logged_back(dep: Deployment) -> None:
     """A robot SIGSTOPped past its lease is lost for everyone; SIGCONTed, it rejoins as its
     next incarnation: the commander shows it alive again and logs `robot_back`."""
@@ -235,6 +271,27 @@ def test_each_mission_counts_its_own_messages(dep: Deployment) -> None:
     assert all(n > 0 for n in sent) and all(m["dropped"] == 0 for m in missions), missions
     assert max(sent) < 2 * min(sent), sent  # cumulative counts would grow 1x, 2x, 3x, ...
     print(f"\nmessages per mission {sent}")
+
+
+def test_a_robot_killed_is_seen_dead_within_a_second(dep: Deployment) -> None:
+    """Presence forgives router blinks, not deaths: a SIGKILLed agent is lost at once."""
+    mission_id = upload(dep)
+    wait_for("a task achieved", lambda: achieved_at_least(dep, mission_id, 1), 120)
+    victim = "r9"
+    pid = dep.pid(victim)
+    os.kill(pid, signal.SIGKILL)
+    killed = time.monotonic()
+
+    def dead() -> bool:
+        rows = dep.try_get("/api/v1/robots") or []
+        return any(r["id"] == victim and not r["alive"] for r in rows)
+
+    wait_for(f"{victim} shown dead", dead, 10, every=0.02)
+    seen_s = time.monotonic() - killed
+    done = completed(dep, mission_id)
+    assert done["achieved"] == len(done["tasks"])
+    print(f"\n{victim} SIGKILLed: shown dead after {seen_s:.2f} s")
+    assert seen_s < 1.5, seen_s
 
 
 def test_a_deployment_restarted_under_a_running_mission_fails_it_and_takes_the_next(
