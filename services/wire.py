@@ -276,10 +276,9 @@ def _load(data: bytes, limit: int = MAX_PAYLOAD) -> dict[str, Any]:
         raise WireError(f"not JSON: {str(exc)[:200]}") from None
     if not isinstance(obj, dict):
         raise WireError("not a JSON object")
-    if obj.get("v") != WIRE_VERSION or isinstance(obj.get("v"), bool):
-        raise WireError(
-            f"unsupported wire version {_brief(obj.get('v'))} (expected {WIRE_VERSION})"
-        )
+    version = obj.get("v")
+    if type(version) is not int or version != WIRE_VERSION:  # not true, not 1.0
+        raise WireError(f"unsupported wire version {_brief(version)} (expected {WIRE_VERSION})")
     return obj
 
 
