@@ -295,9 +295,15 @@ class Upload:
     """What one 30 MB upload did: its answer, time, the RSS growth and /health meanwhile."""
 
     response: httpx.Response
+    start: float
     seconds: float
     rss_growth: int
     health: list[tuple[float, float, int]]  # answers that completed while it ran (+0.5 s)
+
+    def inside(self, margin: float) -> list[tuple[float, float, int]]:
+        """The /health answers that completed well inside the request (`margin` s in)."""
+        lo, hi = self.start + margin, self.start + self.seconds - margin
+        return [h for h in self.health if lo <= h[0] <= hi]
 
     def summary(self) -> str:
         lat = sorted(latency for _, latency, _ in self.health)
@@ -310,20 +316,33 @@ class Upload:
         )
 
 
-def upload(commander: CommanderProcess, framing: str, total: int = UPLOAD) -> Upload:
-    """POST a `total`-byte JSON mission (with the token) while watching the commander."""
-    size, chunks = mission_chunks(total)
-    headers = AUTH | JSON | ({"Content-Length": str(size)} if framing == "content-length" else {})
+def watched_post(
+    commander: CommanderProcess, content: bytes | Iterator[bytes], headers: dict[str, str]
+) -> Upload:
+    """POST /missions (with the token) while sampling the RSS and polling /health."""
     with (
         Watch(commander.pid, f"{commander.url}/health") as watch,
         httpx.Client(timeout=300) as client,
     ):
         start = time.monotonic()
-        r = client.post(f"{commander.url}/missions", content=chunks, headers=headers)
+        r = client.post(f"{commander.url}/missions", content=content, headers=AUTH | headers)
         end = time.monotonic()
         # /health answers after the upload too (and has been polled all along)
         wait_for("a /health answer after the upload", lambda: watch.during(end, math.inf), 60)
-    return Upload(r, end - start, watch.growth(), watch.during(start, end + 0.5))
+    return Upload(r, start, end - start, watch.growth(), watch.during(start, end + 0.5))
+
+
+def upload(commander: CommanderProcess, framing: str, total: int = UPLOAD) -> Upload:
+    """A `total`-byte JSON mission, with its Content-Length or chunked."""
+    size, chunks = mission_chunks(total)
+    length = {"Content-Length": str(size)} if framing == "content-length" else {}
+    return watched_post(commander, chunks, JSON | length)
+
+
+def slow_upload(commander: CommanderProcess) -> Upload:
+    """A 0.8 MB mission naming 80,000 unknown dependencies (seconds to validate)."""
+    body = {"name": "slow", "tasks": [task("t", hard_deps=[f"d{i}" for i in range(80_000)])]}
+    return watched_post(commander, json.dumps(body).encode(), JSON)
 
 
 @pytest.mark.parametrize("framing", ["content-length", "chunked"])
@@ -363,24 +382,17 @@ def test_an_upload_just_under_the_limit_is_read(http: httpx.Client) -> None:
     assert time.monotonic() - start < 15
 
 
-def test_a_slow_invalid_upload_does_not_stall_the_commander(
-    commander: CommanderProcess, http: httpx.Client
-) -> None:
+def test_a_slow_invalid_upload_does_not_stall_the_commander(commander: CommanderProcess) -> None:
     """80,000 unknown dependencies (0.8 MB) take seconds to explain (services/mission.py);
     /health keeps answering meanwhile because that validation runs off the event loop
     (on the loop, no answer would complete until the 422)."""
-    deps = [f"d{i}" for i in range(80_000)]
-    body = {"name": "slow", "tasks": [task("t", hard_deps=deps)]}
-    with Watch(commander.pid, f"{commander.url}/health") as watch:
-        start = time.monotonic()
-        r = http.post("/missions", json=body, headers=AUTH)
-        took = time.monotonic() - start
-    errors = assert_small_error(r, 422, MANY_ERRORS)["detail"]
+    done = slow_upload(commander)
+    errors = assert_small_error(done.response, 422, MANY_ERRORS)["detail"]
     assert errors[-1]["type"] == "too_many_errors", errors[-1]
-    if took < 1.0:
-        pytest.skip(f"validation took only {took:.2f} s: nothing to stall")
-    inside = watch.during(start + 0.3, start + took - 0.3)
-    assert len(inside) >= 3 and all(code == 200 for _, _, code in inside), (took, inside)
+    if done.seconds < 1.0:
+        pytest.skip(f"validation took only {done.seconds:.2f} s: nothing to stall")
+    inside = done.inside(0.3)
+    assert len(inside) >= 3 and all(code == 200 for _, _, code in inside), done.summary()
 
 
 def test_the_injector_refuses_bodies_over_64_kib(injector: Injector) -> None:
@@ -646,8 +658,9 @@ def test_one_openapi_convention(commander: CommanderProcess, injector: Injector)
 
 
 def main() -> int:
-    """`python -m tests.test_rest_hostile`: the 30 MB figures of docs/results.md, with the
-    default limit and with the largest MRCF_MAX_BODY_BYTES (64 MiB, so 30 MB is read)."""
+    """`python -m tests.test_rest_hostile`: the figures of docs/results.md: a 30 MB upload
+    with the default limit and with the largest MRCF_MAX_BODY_BYTES (64 MiB, so 30 MB is
+    read), and the slow invalid upload."""
     import tempfile
 
     with zenoh_router() as ep, tempfile.TemporaryDirectory() as tmp:
@@ -658,6 +671,9 @@ def main() -> int:
             with commander_process(ep, Path(tmp) / label.split()[0], extra) as proc:
                 for framing in ("content-length", "chunked"):
                     print(f"{label:13} {framing:15} {upload(proc, framing).summary()}", flush=True)
+                if not extra:
+                    slow = slow_upload(proc)
+                    print(f"{label:13} {'slow invalid':15} {slow.summary()}", flush=True)
     return 0
 
 
