@@ -21,7 +21,6 @@ from fastapi.responses import JSONResponse
 from netem.schemas import FAULT_TYPES
 from services.http_limits import clip_errors
 
-
 PARAMETER_SOURCES = ("path", "query", "header", "cookie")
 
 
