@@ -657,7 +657,12 @@ class _Run:
             if final.get("reason") and not res["reason"]:
                 res["reason"] = str(final["reason"])
         elif not res["reason"]:
-            res["reason"] = "the commander did not answer GET /missions/{id} at the end"
+            latest = self.monitor.latest
+            res["reason"] = (
+                "the commander no longer knows the mission (404)"
+                if latest is not None and latest.status == 404
+                else "the commander did not answer GET /missions/{id} at the end"
+            )
         if self.rule_checks:
             self._check_rules(dep)  # the injector never came back during the run
         events = self._settled_events(dep, mission_id)
@@ -695,6 +700,7 @@ class _Run:
             time.sleep(max(0.01, wait))
         ended = "the mission ended first" if self.result["reason"] == "" else "the deadline"
         for a in pending:
+            a.record.pop("unreachable", None)
             a.record["error"] = f"not applied: {ended}"
 
     # -- faults
