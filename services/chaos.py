@@ -463,15 +463,23 @@ def lost_items(
                         " from the commander's event log",
                     }
                 )
+    # A robot taken for dead (paused past its lease) is lost only if it never came back:
+    # a `revive` after its last `kill` is the world taking it back as a fresh member.
+    last_kill: dict[str, Mapping[str, Any]] = {}
     for e in world:
         rid = str(e.get("robot"))
-        if e.get("ev") == "kill" and rid not in killed:
+        if e.get("ev") == "kill":
+            last_kill[rid] = e
+        elif e.get("ev") == "revive":
+            last_kill.pop(rid, None)
+    for rid, e in sorted(last_kill.items()):
+        if rid not in killed:
             out.append(
                 {
                     "kind": "robot",
                     "robot": rid,
                     "detail": f"{rid}: marked dead by the world at step {e.get('step')},"
-                    " never killed",
+                    " never killed, never back",
                 }
             )
     for rid in robots:

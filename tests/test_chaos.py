@@ -185,6 +185,11 @@ def test_lost_items_compare_the_traces_with_the_commanders_log(tmp_path: Path) -
     ]
     lost = lost_items(tmp_path, None, ["r1", "r2", "r3"], {"r2"}, {"r3": {"state": "exited"}})
     assert [x["kind"] for x in lost] == ["event_log", "robot", "robot_process"]
+    # r3 paused past its lease and back as a fresh member: nothing lost
+    back = [*world, {"ev": "revive", "step": 40, "robot": "r3", "incarnation": 1}]
+    (tmp_path / "world.jsonl").write_text("".join(json.dumps(e) + "\n" for e in back))
+    lost = lost_items(tmp_path, None, ["r1", "r2", "r3"], {"r2"}, processes)
+    assert [x["kind"] for x in lost] == ["event_log"]
 
 
 def test_summary_and_markdown_of_runs() -> None:
