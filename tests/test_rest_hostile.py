@@ -428,7 +428,11 @@ def test_no_token_is_401_before_the_body_arrives(
     chunked = "Transfer-Encoding: chunked\n" if framing == "chunked" else ""
     start = b'{"name": "never finished", "tasks": ['
     part = start if framing == "content-length" else f"{len(start):x}\r\n".encode() + start
-    for port, path in ((commander.port, "/api/v1/missions"), (injector.port, "/api/v1/faults")):
+    for port, path in (
+        (commander.port, "/api/v1/missions"),
+        (commander.port, "/api/v1/dashboard/faults"),
+        (injector.port, "/api/v1/faults"),
+    ):
         head = f"POST {path} HTTP/1.1\nHost: x\n{auth}Content-Type: application/json\n"
         head += length + chunked
         answer = raw_exchange(port, head, part)  # the rest of the body is never sent
