@@ -13,7 +13,8 @@ Rules:
   observes; the robots coordinate among themselves, and a commander that dies or restarts
   changes nothing for them. On start it reloads every mission from the store: one that
   was distributing is distributed again (targets ack repeated queries; a start_at already
-  chosen is kept), one that was running is observed again until the world reports it done.
+  chosen is kept), one that was running is observed again (a `reloaded` event in its log)
+  until the world reports it done.
 - At most one mission is active (distributing or running).
 - Distribution (see distribution.py): the MissionPackage to the world, then to every
   roster robot; once all have acknowledged, start_at = now + start_delay_s and
@@ -24,8 +25,9 @@ Rules:
   the world's view) cannot staff some unachieved task for longer than
   `unstaffable_grace_s`; everyone is then sent an abort.
 - Who is alive: the fleet's presence (services/presence.py) with this session's own
-  connection state, polled every LINK_POLL_S off the event loop (a poll older than
-  LINK_STALE_S counts as disconnected). A router restart that makes every token vanish
+  connection state, read every LINK_POLL_S by a thread of its own (so a busy event loop
+  or a slow publication never makes it stale; a reading older than LINK_STALE_S counts
+  as disconnected). A router restart that makes every token vanish
   and come back loses nobody; a robot whose token is gone while the commander stays
   connected is lost within confirm_s (0.3 s); one whose token comes back after that is
   logged `robot_back` and counts again.
@@ -55,6 +57,7 @@ import contextlib
 import logging
 import random
 import secrets
+import threading
 import time
 from collections import Counter
 from collections.abc import Coroutine
@@ -163,7 +166,8 @@ class Commander:
         self._malformed_warned_at = 0.0
         self._closing = False
         self._started_at = 0.0
-        self._link_io = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mrcf-link")
+        self._link_stop = threading.Event()
+        self._link_thread = threading.Thread(target=self._watch_link, name="mrcf-link", daemon=True)
         self._link_ok = True
         self._link_at = time.monotonic()
         self._link_was_up = True
@@ -189,22 +193,21 @@ class Commander:
         loop = asyncio.get_running_loop()
         await loop.run_in_executor(self._pub_io, self._declare)
         self._started_at = time.monotonic()
-        self._link_ok = await loop.run_in_executor(self._link_io, connected, self.session)
-        self._link_at = time.monotonic()
-        self.zenoh_ok = self._link_ok
+        await loop.run_in_executor(self._pub_io, self._read_link)
+        self._link_thread.start()
         self._load()
         latest = self.latest
         for rec in self.missions.values():
             if rec.state in ACTIVE or rec is latest:
                 self._sync_traces(rec, "commander start")
         self._resync = (self._started_at + STARTUP_SETTLE_S, "commander start, in flight")
-        self._spawn(self._watch_link(), "link")
         self._spawn(self._observe(), "observer")
         for rec in self.missions.values():
             if rec.state == "distributing":
                 log.info("resuming the distribution of %s", rec.id)
                 self._start_distribution(rec)
             elif rec.state == "running":
+                self._log(rec.id, "reloaded", {"source": "commander", "state": rec.state})
                 self._spawn(self._check_holders(rec), f"holders {rec.id}")
 
     def _declare(self) -> None:
@@ -228,6 +231,9 @@ class Commander:
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
+        self._link_stop.set()
+        if self._link_thread.is_alive():
+            await asyncio.to_thread(self._link_thread.join, 5.0)
         self.hub.close()
         for rec in self.missions.values():
             if rec.state == "running":
@@ -237,7 +243,6 @@ class Commander:
         await loop.run_in_executor(self._pub_io, self._undeclare)
         await asyncio.to_thread(self._io.shutdown, True)
         await asyncio.to_thread(self._pub_io.shutdown, True)
-        await asyncio.to_thread(self._link_io.shutdown, True)
 
     def _spawn(self, coro: Coroutine[Any, Any, None], name: str) -> asyncio.Task[None]:
         task = asyncio.get_running_loop().create_task(coro, name=name)
@@ -673,18 +678,15 @@ class Commander:
                 log.exception("observer cycle failed; continuing")
             await asyncio.sleep(self.settings.observe_period_s)
 
-    async def _watch_link(self) -> None:
-        """Read the session's connection state every LINK_POLL_S (a Zenoh call: on a
-        thread of its own, so a slow publication never delays it)."""
-        loop = asyncio.get_running_loop()
-        while True:
-            try:
-                ok = await loop.run_in_executor(self._link_io, connected, self.session)
-            except RuntimeError:  # the executor is shutting down
-                return
-            self._link_ok, self._link_at = ok, time.monotonic()
-            self.zenoh_ok = ok
-            await asyncio.sleep(LINK_POLL_S)
+    def _watch_link(self) -> None:
+        """The link thread: read the session's connection state every LINK_POLL_S."""
+        while not self._link_stop.wait(LINK_POLL_S):
+            self._read_link()
+
+    def _read_link(self) -> None:
+        ok = connected(self.session)
+        self._link_ok, self._link_at = ok, time.monotonic()
+        self.zenoh_ok = ok
 
     def _link_up(self, mono: float) -> bool:
         return self._link_ok and mono - self._link_at < LINK_STALE_S

@@ -1009,6 +1009,8 @@ def test_a_reloaded_mission_that_no_robot_holds_fails_at_once(tmp_path: Path) ->
         row = store.get_mission("m-1")
         assert row is not None and row.reason.startswith("nobody holds the mission any more")
         assert "(r1, r2)" in row.reason
+        kinds = _kinds(store)
+        assert kinds.index("reloaded") < kinds.index("not_holding") < kinds.index("state")
         (event,) = [e for e in store.events("m-1") if e.kind == "not_holding"]
         assert event.data["robots"] == ["r1", "r2"]
     finally:

@@ -323,9 +323,9 @@ def test_a_deployment_restarted_under_a_running_mission_fails_it_and_takes_the_n
             ("nobody holds the mission any more", "stalled for more than 8 s: no robot")
         ), m["reason"]
         failed_at = float(m["finished_at"])
-        # The new commander's first word on the old mission (robot_alive, as the agents'
-        # tokens arrive): it is up and observing.
-        up_at = min(e["ts"] for e in logged(again, old) if e["ts"] > stopped_at)
+        # The new commander took the old mission up again (it is up and observing).
+        (up_at,) = [e["ts"] for e in logged(again, old) if e["kind"] == "reloaded"]
+        assert up_at > stopped_at
         print(
             f"\nupload accepted {took:.1f} s after `mrcf up` again; the old mission failed"
             f" {failed_at - commander_started:.1f} s after the new commander process started,"
