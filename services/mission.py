@@ -75,7 +75,8 @@ __all__ = [
 ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 
 Id = Annotated[str, Field(strict=True, min_length=1, max_length=64, pattern=ID_PATTERN)]
-Name = Annotated[str, Field(strict=True, min_length=1)]
+# a mission's, a task kind's or a capability's name (listed by GET /missions; 1 MB names were)
+Name = Annotated[str, Field(strict=True, min_length=1, max_length=128)]
 Coord = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Point = tuple[Coord, Coord]
 
@@ -250,8 +251,14 @@ def _team_errors(team: Sequence[RobotSpec]) -> list[InitErrorDetails]:
     return errors
 
 
+# Problems reported at most: past them a mission is garbage, and building, formatting and
+# answering every one of 80,000 unknown dependencies took 20 s and 700 MiB.
+MAX_ERRORS = 100
+
+
 def _graph_errors(tasks: Sequence[Task]) -> list[InitErrorDetails]:
-    """Duplicate task ids, unknown dependencies and dependency cycles (hard + soft)."""
+    """Duplicate task ids, unknown dependencies and dependency cycles (hard + soft); at
+    most MAX_ERRORS of the first two kinds (then no cycle search)."""
     errors: list[InitErrorDetails] = []
     index: dict[str, int] = {}
     for i, t in enumerate(tasks):
@@ -260,6 +267,8 @@ def _graph_errors(tasks: Sequence[Task]) -> list[InitErrorDetails]:
             errors.append(_error("duplicate_id", ("tasks", i, "id"), t.id, msg))
         else:
             index[t.id] = i
+    if len(errors) >= MAX_ERRORS:
+        return errors[:MAX_ERRORS]
     edges: dict[str, list[str]] = {t.id: [] for t in tasks}
     for i, t in enumerate(tasks):
         for field in ("hard_deps", "soft_deps"):
@@ -268,9 +277,13 @@ def _graph_errors(tasks: Sequence[Task]) -> list[InitErrorDetails]:
                 if dep in index:
                     edges[t.id].append(dep)
                 else:
+                    if len(errors) >= MAX_ERRORS:
+                        return errors
                     kind = field.removesuffix("_deps")
                     msg = f"task {t.id!r} has unknown {kind} dependency {dep!r}"
                     errors.append(_error("unknown_dependency", ("tasks", i, field, j), dep, msg))
+    if len(errors) >= MAX_ERRORS:
+        return errors[:MAX_ERRORS]
     for cycle in _cycles(list(index), edges):
         path = " -> ".join([*cycle, cycle[0]])
         msg = f"task {cycle[0]!r} is in a dependency cycle (hard and soft deps): {path}"
@@ -438,7 +451,9 @@ def format_validation_error(exc: ValidationError, data: object = None) -> list[s
     e.g. ``tasks[3] (id 'push_b2').work: Input should be a valid integer``. `data` is the raw
     input the error came from (used to look the ids up)."""
     lines: list[str] = []
-    for err in exc.errors(include_url=False):
+    if exc.error_count() > MAX_ERRORS:
+        lines.append(f"mission: {exc.error_count()} problems; the first {MAX_ERRORS} follow")
+    for err in exc.errors(include_url=False)[:MAX_ERRORS]:
         head, tail, ident = _locate(tuple(err["loc"]), data)
         msg = err["msg"].removeprefix("Value error, ")
         if ident is not None and repr(ident) not in msg:

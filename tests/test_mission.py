@@ -21,6 +21,7 @@ from pydantic import ValidationError
 
 from robot_agent.core import model as core
 from services.mission import (
+    MAX_ERRORS,
     Mission,
     MissionError,
     load_mission,
@@ -487,3 +488,24 @@ def test_joint_skill_staffing_after_failures_counts_cover() -> None:
     assert staffable_after_failures(spec, 0) == []
     (line,) = staffable_after_failures(spec, 1)
     assert "together [lift, weld]" in line and "{b}" in line  # b alone holds lift
+
+
+def test_a_mission_with_thousands_of_problems_reports_the_first_hundred() -> None:
+    """80,000 unknown dependencies: refused at once, with MAX_ERRORS lines, not 80,000."""
+    task = {"id": "t0", "kind": "k", "reqcap": ["a"], "reqno": 1, "location": [0, 0]}
+    unknown = [f"u{i}" for i in range(80000)]
+    body = {"name": "x", "tasks": [task | {"work": 1, "hard_deps": unknown}]}
+    with pytest.raises(MissionError) as info:
+        parse_mission(body)
+    assert len(info.value.errors) == MAX_ERRORS
+    bad = [task | {"id": f"t{i}", "work": 0} for i in range(300)]
+    with pytest.raises(MissionError) as info:
+        parse_mission({"name": "x", "tasks": bad})
+    assert len(info.value.errors) == MAX_ERRORS + 1
+    assert info.value.errors[0] == f"mission: 300 problems; the first {MAX_ERRORS} follow"
+
+
+def test_names_are_bounded() -> None:
+    task = {"id": "t0", "kind": "k" * 129, "reqcap": ["a"], "reqno": 1, "location": [0, 0]}
+    with pytest.raises(MissionError, match="kind"):
+        parse_mission({"name": "x", "tasks": [task | {"work": 1}]})
