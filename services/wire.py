@@ -220,8 +220,9 @@ def check_shape(data: bytes, limit: int = MAX_PAYLOAD) -> None:
     quotes are cut out, then everything but quotes and brackets; adjacent quotes go (that
     changes no other byte's side of a string: most strings hold no bracket and vanish
     whole), then the strings left; `{}` count as `[]`, and the innermost pairs are removed
-    at most MAX_DEPTH times: anything left is nested deeper (or does not match). Bytes
-    with at most MAX_DEPTH opening brackets cannot nest deeper and are not scanned."""
+    at most MAX_DEPTH times: anything left is nested deeper (or does not match), and so
+    is a run of opening brackets as long as the levels not yet removed. Bytes with at
+    most MAX_DEPTH opening brackets cannot nest deeper and are not scanned."""
     if len(data) > limit:
         raise WireError(f"payload of {len(data)} bytes exceeds {limit}")
     opened = data.count(b"[") + data.count(b"{")
@@ -234,15 +235,17 @@ def check_shape(data: bytes, limit: int = MAX_PAYLOAD) -> None:
     if b'"' in shape:
         shape = _STRING.sub(b"", shape)
     brackets = shape.translate(_ONE_KIND, b'"')
-    for _ in range(MAX_DEPTH):
+    for done in range(MAX_DEPTH + 1):
         if not brackets:
             return
+        # Every `[` left after `done` passes opens `done` levels or more: a run of them
+        # this long is too deep already (a bomb's run is caught before any pass).
+        if b"[" * (MAX_DEPTH + 1 - done) in brackets:
+            raise WireError(f"nested deeper than {MAX_DEPTH} arrays and objects")
         inner = brackets.replace(b"[]", b"")
         if len(inner) == len(brackets):
             raise WireError("not JSON: brackets that do not match")
         brackets = inner
-    if brackets:
-        raise WireError(f"nested deeper than {MAX_DEPTH} arrays and objects")
 
 
 def _finite(text: str) -> float:

@@ -240,6 +240,7 @@ HOSTILE: list[tuple[str, bytes]] = [
     ("depth 33", b'{"v":1,"x":' + b"[" * 32 + b"]" * 32 + b"}"),
     ("depth 990", b"[" * 990 + b"]" * 990),
     ("unclosed bomb", b"[" * 200_000),
+    ("unmatched closers", b"[]]" * 40),
     ("huge int 5000 digits", b"9" * 5000),
     ("huge int 100000 digits", b"1" + b"0" * 100_000),
     ("huge int as version", b'{"v":' + b"1" * 5000 + b"}"),
@@ -349,7 +350,8 @@ def test_the_corpus_is_refused_for_the_reason_it_is_hostile() -> None:
     assert "nested deeper than 32" in why["bomb in a status"]
     assert "nested deeper than 32" in why["depth 150 in a status"]
     assert "nested deeper than 32" in why["depth 33"]
-    assert "brackets that do not match" in why["object bomb"]
+    assert "nested deeper than 32" in why["object bomb"]
+    assert "brackets that do not match" in why["unmatched closers"]
     assert "opening brackets, more than" in why["unclosed bomb"]
     assert "4300 digits" in why["huge int as version"]
     assert "out of range" in why["1e999 as a cost"]
