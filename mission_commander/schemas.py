@@ -44,7 +44,8 @@ class MissionOut(BaseModel):
     id: str
     name: str
     state: MissionStateName
-    reason: str = ""  # why it failed or was aborted
+    reason: str = ""  # why it failed or was aborted; while it runs, why it is stalled
+    stalled: str = ""  # while it runs: why it makes no progress ("" when it does)
     created_at: float
     start_at: float | None  # epoch seconds of step 0, once chosen
     finished_at: float | None

@@ -101,6 +101,9 @@ class _Run:
     # after standing still past the lease: no step before a fresh world state, or this
     # (monotonic) deadline
     hold_until: float | None = None
+    # the counters of the cores of earlier incarnations (dropped, ignored, warnings):
+    # a mission's figures go on across a rejoin
+    earlier: tuple[int, int, int] = (0, 0, 0)
 
 
 @dataclass
@@ -411,6 +414,8 @@ class Agent:
             self._record(pubs, run, [end | {"role": core.role.value, "task": core.task}])
         run.incarnation += 1
         run.rejoining = True
+        d, i, w = run.earlier
+        run.earlier = (d + core.dropped, i + core.ignored, w + core.warnings)
         run.core = RobotCore(
             core.spec,
             run.tables,
@@ -498,9 +503,9 @@ class Agent:
             received=self.counters.received,
             region_received=self.counters.region_received,
             dropped=self.counters.dropped,
-            malformed=self.counters.malformed + core.dropped,
-            ignored=core.ignored,
-            warnings=core.warnings,
+            malformed=self.counters.malformed + core.dropped + run.earlier[0],
+            ignored=core.ignored + run.earlier[1],
+            warnings=core.warnings + run.earlier[2],
             tick_overruns=self.counters.overruns,
             ticks=self.counters.ticks,
             incarnation=run.incarnation,
