@@ -765,3 +765,55 @@ def test_parse_mission_on_the_corpus_of_missions() -> None:
         CASES["parse_mission"] += 1
         with contextlib.suppress(MissionError):
             parse_mission(data)
+
+
+# --------------------------------------------------------------------- the hot path, timed
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m tests.test_wire_fuzz [COMMIT]`: decode_message on a typical Status with
+    the working tree's services/wire.py against the one of COMMIT (default 3a82ad3, before
+    the depth guard), alternating in one process, best of 400 rounds of 500 calls each."""
+    import importlib.util
+    import subprocess
+    import sys
+    import tempfile
+    import timeit
+    from functools import partial
+    from pathlib import Path
+
+    commit = (argv if argv is not None else sys.argv[1:])[:1] or ["3a82ad3"]
+    source = subprocess.run(
+        ["git", "show", f"{commit[0]}:services/wire.py"],
+        capture_output=True,
+        check=True,
+        cwd=Path(__file__).parent,
+    ).stdout
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "wire_before.py"
+        path.write_bytes(source)
+        spec = importlib.util.spec_from_file_location("wire_before", path)
+        assert spec is not None and spec.loader is not None
+        before = importlib.util.module_from_spec(spec)
+        sys.modules["wire_before"] = before
+        spec.loader.exec_module(before)
+    data = encode_message(STATUS)
+    assert before.decode_message(data) == decode_message(data) == STATUS
+    best = {"before": math.inf, "after": math.inf}
+    calls: dict[str, Callable[[bytes], object]] = {
+        "before": before.decode_message,
+        "after": decode_message,
+    }
+    for _ in range(400):
+        for name, fn in calls.items():
+            best[name] = min(best[name], timeit.timeit(partial(fn, data), number=500) / 500)
+    print(
+        f"decode_message, a Status of {len(data)} bytes: before ({commit[0]})"
+        f" {best['before'] * 1e6:.2f} us, after {best['after'] * 1e6:.2f} us,"
+        f" ratio {best['after'] / best['before']:.3f}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
