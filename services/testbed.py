@@ -8,7 +8,7 @@ follows WorldState and RobotState.
 
 `start_deployment` runs the whole deployment instead (`mrcf up --no-mission` on free
 ports, the launcher and its 13 services, a data directory of its own) for harnesses such
-as `mrcf chaos` (services/chaos.py); `stop_deployment` stops it and reports leftovers.
+as `mrcf chaos` (services/chaos/); `stop_deployment` stops it and reports leftovers.
 
 Rules: wait by polling against a deadline (never a fixed sleep); every process started
 here is killed, with its whole process group, in `ProcessSet.close()` (call it from a
