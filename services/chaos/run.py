@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import time
 from collections.abc import Mapping, Sequence
@@ -87,6 +88,7 @@ class _Run:
         self.workdir = workdir
         self.body = mission_body
         self.robots = list(robots)
+        self.log_read_traces: Path | None = None  # the traces when the event log was read
         self.result: dict[str, Any] = {
             "seed": seed,
             "faults": [],
@@ -412,13 +414,22 @@ class _Run:
             after = int(page[-1]["seq"])
 
     def _settled_events(self, dep: LocalDeployment, mission_id: str) -> list[dict[str, Any]] | None:
-        """The event log, read again until it lacks nothing of the traces or SETTLE_S."""
+        """The event log, read again until it lacks nothing of the traces or SETTLE_S.
+
+        The traces as they were at that read are kept (`log_read_traces`): the robots go on
+        stepping after the mission ends, so what they write afterwards, before the
+        deployment stops, is not missing from a log read earlier."""
         trace_dir = dep.data / "traces" / mission_id
         deadline = time.monotonic() + SETTLE_S
+        snapshot = dep.data / "log-read-traces"
         while True:
+            shutil.rmtree(snapshot, ignore_errors=True)
+            if trace_dir.is_dir():
+                shutil.copytree(trace_dir, snapshot)
             events = self._events(dep, mission_id)
-            gaps = lost_items(trace_dir, events, self.robots, self._killed(), {})
+            gaps = lost_items(snapshot, events, self.robots, self._killed(), {})
             if not any(g["kind"] != "robot" for g in gaps) or time.monotonic() > deadline:
+                self.log_read_traces = snapshot
                 return events
             time.sleep(0.25)
 
@@ -476,8 +487,14 @@ class _Run:
         trace_dir = dep.data / "traces" / mission_id
         res["trace_dir"] = str(trace_dir)
         if self.start_at is not None:
+            # the event log against the traces as they were when it was read; deaths and
+            # revives against the final world trace
+            read = self.log_read_traces or trace_dir
+            logged = lost_items(read, events, self.robots, self._killed(), processes)
+            final = lost_items(trace_dir, [], self.robots, self._killed(), processes)
             res["lost"].extend(
-                lost_items(trace_dir, events, self.robots, self._killed(), processes)
+                [g for g in logged if g["kind"] not in ("robot", "robot_process")]
+                + [g for g in final if g["kind"] in ("robot", "robot_process")]
             )
         try:
             check = check_dir(trace_dir)
