@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import json
 import shutil
+import signal
 import sys
+import types
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -56,6 +58,8 @@ def campaign(config: Config) -> int:
         print(f"mrcf chaos: {exc}", file=sys.stderr)
         return 2
     config.out.mkdir(parents=True, exist_ok=True)
+    # A SIGTERM unwinds like Ctrl-C, so the run's `finally` stops its deployment.
+    signal.signal(signal.SIGTERM, _terminated)
     runs: list[dict[str, Any]] = []
     for i, (seed, schedule) in enumerate(schedules.items()):
         say(f"run {i + 1}/{config.runs}  seed {seed}: {len(schedule)} faults")
@@ -94,6 +98,10 @@ def campaign(config: Config) -> int:
     say(f"results in {config.out / 'chaos.json'} and {config.out / 'chaos.md'}")
     clean = all(r["completed"] and not r["violations"] and not r["lost"] for r in runs)
     return 0 if clean else 1
+
+
+def _terminated(signum: int, _frame: types.FrameType | None) -> None:
+    raise SystemExit(128 + signum)
 
 
 def _write(out: Path, runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
