@@ -121,6 +121,7 @@ ROBOT_EVENT_PERIOD_S = 0.5  # a robot's unchanged-role updates go out at most th
 MISSION_EVENT_PERIOD_S = 0.5  # progress-only mission updates go out at most this often
 SUMMARY_SAVE_PERIOD_S = 5.0  # a running mission's summary is saved this often
 DRAIN_LIMIT = 20_000  # samples handled per observer cycle
+DRAIN_BUDGET_S = 0.2  # and at most this long
 STARTUP_SETTLE_S = 2.0  # no staffing verdicts until liveliness history has arrived
 SPEC_WAIT_S = 3.0  # an upload waits this long for live robots' specs (agents announce every 2 s)
 LINK_POLL_S = 0.1  # the session's connection state is read this often (well under confirm_s)
@@ -704,11 +705,17 @@ class Commander:
         self._link_was_up = link
         if self._synced and mono >= self._synced_until:
             self._synced.clear()
-        for rx in self._inbox.drain(limit=DRAIN_LIMIT):
+        # A drain stops after DRAIN_BUDGET_S (the rest waits for the next cycle): the REST
+        # routes share this event loop, and a flood must not stall them, nor age `now`.
+        budget = mono + DRAIN_BUDGET_S
+        for i, rx in enumerate(self._inbox.drain(limit=DRAIN_LIMIT)):
             update = self.fleet.apply(rx, now)
             if update is not None:
                 changed = True
                 self._on_update(update, cur, now)
+            if i % 256 == 255 and time.monotonic() > budget:
+                break
+        now = time.time()
         for update in self.fleet.poll(now, link):
             changed = True
             self._on_update(update, cur, now)

@@ -229,7 +229,8 @@ class Agent:
             if key == keys.FAULT_RULES:
                 self.drop.update(decode(FaultRules, payload))
             elif key == keys.kill(self.spec.id):
-                decode(KillOrder, payload)
+                if decode(KillOrder, payload).robot != self.spec.id:
+                    raise WireError("a kill order for another robot on my key")
                 os.kill(os.getpid(), signal.SIGKILL)  # a real crash, as the order says
             elif key == keys.WORLD_STATE and self.run is not None:
                 world = decode(WorldState, payload)

@@ -504,6 +504,7 @@ class WorldState(WireModel):
     malfunctioning: list[Id] = []
     active_time: int = 0  # robot-steps spent executing at task sites so far
     completed: bool = False
+    malformed: Count = 0  # payloads the world dropped as not valid
 
 
 class WorldEvents(WireModel):

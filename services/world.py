@@ -200,8 +200,9 @@ class WorldModel:
             )
         return events
 
-    def state(self) -> WorldState:
+    def state(self, malformed: int = 0) -> WorldState:
         return WorldState(
+            malformed=malformed,
             mission=self.mission_id,
             step=self.step,
             progress=self.progress,
@@ -223,6 +224,7 @@ class WorldService:
         self.trace: Path | None = None
         self._queryables: dict[str, Any] = {}
         self.presence = Presence()
+        self.malformed = 0  # payloads dropped as not valid (counted in the world's state)
         self.saved = settings.data_dir / "world" / "mission.json"
 
     # ------------------------------------------------------------------ persistence
@@ -346,6 +348,7 @@ class WorldService:
             try:
                 effort = decode(Effort, item.payload)
             except WireError:
+                self.malformed += 1
                 continue
             present = effort.robot in self.presence.alive
             events.extend(model.effort(effort, step, present))
@@ -353,7 +356,7 @@ class WorldService:
             events.extend(model.died(robot, step))
         if step > model.step and step >= 0:
             events.extend(model.advance(step))
-            pubs.put(keys.WORLD_STATE, encode(model.state()))
+            pubs.put(keys.WORLD_STATE, encode(model.state(self.malformed)))
         if events:
             self._record(pubs, model, events)
         due = start_at + (model.step + 1) * tick

@@ -236,7 +236,10 @@ def test_the_agent_control_plane_survives_generated_payloads(
         payload = data.draw(payloads(model), label=model.__name__)
         CASES[f"agent._handle_control_plane({model.__name__})"] += 1
         added = _control_plane(agent, key, payload)
-        assert added == int(refuses(model, payload))
+        # a kill order naming another robot is refused too
+        foreign = model is KillOrder and not refuses(model, payload)
+        foreign = foreign and decode(KillOrder, payload).robot != SPEC.id
+        assert added == int(refuses(model, payload) or foreign)
 
 
 @settings(FUZZ, max_examples=300)
@@ -555,3 +558,12 @@ def test_the_injector_survives_generated_payloads(data: st.DataObject) -> None:
         if refuses(model, payload):
             assert inj._malformed == before + 1
     inj.tick()
+
+
+def test_a_kill_order_naming_another_robot_is_refused(data_dir: Path) -> None:
+    """Only an order naming this robot, on its own key, kills it."""
+    agent = started_agent(data_dir)
+    other = encode(KillOrder(robot="r2" if SPEC.id != "r2" else "r3"))
+    assert _control_plane(agent, keys.kill(SPEC.id), other) == 1
+    with pytest.raises(Killed), mock.patch("robot_agent.agent.os.kill", _no_kill):
+        agent._handle_control_plane(keys.kill(SPEC.id), encode(KillOrder(robot=SPEC.id)))
