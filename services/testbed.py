@@ -355,7 +355,8 @@ def start_deployment(
     argv = [
         sys.executable, "-m", "services.cli", "up", "--no-mission",
         "--zenoh-port", str(zenoh_port), "--api-port", str(api_port),
-        "--faults-port", str(faults_port), "--data-dir", str(data), "--token", token,
+        "--faults-port", str(faults_port), "--data-dir", str(data),
+        f"--token={token}",  # one attached value: a token may start with "-"
     ]  # fmt: skip
     if tick is not None:
         argv += ["--tick", str(tick)]
