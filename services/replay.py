@@ -345,6 +345,13 @@ class ReplayState:
         elif kind == "kill" and robot is not None:
             robot.alive = False
             robot.died = int(e.get("step", 0))
+        elif kind == "revive" and robot is not None:
+            # back as a fresh member (services/trace.py): alive, holding no role
+            for by_role in self.roles.values():
+                for ids in by_role.values():
+                    ids.discard(robot.spec.id)
+            robot.alive, robot.died = True, None
+            robot.role = robot.task = None
         elif kind == "malfunction" and robot is not None:
             robot.healthy = False
         elif kind == "pose" and robot is not None:
@@ -492,6 +499,7 @@ class ReplayState:
             "name": src.spec.name,
             "state": state,
             "reason": "" if state != "failed" else "the recorded run ended incomplete",
+            "stalled": "",
             "created_at": 0.0,
             "start_at": 0.0,
             "finished_at": elapsed if self.ended else None,
