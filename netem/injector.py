@@ -8,9 +8,13 @@ Rules:
   change (`max(version + 1, now_ms)`): a restarted injector's set supersedes the old one
   at every agent (netem/drop.py adopts only newer versions, and none more than
   MAX_AHEAD_MS ahead of its clock).
-- The injector is the one source of the rule set: a set on `mrcf/faults/rules` that is
-  not its own (a stale copy, a forgery) is counted as malformed and answered at once with
-  its own set under a version above it, so the agents follow the injector again.
+- The injector is the one source of the rule set (one injector per fabric): a set on
+  `mrcf/faults/rules` that is not its own is counted as malformed; when the agents would
+  adopt it (its version is not below the injector's, and not beyond MAX_AHEAD_MS), the
+  injector answers with its own set under a version above it, at most once per
+  `publish_every_s`, so the agents follow the injector again. (Until the fabric has
+  access control, issue 15, a forger that keeps publishing keeps winning a second at a
+  time.)
 - With a `state_path`, the set (rules and version) is saved on every change and read
   back at start: a restarted injector's rules come back (those expired meanwhile
   excepted), under a newer version.
@@ -113,6 +117,7 @@ class FaultInjector:
         self._rules: dict[str, FaultRule] = {}
         self._version = int(clock() * 1000)
         self._last_publish = -math.inf
+        self._superseded_at = -math.inf
         self._agents: dict[str, _Agent] = {}
         self._kills: deque[KillOutcome] = deque(maxlen=KILL_HISTORY)
         self._malformed = 0
@@ -269,9 +274,12 @@ class FaultInjector:
             return
         self._malformed += 1
         now = self._clock()
+        adopted = self._version <= rules.version <= int(now * 1000) + MAX_AHEAD_MS
+        if not adopted or now - self._superseded_at < self._every:
+            return
         log.warning("a rule set not the injector's (version %d): superseding it", rules.version)
-        if rules.version <= int(now * 1000) + MAX_AHEAD_MS:
-            self._version = max(self._version, rules.version)
+        self._superseded_at = now
+        self._version = rules.version
         self._changed(now)
 
     def _save(self) -> None:
@@ -280,8 +288,13 @@ class FaultInjector:
         path = self._state_path
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
-        tmp.write_bytes(encode(FaultRules(version=self._version, rules=list(self._rules.values()))))
-        os.replace(tmp, path)
+        try:
+            tmp.write_bytes(
+                encode(FaultRules(version=self._version, rules=list(self._rules.values())))
+            )
+            os.replace(tmp, path)
+        except OSError as exc:  # the rules still apply; only a restart would lose them
+            log.error("could not keep the rule set in %s: %s", path, exc)
 
     def _restore(self) -> None:
         if self._state_path is None:

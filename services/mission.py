@@ -258,8 +258,9 @@ MAX_ERRORS = 100
 
 def _graph_errors(tasks: Sequence[Task]) -> list[InitErrorDetails]:
     """Duplicate task ids, unknown dependencies and dependency cycles (hard + soft); at
-    most MAX_ERRORS of the first two kinds (then no cycle search)."""
-    errors: list[InitErrorDetails] = []
+    most MAX_ERRORS in all, the last then saying that more were not listed (and no cycle
+    search)."""
+    errors = _Capped()
     index: dict[str, int] = {}
     for i, t in enumerate(tasks):
         if t.id in index:
@@ -267,8 +268,8 @@ def _graph_errors(tasks: Sequence[Task]) -> list[InitErrorDetails]:
             errors.append(_error("duplicate_id", ("tasks", i, "id"), t.id, msg))
         else:
             index[t.id] = i
-    if len(errors) >= MAX_ERRORS:
-        return errors[:MAX_ERRORS]
+    if errors.full:
+        return errors.items
     edges: dict[str, list[str]] = {t.id: [] for t in tasks}
     for i, t in enumerate(tasks):
         for field in ("hard_deps", "soft_deps"):
@@ -277,18 +278,37 @@ def _graph_errors(tasks: Sequence[Task]) -> list[InitErrorDetails]:
                 if dep in index:
                     edges[t.id].append(dep)
                 else:
-                    if len(errors) >= MAX_ERRORS:
-                        return errors
+                    if errors.full:
+                        return errors.items
                     kind = field.removesuffix("_deps")
                     msg = f"task {t.id!r} has unknown {kind} dependency {dep!r}"
                     errors.append(_error("unknown_dependency", ("tasks", i, field, j), dep, msg))
-    if len(errors) >= MAX_ERRORS:
-        return errors[:MAX_ERRORS]
+    if errors.full:
+        return errors.items
     for cycle in _cycles(list(index), edges):
         path = " -> ".join([*cycle, cycle[0]])
         msg = f"task {cycle[0]!r} is in a dependency cycle (hard and soft deps): {path}"
         errors.append(_error("dependency_cycle", ("tasks", index[cycle[0]]), list(cycle), msg))
-    return errors
+    return errors.items
+
+
+class _Capped:
+    """At most MAX_ERRORS problems: the first MAX_ERRORS - 1, then one that says more
+    were found (`full` from then on)."""
+
+    def __init__(self) -> None:
+        self.items: list[InitErrorDetails] = []
+        self.full = False
+
+    def append(self, err: InitErrorDetails) -> None:
+        if self.full:
+            return
+        if len(self.items) < MAX_ERRORS - 1:
+            self.items.append(err)
+            return
+        msg = f"more problems than the {MAX_ERRORS - 1} listed; mend those and try again"
+        self.items.append(_error("too_many_errors", ("tasks",), None, msg))
+        self.full = True
 
 
 def _cycles(order: Sequence[str], edges: dict[str, list[str]]) -> list[tuple[str, ...]]:

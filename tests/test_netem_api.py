@@ -69,8 +69,11 @@ def serving(app: FastAPI) -> Iterator[str]:
         assert not thread.is_alive(), "uvicorn did not stop"
 
 
-def settings(endpoint: str, token: str = TOKEN) -> DeploymentSettings:
-    return DeploymentSettings(zenoh_endpoint=endpoint, zenoh_mode="client", api_token=token)
+def settings(endpoint: str, data: Path, token: str = TOKEN) -> DeploymentSettings:
+    """`data`: the injector's data directory (it keeps its rule set there), one per app."""
+    return DeploymentSettings(
+        zenoh_endpoint=endpoint, zenoh_mode="client", api_token=token, data_dir=data
+    )
 
 
 @contextmanager
@@ -119,8 +122,8 @@ def pubs(session: zenoh.Session) -> Iterator[Publishers]:
 
 
 @pytest.fixture(scope="module")
-def base_url(endpoint: str) -> Iterator[str]:
-    with serving(create_app(settings(endpoint))) as url:
+def base_url(endpoint: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    with serving(create_app(settings(endpoint, tmp_path_factory.mktemp("netem")))) as url:
         yield url
 
 
@@ -326,9 +329,9 @@ def test_mutations_need_the_token_reads_do_not(http: httpx.Client) -> None:
         assert http.get(path).status_code == 200, path
 
 
-def test_no_token_configured_means_no_authentication(endpoint: str) -> None:
+def test_no_token_configured_means_no_authentication(endpoint: str, tmp_path: Path) -> None:
     with (
-        serving(create_app(settings(endpoint, token=""))) as url,
+        serving(create_app(settings(endpoint, tmp_path, token=""))) as url,
         httpx.Client(base_url=f"{url}/api/v1") as client,
     ):
         made = client.post("/faults", json={"type": "drop", "rate": 0.1, "targets": ["*"]})
@@ -418,7 +421,9 @@ def test_liveliness_is_tracked(http: httpx.Client, session: zenoh.Session) -> No
 # --------------------------------------------------------------------- schedule
 
 
-def test_schedule_applies_after_mission_start(endpoint: str, pubs: Publishers) -> None:
+def test_schedule_applies_after_mission_start(
+    endpoint: str, pubs: Publishers, tmp_path: Path
+) -> None:
     schedule = parse_schedule(
         [
             {"at_s": 0.8, "fault": {"type": "kill", "targets": ["r2"]}},
@@ -431,7 +436,7 @@ def test_schedule_applies_after_mission_start(endpoint: str, pubs: Publishers) -
     )
     with (
         dummy_agent("r2") as proc,
-        serving(create_app(settings(endpoint), schedule)) as url,
+        serving(create_app(settings(endpoint, tmp_path), schedule)) as url,
         httpx.Client(base_url=f"{url}/api/v1") as client,
     ):
         announce(pubs, client, "r2", proc.pid)
@@ -495,6 +500,7 @@ def test_command_serves_and_exits_cleanly_on_sigterm(endpoint: str, tmp_path: Pa
     schedule = tmp_path / "faults.yaml"
     schedule.write_text("- at_s: 5\n  fault: {type: partition, targets: [r1]}\n")
     env = {"MRCF_ZENOH_ENDPOINT": endpoint, "MRCF_FAULTS_PORT": str(port), "MRCF_API_TOKEN": ""}
+    env["MRCF_DATA_DIR"] = str(tmp_path / "data")
     proc = netem("--schedule", str(schedule), env=env)
     try:
 

@@ -97,7 +97,7 @@ def test_an_unreadable_state_file_starts_empty(tmp_path: Path) -> None:
 
 
 def test_a_rule_set_not_the_injectors_is_superseded_at_once() -> None:
-    inj, _, wire = make()
+    inj, clock, wire = make()
     inj.add(drop(0.2))
     own = wire.rules()[-1]
     inj.handle(Received(keys.FAULT_RULES, encode(own)))  # its own re-publication: nothing
@@ -108,8 +108,18 @@ def test_a_rule_set_not_the_injectors_is_superseded_at_once() -> None:
     assert answer.version > forged.version and answer.rules == own.rules
     assert inj.health().malformed == 1
     # a version far ahead of every clock is not followed (agents refuse it anyway)
+    n = len(wire.rules())
     inj.handle(Received(keys.FAULT_RULES, encode(FaultRules(version=10**15, rules=[]))))
-    assert wire.rules()[-1].version < 10**15 and wire.rules()[-1].rules == own.rules
+    assert len(wire.rules()) == n and inj.health().malformed == 2
+    # nor is an older one (agents keep the injector's), and within a second a newer one
+    # is answered once, not every time (no war with a second injector)
+    clock.now += 1.0
+    inj.handle(Received(keys.FAULT_RULES, encode(FaultRules(version=1, rules=[]))))
+    assert len(wire.rules()) == n
+    newer = FaultRules(version=answer.version + 10, rules=[])
+    inj.handle(Received(keys.FAULT_RULES, encode(newer)))
+    inj.handle(Received(keys.FAULT_RULES, encode(newer)))
+    assert len(wire.rules()) == n + 1 and wire.rules()[-1].version > newer.version
 
 
 def test_tick_republishes_every_second_without_a_new_version() -> None:

@@ -62,7 +62,12 @@ def bases(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh.open(session_config("router", ep))
     try:
-        cfg = DeploymentSettings(zenoh_endpoint=ep, zenoh_mode="client", api_token=TOKEN)
+        cfg = DeploymentSettings(
+            zenoh_endpoint=ep,
+            zenoh_mode="client",
+            api_token=TOKEN,
+            data_dir=Path(tmp_path_factory.mktemp("fuzz-injector")),
+        )
         with serving(create_injector(cfg)) as injector:
             commander_cfg = CommanderSettings(
                 zenoh_endpoint=ep,

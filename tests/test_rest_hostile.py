@@ -33,6 +33,7 @@ from netem.main import create_app as create_injector
 from services.config import DeploymentSettings
 from services.fabric import session_config
 from services.http_limits import MAX_ECHO
+from services.mission import MAX_ERRORS
 from services.testbed import ProcessSet, free_port, wait_for
 from services.wire import MAX_PACKAGE
 from tests.test_commander_api import FakeRobot, FakeWorld
@@ -280,8 +281,13 @@ class Injector:
 
 
 @pytest.fixture(scope="module")
-def injector(endpoint: str) -> Iterator[Injector]:
-    cfg = DeploymentSettings(zenoh_endpoint=endpoint, zenoh_mode="client", api_token=TOKEN)
+def injector(endpoint: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Injector]:
+    cfg = DeploymentSettings(
+        zenoh_endpoint=endpoint,
+        zenoh_mode="client",
+        api_token=TOKEN,
+        data_dir=tmp_path_factory.mktemp("hostile-injector"),
+    )
     with serving(create_injector(cfg)) as url, httpx.Client(base_url=f"{url}/api/v1") as client:
         port = int(url.rsplit(":", 1)[1])
         yield Injector(port, client, client.get("/openapi.json").json())
@@ -382,17 +388,16 @@ def test_an_upload_just_under_the_limit_is_read(http: httpx.Client) -> None:
     assert time.monotonic() - start < 15
 
 
-def test_a_slow_invalid_upload_does_not_stall_the_commander(commander: CommanderProcess) -> None:
-    """80,000 unknown dependencies (0.8 MB) take seconds to explain (services/mission.py);
-    /health keeps answering meanwhile because that validation runs off the event loop
-    (on the loop, no answer would complete until the 422)."""
+def test_an_upload_of_thousands_of_problems_lists_a_hundred(commander: CommanderProcess) -> None:
+    """80,000 unknown dependencies (0.8 MB): the validator builds at most MAX_ERRORS
+    problems (services/mission.py), the last saying more were found, and /health answers
+    all along (the validation runs off the event loop anyway)."""
     done = slow_upload(commander)
     errors = assert_small_error(done.response, 422, MANY_ERRORS)["detail"]
+    assert len(errors) == MAX_ERRORS, len(errors)
     assert errors[-1]["type"] == "too_many_errors", errors[-1]
-    if done.seconds < 1.0:
-        pytest.skip(f"validation took only {done.seconds:.2f} s: nothing to stall")
-    inside = done.inside(0.3)
-    assert len(inside) >= 3 and all(code == 200 for _, _, code in inside), done.summary()
+    assert all(e["type"] == "unknown_dependency" for e in errors[:-1]), errors[0]
+    assert all(code == 200 for _, _, code in done.health), done.summary()
 
 
 def test_the_injector_refuses_bodies_over_64_kib(injector: Injector) -> None:
