@@ -3,6 +3,8 @@
 `deployed(tmp_path)` starts the launcher (router, world, commander, fault injector and the
 9 agents of construction-9), waits until the commander sees the 9 robots announced, and
 on the way out stops the launcher and fails if any process it started is left behind.
+`upload`, `mission`, `achieved_at_least`, `completed` and `valid_trace` are what the
+end-to-end tests do with construction-9 on it, over REST.
 """
 
 from __future__ import annotations
@@ -21,9 +23,13 @@ from typing import Any
 import httpx
 import psutil
 
+from services.deploy_trace import merge
+from services.mission import load_mission
 from services.testbed import ROOT, free_port, wait_for
+from services.validator import format_violations, validate
 
 TOKEN = "e2e-secret-token"
+MISSION = ROOT / "missions" / "construction-9.json"
 
 
 @dataclass
@@ -120,3 +126,44 @@ def deployed(tmp_path: Path, tick: float = 0.1) -> Iterator[Deployment]:
     finally:
         leftovers = stop_process(proc, known)
         assert not leftovers, f"processes left behind after the launcher stopped: {leftovers}"
+
+
+def upload(dep: Deployment) -> str:
+    """POST construction-9; its mission id (202 asserted)."""
+    body = json.loads(MISSION.read_text())
+    r = httpx.post(f"{dep.api}/api/v1/missions", json=body, headers=dep.auth, timeout=10)
+    assert r.status_code == 202, r.text
+    mission_id: str = r.json()["id"]
+    return mission_id
+
+
+def mission(dep: Deployment, mission_id: str) -> dict[str, Any] | None:
+    m: dict[str, Any] | None = dep.try_get(f"/api/v1/missions/{mission_id}")
+    return m
+
+
+def achieved_at_least(dep: Deployment, mission_id: str, n: int) -> bool:
+    m = mission(dep, mission_id)
+    return m is not None and m["state"] == "running" and m["achieved"] >= n
+
+
+def completed(dep: Deployment, mission_id: str) -> dict[str, Any]:
+    """Wait for the mission to complete; it must never leave running meanwhile."""
+
+    def done() -> dict[str, Any] | None:
+        m = mission(dep, mission_id)
+        assert m is None or m["state"] in ("running", "completed"), m
+        return m if m is not None and m["state"] == "completed" else None
+
+    m: dict[str, Any] = wait_for("the mission to complete", done, 300, every=0.5)
+    return m
+
+
+def valid_trace(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:
+    """The mission's merged trace, asserted complete with no violation."""
+    spec = load_mission(MISSION).to_spec()
+    trace = merge(spec, dep.data / "traces" / mission_id)
+    violations = validate(spec, trace)
+    assert not violations, format_violations(violations)
+    assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True
+    return trace

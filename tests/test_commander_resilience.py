@@ -34,10 +34,18 @@ import httpx
 import psutil
 import pytest
 
-from services.testbed import ROOT, wait_for
-from tests.deployment import Deployment, deployed, running
+from services.testbed import wait_for
+from tests.deployment import (
+    MISSION,
+    Deployment,
+    achieved_at_least,
+    completed,
+    deployed,
+    mission,
+    running,
+    upload,
+)
 
-MISSION = ROOT / "missions" / "construction-9.json"
 PAGE = 10_000
 
 
@@ -53,33 +61,6 @@ def try_upload(dep: Deployment) -> httpx.Response | None:
         return httpx.post(f"{dep.api}/api/v1/missions", json=body, headers=dep.auth, timeout=10)
     except httpx.HTTPError:
         return None
-
-
-def upload(dep: Deployment) -> str:
-    r = try_upload(dep)
-    assert r is not None and r.status_code == 202, r.text if r is not None else "no answer"
-    mission_id: str = r.json()["id"]
-    return mission_id
-
-
-def mission(dep: Deployment, mission_id: str) -> dict[str, Any] | None:
-    m: dict[str, Any] | None = dep.try_get(f"/api/v1/missions/{mission_id}")
-    return m
-
-
-def achieved_at_least(dep: Deployment, mission_id: str, n: int) -> bool:
-    m = mission(dep, mission_id)
-    return m is not None and m["state"] == "running" and m["achieved"] >= n
-
-
-def completed(dep: Deployment, mission_id: str) -> dict[str, Any]:
-    def done() -> dict[str, Any] | None:
-        m = mission(dep, mission_id)
-        assert m is None or m["state"] in ("running", "completed"), m
-        return m if m is not None and m["state"] == "completed" else None
-
-    m: dict[str, Any] = wait_for("the mission to complete", done, 300, every=0.5)
-    return m
 
 
 def logged(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:

@@ -21,14 +21,18 @@ from typing import Any
 import httpx
 import pytest
 
-from services.deploy_trace import merge
-from services.mission import load_mission
-from services.testbed import ROOT, wait_for
-from services.validator import format_violations, validate
+from services.testbed import wait_for
 from services.wire import MAX_PAYLOAD, MAX_TASKS
-from tests.deployment import Deployment, deployed, running
+from tests.deployment import (
+    Deployment,
+    achieved_at_least,
+    deployed,
+    mission,
+    running,
+    upload,
+    valid_trace,
+)
 
-MISSION = ROOT / "missions" / "construction-9.json"
 HEAVY = ("r6", "r7", "r8", "r9")
 
 
@@ -36,34 +40,6 @@ HEAVY = ("r6", "r7", "r8", "r9")
 def deployment(tmp_path: Path) -> Iterator[Deployment]:
     with deployed(tmp_path) as dep:
         yield dep
-
-
-def upload(dep: Deployment) -> str:
-    r = httpx.post(
-        f"{dep.api}/api/v1/missions", json=json.loads(MISSION.read_text()), headers=dep.auth
-    )
-    assert r.status_code == 202, r.text
-    mission_id: str = r.json()["id"]
-    return mission_id
-
-
-def mission(dep: Deployment, mission_id: str) -> dict[str, Any] | None:
-    m: dict[str, Any] | None = dep.try_get(f"/api/v1/missions/{mission_id}")
-    return m
-
-
-def achieved_at_least(dep: Deployment, mission_id: str, n: int) -> bool:
-    m = mission(dep, mission_id)
-    return m is not None and m["state"] == "running" and m["achieved"] >= n
-
-
-def check_trace(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:
-    spec = load_mission(MISSION).to_spec()
-    trace = merge(spec, dep.data / "traces" / mission_id)
-    violations = validate(spec, trace)
-    assert not violations, format_violations(violations)
-    assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True
-    return trace
 
 
 def test_mission_completes_under_drops_and_a_killed_heavy_robot(deployment: Deployment) -> None:
@@ -96,7 +72,7 @@ def test_mission_completes_under_drops_and_a_killed_heavy_robot(deployment: Depl
     )
     assert done["achieved"] == len(done["tasks"])
     assert all(t["state"] == "achieved" for t in done["tasks"])
-    trace = check_trace(dep, mission_id)
+    trace = valid_trace(dep, mission_id)
     assert any(e["ev"] == "kill" and e["robot"] == victim for e in trace)
 
 
@@ -120,7 +96,7 @@ def test_robots_finish_while_the_commander_is_killed_and_restarted(
         every=0.5,
     )
     assert done["achieved"] == len(done["tasks"])
-    check_trace(dep, mission_id)
+    valid_trace(dep, mission_id)
 
 
 def _large_mission(n: int) -> dict[str, Any]:

@@ -24,56 +24,23 @@ from typing import Any
 import httpx
 import pytest
 
-from services.deploy_trace import merge
-from services.mission import load_mission
-from services.testbed import ROOT, wait_for
-from services.validator import format_violations, validate
-from tests.deployment import Deployment, deployed, running
-
-MISSION = ROOT / "missions" / "construction-9.json"
+from services.testbed import wait_for
+from tests.deployment import (
+    Deployment,
+    achieved_at_least,
+    completed,
+    deployed,
+    mission,
+    running,
+    upload,
+    valid_trace,
+)
 
 
 @pytest.fixture(scope="module")
 def dep(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]:
     with deployed(tmp_path_factory.mktemp("infra")) as d:
         yield d
-
-
-def upload(dep: Deployment) -> str:
-    body = json.loads(MISSION.read_text())
-    r = httpx.post(f"{dep.api}/api/v1/missions", json=body, headers=dep.auth, timeout=10)
-    assert r.status_code == 202, r.text
-    mission_id: str = r.json()["id"]
-    return mission_id
-
-
-def mission(dep: Deployment, mission_id: str) -> dict[str, Any] | None:
-    m: dict[str, Any] | None = dep.try_get(f"/api/v1/missions/{mission_id}")
-    return m
-
-
-def achieved_at_least(dep: Deployment, mission_id: str, n: int) -> bool:
-    m = mission(dep, mission_id)
-    return m is not None and m["state"] == "running" and m["achieved"] >= n
-
-
-def completed(dep: Deployment, mission_id: str) -> dict[str, Any]:
-    def done() -> dict[str, Any] | None:
-        m = mission(dep, mission_id)
-        assert m is None or m["state"] in ("running", "completed"), m
-        return m if m is not None and m["state"] == "completed" else None
-
-    m: dict[str, Any] = wait_for("the mission to complete", done, 300, every=0.5)
-    return m
-
-
-def valid_trace(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:
-    spec = load_mission(MISSION).to_spec()
-    trace = merge(spec, dep.data / "traces" / mission_id)
-    violations = validate(spec, trace)
-    assert not violations, format_violations(violations)
-    assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True
-    return trace
 
 
 def restarted(dep: Deployment, service: str, before: int) -> bool:
