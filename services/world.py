@@ -331,20 +331,17 @@ class WorldService:
 
     def _tick(self, inbox: ChannelInbox, pubs: Publishers, online: bool = True) -> None:
         model, start_at = self.model, self.start_at
-        if model is None or start_at is None:
-            for item in inbox.drain():
-                if item.key.startswith(f"{keys.ROOT}/alive/"):
-                    self.presence.token(keys.robot_of(item.key), not item.deleted, time.monotonic())
-            self.presence.poll(time.monotonic(), online)
-            self.stop.wait(0.05)
-            return
         tick = self.package.tick_s if self.package else 0.1
-        step = math.floor((time.time() - start_at) / tick)
+        step = 0
+        if model is not None and start_at is not None:
+            step = math.floor((time.time() - start_at) / tick)
         events: list[Event] = []
         for item in inbox.drain():
             if item.key.startswith(f"{keys.ROOT}/alive/"):
                 self.presence.token(keys.robot_of(item.key), not item.deleted, time.monotonic())
                 continue
+            if model is None or start_at is None:
+                continue  # no mission: an Effort means nothing yet
             try:
                 effort = decode(Effort, item.payload)
             except WireError:
@@ -352,7 +349,11 @@ class WorldService:
                 continue
             present = effort.robot in self.presence.alive
             events.extend(model.effort(effort, step, present))
-        for robot in self.presence.poll(time.monotonic(), online).lost:
+        lost = self.presence.poll(time.monotonic(), online).lost
+        if model is None or start_at is None:
+            self.stop.wait(0.05)
+            return
+        for robot in lost:
             events.extend(model.died(robot, step))
         if step > model.step and step >= 0:
             events.extend(model.advance(step))
