@@ -28,7 +28,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -72,6 +72,17 @@ def wait_for(what: str, check: Callable[[], T | None], timeout: float, every: fl
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
         time.sleep(every)
+
+
+@contextlib.contextmanager
+def zenoh_router() -> Iterator[str]:
+    """A Zenoh router in this process on a free port; yields its endpoint."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(session_config("router", ep))
+    try:
+        yield ep
+    finally:
+        router.close()
 
 
 def port_open(port: int) -> bool:

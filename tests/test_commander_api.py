@@ -29,7 +29,7 @@ from mission_commander.config import CommanderSettings
 from mission_commander.main import create_app
 from services import keys
 from services.fabric import Publishers, session_config
-from services.testbed import free_port, wait_for
+from services.testbed import free_port, wait_for, zenoh_router
 from services.wire import (
     Ack,
     Control,
@@ -282,12 +282,8 @@ class FakeWorld(_Fake):
 
 @pytest.fixture(scope="module")
 def endpoint() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = zenoh.open(session_config("router", ep))
-    try:
+    with zenoh_router() as ep:
         yield ep
-    finally:
-        router.close()
 
 
 @pytest.fixture(scope="module")

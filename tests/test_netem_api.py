@@ -33,7 +33,7 @@ from netem.schedule import parse_schedule
 from services import keys
 from services.config import DeploymentSettings
 from services.fabric import Inbox, Publishers, session_config
-from services.testbed import free_port
+from services.testbed import free_port, zenoh_router
 from services.wire import KillOrder, MissionAnnounce, RobotAnnounce, decode, encode
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -95,12 +95,8 @@ def dummy_agent(robot: str, marker: str = "robot_agent") -> Iterator[subprocess.
 
 @pytest.fixture(scope="module")
 def endpoint() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = zenoh.open(session_config("router", ep))
-    try:
+    with zenoh_router() as ep:
         yield ep
-    finally:
-        router.close()
 
 
 @pytest.fixture(scope="module")

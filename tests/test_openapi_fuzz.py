@@ -20,7 +20,6 @@ from typing import Any
 import httpx
 import pytest
 import schemathesis
-import zenoh
 from hypothesis import HealthCheck, given, settings
 from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
@@ -31,8 +30,7 @@ from mission_commander.config import CommanderSettings
 from mission_commander.main import create_app as create_commander
 from netem.main import create_app as create_injector
 from services.config import DeploymentSettings
-from services.fabric import session_config
-from services.testbed import free_port
+from services.testbed import zenoh_router
 from tests.test_netem_api import serving
 
 TOKEN = "fuzz-token"
@@ -59,9 +57,7 @@ OPERATIONS = [
 @pytest.fixture(scope="module")
 def bases(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
     """service -> base URL of the running injector and commander."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = zenoh.open(session_config("router", ep))
-    try:
+    with zenoh_router() as ep:
         cfg = DeploymentSettings(
             zenoh_endpoint=ep,
             zenoh_mode="client",
@@ -78,8 +74,6 @@ def bases(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
             with serving(create_commander(commander_cfg)) as commander:
                 yield {"injector": injector, "commander": commander}
                 httpx.post(f"{injector}/api/v1/reset", headers=AUTH)
-    finally:
-        router.close()
 
 
 @pytest.fixture(scope="module")

@@ -25,16 +25,14 @@ from typing import Any
 import httpx
 import psutil
 import pytest
-import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from netem.main import create_app as create_injector
 from services.config import DeploymentSettings
-from services.fabric import session_config
 from services.http_limits import MAX_ECHO
 from services.mission import MAX_ERRORS
-from services.testbed import ProcessSet, free_port, wait_for
+from services.testbed import ProcessSet, free_port, wait_for, zenoh_router
 from services.wire import MAX_PACKAGE
 from tests.test_commander_api import FakeRobot, FakeWorld
 from tests.test_netem_api import serving
@@ -169,16 +167,6 @@ class Watch:
 
 
 # --------------------------------------------------------------------- fixtures
-
-
-@contextmanager
-def zenoh_router() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = zenoh.open(session_config("router", ep))
-    try:
-        yield ep
-    finally:
-        router.close()
 
 
 @pytest.fixture(scope="module")
