@@ -2,9 +2,9 @@
 # fault injector and the nine robots of missions/construction-9.json, one process each.
 #
 # This file is the one description of a deployment. `docker compose up --build` runs it in
-# containers; `mrcf up` (services/launcher.py) runs the very same commands with the same
+# containers; `mrcf up` (services/devtools/launcher.py) runs the very same commands with the same
 # environment as local processes, remapping only addresses, ports, the data directory and
-# the bind address (the rules are at the top of services/launcher.py, and
+# the bind address (the rules are at the top of services/devtools/launcher.py, and
 # tests/test_launcher.py checks that the two agree).
 #
 # Set MRCF_API_TOKEN (for example in a .env file beside this one) to require

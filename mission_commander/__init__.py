@@ -22,8 +22,8 @@ the token is set):
   "event" and "warning" as they happen.
 - GET / (outside /api/v1): the dashboard, a page fed by /api/v1/events.
 
-What the commander expects of the other processes (keys from services/keys.py, payloads
-from services/wire.py, all JSON with "v": 1):
+What the commander expects of the other processes (keys from services/protocol/keys.py, payloads
+from services/protocol/wire.py, all JSON with "v": 1):
 
 - Every agent holds the liveliness token `mrcf/alive/{id}` and publishes RobotAnnounce on
   `mrcf/robot/{id}/spec` at start and every few seconds (the team of a mission that names

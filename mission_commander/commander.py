@@ -5,7 +5,7 @@ Rules:
   declares its subscriptions and publishers on that session and undeclares them in
   `stop()`. All its state lives on the event loop: every route is `async def`, so
   requests, the observer and the distribution tasks never run concurrently.
-- Zenoh callbacks only enqueue (services.fabric.Inbox). One observer task drains the inbox
+- Zenoh callbacks only enqueue (services.protocol.fabric.Inbox). One observer task drains the inbox
   every `observe_period_s`, updates the fleet view, decides completion and failure, and
   fans the changes out to the SSE hub and the event log. Every Zenoh call (get, put, info,
   declare, undeclare) runs on a thread pool, never on the event loop.
@@ -24,7 +24,7 @@ Rules:
   achieved. It fails when the live, healthy roster robots (not dead or malfunctioning in
   the world's view) cannot staff some unachieved task for longer than
   `unstaffable_grace_s`; everyone is then sent an abort.
-- Who is alive: the fleet's presence (services/presence.py) with this session's own
+- Who is alive: the fleet's presence (services/protocol/presence.py) with this session's own
   connection state, read every LINK_POLL_S by a thread of its own (so a busy event loop
   or a slow publication never makes it stale; a reading older than LINK_STALE_S counts
   as disconnected). A router restart that makes every token vanish
@@ -101,10 +101,10 @@ from mission_commander.lifecycle import (
     validate_upload,
 )
 from mission_commander.store import MissionRow, Store, log_key, trace_log_events
-from services import keys
-from services.fabric import Inbox, Publishers, connected
-from services.mission import Mission
-from services.wire import (
+from services.protocol import keys
+from services.protocol.fabric import Inbox, Publishers, connected
+from services.protocol.mission import Mission
+from services.protocol.wire import (
     Ack,
     Control,
     MissionAnnounce,

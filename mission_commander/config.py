@@ -16,8 +16,8 @@ from typing import Self
 from pydantic import Field, model_validator
 from pydantic_settings import SettingsConfigDict
 
-from services.config import DeploymentSettings
-from services.wire import MAX_PACKAGE
+from services.protocol.config import DeploymentSettings
+from services.protocol.wire import MAX_PACKAGE
 
 
 class CommanderSettings(DeploymentSettings):

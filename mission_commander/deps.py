@@ -7,7 +7,7 @@ Rules:
   message saying what is missing. Reads stay open so dashboards and health checks work
   without secrets. Tokens are compared in constant time.
 - The token is checked before the body is read or parsed (`before_body`: routes are
-  `GuardedRoute`s, services/http_limits.py), so an unauthenticated upload costs nothing.
+  `GuardedRoute`s, services/protocol/http_limits.py), so an unauthenticated upload costs nothing.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from mission_commander.commander import Commander
 from mission_commander.config import CommanderSettings
-from services.auth import check_bearer, check_request
-from services.http_limits import before_body
+from services.protocol.auth import check_bearer, check_request
+from services.protocol.http_limits import before_body
 
 
 def get_settings(request: Request) -> CommanderSettings:
@@ -42,7 +42,7 @@ SettingsDep = Annotated[CommanderSettings, Depends(get_settings)]
 CommanderDep = Annotated[Commander, Depends(get_commander)]
 
 # Path parameters, bounded so that no error repeats a huge one (a mission id is at most
-# 49 characters, a robot id at most 64: services/mission.py).
+# 49 characters, a robot id at most 64: services/protocol/mission.py).
 MissionId = Annotated[str, Path(min_length=1, max_length=128, description="A mission's id.")]
 RobotId = Annotated[str, Path(min_length=1, max_length=64, description="A robot's id.")]
 RuleId = Annotated[str, Path(min_length=1, max_length=64, description="A fault rule's id.")]

@@ -34,7 +34,7 @@ from typing import Literal
 
 import zenoh
 
-from services.wire import Ack, WireError, decode
+from services.protocol.wire import Ack, WireError, decode
 
 Op = Literal["mission", "start", "abort"]
 

@@ -6,7 +6,7 @@ Rules:
   what changed as an `Update`, or None. The commander's single observer task calls it;
   nothing here imports Zenoh, asyncio or threads, so tests feed it samples directly.
 - A robot is alive while its liveliness token `mrcf/alive/{id}` exists, as
-  services/presence.py tells it: a token's deletion is a death only once `poll(now,
+  services/protocol/presence.py tells it: a token's deletion is a death only once `poll(now,
   connected)` confirms it (the commander's session stayed connected and the token did not
   come back in time), so a router restart, which makes every token vanish and come back,
   loses nobody. A robot whose token comes back after it was confirmed lost is *back*
@@ -32,11 +32,11 @@ from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
-from services import keys
-from services.fabric import Received
-from services.mission import Mission
-from services.presence import Presence
-from services.wire import (
+from services.protocol import keys
+from services.protocol.fabric import Received
+from services.protocol.mission import Mission
+from services.protocol.presence import Presence
+from services.protocol.wire import (
     AgentEvents,
     RobotAnnounce,
     RobotState,

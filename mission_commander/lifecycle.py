@@ -4,7 +4,7 @@ Rules:
 - States: distributing -> running -> completed, and from distributing or running to failed
   or aborted. Terminal states never change. TRANSITIONS is the whole table; any other
   change raises MissionStateError (a commander bug, never user input).
-- An upload is the mission JSON of services/mission.py. It is validated by that module
+- An upload is the mission JSON of services/protocol/mission.py. It is validated by that module
   (graph, ids, fields, and staffing by the file's team when one is given); every problem
   becomes one FastAPI-style error `{"loc": ["body", ...], "msg": ..., "type": ...}` whose
   message comes from `format_validation_error` (location, the task's id and the reason).
@@ -13,7 +13,7 @@ Rules:
   the file's team as written. When the file names none, the roster is the live, announced
   robots (sorted by id) with their announced capabilities, speed and start, and the mission
   must be staffable by them (the same staffing rule, re-run with that team).
-- The mission must fit on the fabric (services/wire.py `fabric_limits`): at most
+- The mission must fit on the fabric (services/protocol/wire.py `fabric_limits`): at most
   MAX_TASKS tasks, ids short enough for a status naming them all, and a package of at
   most MAX_PACKAGE bytes.
 - A mission id is the name made key-safe plus 8 random hex digits: unique, readable, and a
@@ -37,9 +37,9 @@ from typing import Any, Literal, cast, get_args
 from pydantic import ValidationError
 
 from robot_agent.core.model import RobotSpec
-from services import keys
-from services.mission import Mission, MissionError, format_validation_error
-from services.wire import MissionPackage, RobotAnnounce, RosterEntry, encode, fabric_limits
+from services.protocol import keys
+from services.protocol.mission import Mission, MissionError, format_validation_error
+from services.protocol.wire import MissionPackage, RobotAnnounce, RosterEntry, encode, fabric_limits
 
 State = Literal["distributing", "running", "completed", "failed", "aborted"]
 ACTIVE: frozenset[str] = frozenset({"distributing", "running"})
@@ -253,7 +253,7 @@ def _mission_and_roster(
 def unstaffable(mission: Mission, achieved: set[str], able: Sequence[RosterEntry]) -> list[str]:
     """Why the robots `able` cannot finish the unachieved tasks (empty when they can).
 
-    The staffing rule of services/mission.py (`Mission.to_spec`), applied to the tasks that
+    The staffing rule of services/protocol/mission.py (`Mission.to_spec`), applied to the tasks that
     are not achieved yet."""
     todo = [t for t in mission.tasks if t.id not in achieved]
     if not todo:

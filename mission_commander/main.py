@@ -6,7 +6,7 @@ resources: it opens the SQLite store and the Zenoh session, starts the Commander
 and on shutdown stops the commander and closes the session and the store, in that order.
 
 The OpenAPI document is at `/api/v1/openapi.json` and its pages at `/docs` (as the fault
-injector's). Hostile input (services/http_limits.py): bodies over `max_body_bytes` are
+injector's). Hostile input (services/protocol/http_limits.py): bodies over `max_body_bytes` are
 refused with 413 before they are read, the token is checked before a body is parsed, a
 JSON endpoint refuses other content types with 415, and no error echoes a huge value.
 """
@@ -24,8 +24,8 @@ from mission_commander.commander import Commander
 from mission_commander.config import CommanderSettings
 from mission_commander.routes import coalitions, dashboard, events, health, missions, robots
 from mission_commander.store import Store
-from services import http_limits
-from services.fabric import open_session
+from services.protocol import http_limits
+from services.protocol.fabric import open_session
 
 API_PREFIX = "/api/v1"
 OPENAPI_URL = f"{API_PREFIX}/openapi.json"

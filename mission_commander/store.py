@@ -16,7 +16,7 @@ Rules:
   transaction. It never imports Zenoh or asyncio.
 - What a commander missed (it was down, or the fabric was) is recovered from the
   deployment's trace: `trace_log_events` reads DATA_DIR/traces/{mission}/world.jsonl and
-  {robot}.jsonl (the files services/deploy_trace.py merges) as the log entries the live
+  {robot}.jsonl (the files services/protocol/deploy_trace.py merges) as the log entries the live
   events would have made (`data` = {"source": "world" or the robot, "mission"} | the trace
   event, kind = its "ev", ts = the wall time of its step), in the merge's step order; and
   `missing_events` keeps those the log does not hold yet. Events are compared by content
@@ -248,7 +248,7 @@ def _mission_row(r: Sequence[Any]) -> MissionRow:
 
 
 # A revive comes first in its step, then the agents' events, the world's work and poses,
-# achievements, kills: services/deploy_trace.py's order.
+# achievements, kills: services/protocol/deploy_trace.py's order.
 _TRACE_ORDER = {"revive": -1, "pose": 1, "work": 1, "achieved": 2, "kill": 3}
 
 

@@ -2,7 +2,7 @@
 
 It serves /api/v1 on MRCF_BIND:MRCF_FAULTS_PORT (default 127.0.0.1:8001), joins the Zenoh
 fabric at MRCF_ZENOH_ENDPOINT, and needs `Authorization: Bearer $MRCF_API_TOKEN` on
-mutating requests when that variable is set (services/config.py). A bad setting or
+mutating requests when that variable is set (services/protocol/config.py). A bad setting or
 schedule file stops it at start with exit status 2 and a message saying what is wrong.
 """
 
@@ -18,7 +18,7 @@ from pydantic import ValidationError
 
 from netem.main import create_app
 from netem.schedule import Schedule, ScheduleError, load_schedule
-from services.config import DeploymentSettings
+from services.protocol.config import DeploymentSettings
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,7 +5,7 @@ Rules:
   needs `Authorization: Bearer <token>` (compared in constant time), else 401 with a
   `WWW-Authenticate: Bearer` header. Reads never need the token. The token is checked
   before the body is read or parsed (`before_body`; the routers use `GuardedRoute`,
-  services/http_limits.py).
+  services/protocol/http_limits.py).
 - The injector exists only while the lifespan holds the Zenoh session; a request that
   arrives outside it gets 503.
 """
@@ -19,9 +19,9 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from netem.injector import FaultInjector
 from netem.packet import Detection
-from services.auth import check_bearer, check_request
-from services.config import DeploymentSettings
-from services.http_limits import before_body
+from services.protocol.auth import check_bearer, check_request
+from services.protocol.config import DeploymentSettings
+from services.protocol.http_limits import before_body
 
 _bearer = HTTPBearer(auto_error=False, description="MRCF_API_TOKEN, when it is set")
 

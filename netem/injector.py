@@ -6,7 +6,7 @@ Rules:
   set is also re-published every `publish_every_s` (1 s) so that late agents catch up.
 - `version` starts at the start time in milliseconds and grows by at least one per
   change (`max(version + 1, now_ms)`): a restarted injector's set supersedes the old one
-  at every agent (netem/drop.py adopts only newer versions, and none more than
+  at every agent (robot_agent/drop.py adopts only newer versions, and none more than
   MAX_AHEAD_MS ahead of its clock).
 - The injector is the one source of the rule set (one injector per fabric): a set on
   `mrcf/faults/rules` that is not its own is counted as malformed; when the agents would
@@ -42,7 +42,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from netem import killer
-from netem.rules import MAX_AHEAD_MS, FaultRule, FaultRules
 from netem.schedule import Schedule, ScheduleEntry
 from netem.schemas import (
     AgentView,
@@ -58,9 +57,10 @@ from netem.schemas import (
     ScheduleView,
     to_rule,
 )
-from services import keys
-from services.fabric import Received
-from services.wire import (
+from services.protocol import keys
+from services.protocol.fabric import Received
+from services.protocol.faults import MAX_AHEAD_MS, FaultRule, FaultRules
+from services.protocol.wire import (
     KillOrder,
     MissionAnnounce,
     RobotAnnounce,

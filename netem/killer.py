@@ -22,7 +22,7 @@ from typing import Literal
 
 import psutil
 
-from services.wire import RobotAnnounce
+from services.protocol.wire import RobotAnnounce
 
 
 @dataclass(frozen=True, slots=True)

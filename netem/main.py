@@ -4,7 +4,7 @@ The lifespan owns the Zenoh session (netem/service.py): it opens it before the f
 request and closes it at shutdown. Routes live in netem/api/, one router per resource.
 
 The OpenAPI document is at `/api/v1/openapi.json` and its pages at `/docs`, as the
-commander's. Hostile input (services/http_limits.py): bodies over
+commander's. Hostile input (services/protocol/http_limits.py): bodies over
 MRCF_FAULTS_MAX_BODY_BYTES (64 KiB; a fault body is a few hundred bytes) are refused with
 413 before they are read, the token is checked before a body is parsed, `POST /faults`
 refuses other content types than JSON with 415, and no error echoes a huge value.
@@ -27,8 +27,8 @@ from netem.api import api_router
 from netem.api.errors import validation_error
 from netem.schedule import Schedule
 from netem.service import InjectorService
-from services import http_limits
-from services.config import DeploymentSettings
+from services.protocol import http_limits
+from services.protocol.config import DeploymentSettings
 
 API_PREFIX = "/api/v1"
 OPENAPI_URL = f"{API_PREFIX}/openapi.json"

@@ -1,7 +1,7 @@
 """Packet-level loss on a network interface, with tc netem or nftables, as the host allows.
 
 The default, always available, is message-level loss: every agent's netem layer
-(netem/drop.py) drops coordination messages by the injector's rules, so a 30% rule loses
+(robot_agent/drop.py) drops coordination messages by the injector's rules, so a 30% rule loses
 30% of messages. Packet loss is different: Zenoh runs over TCP, which retransmits lost
 segments, so a lossy link delivers every message, late (retransmission timeouts, head-of-
 line blocking, bursts of latency, at worst a lease expiry). This backend therefore emulates

@@ -22,8 +22,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from netem.rules import FaultRule, Target
 from robot_agent.core.messages import MESSAGE_TYPES
+from services.protocol.faults import FaultRule, Target
 
 MESSAGE_KINDS: tuple[str, ...] = tuple(sorted(MESSAGE_TYPES))
 MAX_DURATION_S = 86_400.0
@@ -209,6 +209,6 @@ class Health(BaseModel):
 
 
 class Backends(BaseModel):
-    message: bool = True  # the agents' message-level layer (netem/drop.py), always there
+    message: bool = True  # the agents' message-level layer (robot_agent/drop.py), always there
     tc_netem: bool
     nftables: bool

@@ -5,7 +5,7 @@ Duties, in order:
    `connect_timeout_s` so the injector may start before the router.
 2. Subscribe to `mrcf/robot/*/spec` (RobotAnnounce), `mrcf/mission/current`
    (MissionAnnounce) and liveliness `mrcf/alive/*` (with history: agents already up are
-   seen at once). The callbacks only enqueue (services.fabric.Inbox).
+   seen at once). The callbacks only enqueue (services.protocol.fabric.Inbox).
 3. Publish the initial, empty rule set, then loop until closed: feed every queued sample
    to the injector, call `tick()`, and wait for the next sample or the next deadline.
 4. On close: stop the loop, undeclare subscribers and publishers, close the session.
@@ -24,9 +24,9 @@ import zenoh
 
 from netem.injector import FaultInjector
 from netem.schedule import Schedule
-from services import keys
-from services.config import DeploymentSettings, FabricSettings
-from services.fabric import Inbox, Publishers, session_config
+from services.protocol import keys
+from services.protocol.config import DeploymentSettings, FabricSettings
+from services.protocol.fabric import Inbox, Publishers, session_config
 
 log = logging.getLogger("netem")
 

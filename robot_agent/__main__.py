@@ -3,7 +3,7 @@
 Every flag can also come from the environment: MRCF_ROBOT_ID, MRCF_ROBOT_CAPABILITIES
 (comma-separated), MRCF_ROBOT_SPEED (world units per step, > 0), MRCF_ROBOT_START ("x,y").
 Fabric and timing settings: MRCF_ZENOH_ENDPOINT, MRCF_ZENOH_MODE, MRCF_DATA_DIR (see
-services/config.py). The tick comes with the mission (the commander's MRCF_TICK_S).
+services/protocol/config.py). The tick comes with the mission (the commander's MRCF_TICK_S).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import sys
 
 from robot_agent.agent import Agent, install_signal_handlers
 from robot_agent.core.model import RobotSpec
-from services.config import DeploymentSettings
+from services.protocol.config import DeploymentSettings
 
 ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 

@@ -15,7 +15,7 @@ Duties, every tick (README "A driver's duties"):
 
 Presence is a liveliness token: a SIGKILL removes it within milliseconds and the others'
 precautions do the rest. A deletion is a death only while this agent's own session stays
-connected (services/presence.py): a router restart makes every token vanish and come back,
+connected (services/protocol/presence.py): a router restart makes every token vanish and come back,
 and loses nobody. SIGTERM and SIGINT close the session cleanly.
 
 Presumed dead, and back: an agent that the world lists as dead in its current incarnation
@@ -44,20 +44,20 @@ from typing import Any
 
 import zenoh
 
-from netem.drop import DropLayer
-from netem.rules import FaultRules
 from robot_agent.core.messages import Command, Message, PeerLost, Status
 from robot_agent.core.model import RobotSpec
 from robot_agent.core.robot import RobotCore
 from robot_agent.core.tables import MissionTables
+from robot_agent.drop import DropLayer
 from robot_agent.executor import KinematicExecutor
 from robot_agent.hearing import RegionHearing
-from services import keys
-from services.config import DeploymentSettings
-from services.fabric import ChannelInbox, Publishers, connected, open_session
-from services.mission import MissionError, parse_mission
-from services.presence import Presence
-from services.wire import (
+from services.protocol import keys
+from services.protocol.config import DeploymentSettings
+from services.protocol.fabric import ChannelInbox, Publishers, connected, open_session
+from services.protocol.faults import FaultRules
+from services.protocol.mission import MissionError, parse_mission
+from services.protocol.presence import Presence
+from services.protocol.wire import (
     Ack,
     AgentEvents,
     Control,

@@ -25,7 +25,7 @@ from robot_agent.core.regions import Regions
 from robot_agent.core.robot import SCOPED_BROADCASTS, RobotCore
 from robot_agent.core.spatial import Cell
 from robot_agent.core.tables import MissionTables
-from services import keys
+from services.protocol import keys
 
 LINGER_STEPS = 10
 # A robot hears regions this many region sides beyond its disc: a disc that moves or
@@ -39,7 +39,7 @@ COPY_MEMORY_STEPS = 3
 
 
 class Subscriptions(Protocol):
-    """What of `services.fabric.ChannelInbox` this needs."""
+    """What of `services.protocol.fabric.ChannelInbox` this needs."""
 
     def subscribe(self, key_expr: str) -> None: ...
 

@@ -14,8 +14,8 @@ import types
 
 import zenoh
 
-from services.config import FabricSettings
-from services.fabric import session_config
+from services.protocol.config import FabricSettings
+from services.protocol.fabric import session_config
 
 
 def main() -> int:

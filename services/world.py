@@ -14,8 +14,8 @@ Rules (the same as the simulator's world, robot_agent/sim/runner.py):
   reqno robots' work counts; at `work` the task is achieved.
 - Every step it publishes WorldState; events (work, achieved, kill, revive, end) go to
   `mrcf/world/events` and to DATA_DIR/traces/{mission}/world.jsonl, the world half of
-  the deployment's trace (services/deploy_trace.py merges it with the agents' halves).
-- Presence (services/presence.py): a robot is dead once its liveliness token is gone
+  the deployment's trace (services/protocol/deploy_trace.py merges it with the agents' halves).
+- Presence (services/protocol/presence.py): a robot is dead once its liveliness token is gone
   while the world's own session stays connected; a router restart kills nobody. A dead
   robot is alive again (`revive`) when its token is back and its Effort carries a later
   incarnation than the one that died (its agent dropped its roles and starts afresh:
@@ -45,13 +45,13 @@ import zenoh
 
 from robot_agent.core.model import Task
 from robot_agent.sim.physics import tally_work
-from services import keys
-from services.config import DeploymentSettings
-from services.fabric import ChannelInbox, Publishers, connected, open_session
-from services.mission import MissionError, parse_mission
-from services.presence import Presence
-from services.trace import Event
-from services.wire import (
+from services.protocol import keys
+from services.protocol.config import DeploymentSettings
+from services.protocol.fabric import ChannelInbox, Publishers, connected, open_session
+from services.protocol.mission import MissionError, parse_mission
+from services.protocol.presence import Presence
+from services.protocol.trace import Event
+from services.protocol.wire import (
     Ack,
     Control,
     Effort,

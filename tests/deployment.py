@@ -23,10 +23,10 @@ from typing import Any
 import httpx
 import psutil
 
-from services.deploy_trace import merge
-from services.mission import load_mission
-from services.testbed import ROOT, free_port, wait_for
-from services.validator import format_violations, validate
+from services.devtools.testbed import ROOT, free_port, wait_for
+from services.lab.validator import format_violations, validate
+from services.protocol.deploy_trace import merge
+from services.protocol.mission import load_mission
 
 TOKEN = "e2e-secret-token"
 MISSION = ROOT / "missions" / "construction-9.json"
@@ -101,7 +101,7 @@ def deployed(tmp_path: Path, tick: float = 0.1) -> Iterator[Deployment]:
     api_port, faults_port, zenoh_port = free_port(), free_port(), free_port()
     proc = subprocess.Popen(
         [
-            sys.executable, "-m", "services.cli", "up", "--no-mission",
+            sys.executable, "-m", "services.devtools.cli", "up", "--no-mission",
             "--zenoh-port", str(zenoh_port), "--api-port", str(api_port),
             "--faults-port", str(faults_port), "--data-dir", str(data),
             "--tick", str(tick), "--token", TOKEN,

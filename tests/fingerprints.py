@@ -24,12 +24,12 @@ from pathlib import Path
 
 from robot_agent.core.model import MissionSpec, RobotSpec
 from robot_agent.sim.runner import PlannerFactory, SimConfig, run_sim
-from services.bench.instances import read_mrta, read_tsplib
-from services.bench.mrta import mrta_mission, mrta_planner
-from services.bench.mtsp import mtsp_mission
-from services.bench_deploy import generated_mission
-from services.mission import load_mission, parse_mission
-from services.trace import dumps
+from services.lab.bench.instances import read_mrta, read_tsplib
+from services.lab.bench.mrta import mrta_mission, mrta_planner
+from services.lab.bench.mtsp import mtsp_mission
+from services.lab.bench_deploy import generated_mission
+from services.protocol.mission import load_mission, parse_mission
+from services.protocol.trace import dumps
 
 ROOT = Path(__file__).resolve().parent.parent
 RECORDED = Path(__file__).with_name("trace_fingerprints.json")

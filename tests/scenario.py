@@ -28,9 +28,9 @@ import os
 from pathlib import Path
 
 from robot_agent.sim.runner import SimConfig, Simulation
-from services.mission import load_mission
-from services.trace import Event
-from services.validator import format_violations, validate
+from services.lab.validator import format_violations, validate
+from services.protocol.mission import load_mission
+from services.protocol.trace import Event
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_SHOW = {"role", "warning", "achieved", "kill", "malfunction"}

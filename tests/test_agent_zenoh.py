@@ -15,12 +15,12 @@ import pytest
 
 from robot_agent.core.regions import Regions
 from robot_agent.core.tables import MissionTables
-from services import keys
-from services.bench_deploy import generated_mission
-from services.deploy_trace import merge
-from services.mission import load_mission, parse_mission
-from services.testbed import ROOT, Testbed, Watch, wait_for
-from services.validator import validate
+from services.devtools.testbed import ROOT, Testbed, Watch, wait_for
+from services.lab.bench_deploy import generated_mission
+from services.lab.validator import validate
+from services.protocol import keys
+from services.protocol.deploy_trace import merge
+from services.protocol.mission import load_mission, parse_mission
 
 TRIO = ROOT / "tests" / "scenarios" / "missions" / "trio.json"
 TICK = 0.05

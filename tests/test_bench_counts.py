@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from services.bench.counts import CountsError, parse_cachegrind, per_robot_step, run
+from services.lab.bench.counts import CountsError, parse_cachegrind, per_robot_step, run
 
 SAMPLE = """desc: I1 cache: 65536 B, 64 B, 16-way associative
 cmd: python -c ...
@@ -57,7 +57,7 @@ def test_run_counts_both_series_under_valgrind(tmp_path: Path) -> None:
 def test_the_counts_bench_refuses_bad_arguments(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from services.cli import main
+    from services.devtools.cli import main
 
     with pytest.raises(SystemExit) as exc:
         main(["bench", "counts", "--steps", "0"])
@@ -70,9 +70,9 @@ def test_the_counts_bench_refuses_bad_arguments(
 def test_without_valgrind_the_counts_bench_says_what_to_install(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from services.bench import counts
+    from services.lab.bench import counts
 
-    monkeypatch.setattr("services.bench.counts.shutil.which", lambda _: None)
+    monkeypatch.setattr("services.lab.bench.counts.shutil.which", lambda _: None)
     with pytest.raises(CountsError, match="needs valgrind"):
         counts.run(tmp_path, steps=3, warmup=1, sizes=[(6, 20)])
     assert not (tmp_path / "counts.json").exists()

@@ -7,10 +7,10 @@ import random
 from robot_agent.core.auction import select_covering
 from robot_agent.core.model import MissionSpec, RobotSpec, Task
 from robot_agent.sim.runner import SimConfig, run_sim
-from services.bench.instances import TspInstance, tours_problems
-from services.bench.mtsp import run_mtsp
-from services.bench.solvers import ssi_auction
-from services.validator import validate
+from services.lab.bench.instances import TspInstance, tours_problems
+from services.lab.bench.mtsp import run_mtsp
+from services.lab.bench.solvers import ssi_auction
+from services.lab.validator import validate
 
 
 def _inst(n: int = 16, seed: int = 3) -> TspInstance:

@@ -9,7 +9,7 @@ from functools import cache
 
 import pytest
 
-from services.bench.instances import (
+from services.lab.bench.instances import (
     BENCH_DIR,
     MrtaInstance,
     minsum_reference,
@@ -18,14 +18,14 @@ from services.bench.instances import (
     tours_cost,
     tours_problems,
 )
-from services.bench.mrta_solvers import (
+from services.lab.bench.mrta_solvers import (
     MrtaSchedule,
     check_schedule,
     cpsat_mrta,
     minimal_covers,
     ssi_mrta,
 )
-from services.bench.solvers import ortools_mtsp
+from services.lab.bench.solvers import ortools_mtsp
 
 INSTANCES = [f"problem_instance_1p_00000{i}" for i in range(3)]
 

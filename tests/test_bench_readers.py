@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from services.bench.instances import (
+from services.lab.bench.instances import (
     BENCH_DIR,
     InstanceError,
     TspInstance,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from services.bench.scale import _slope, measure, measure_side_by_side
+from services.lab.bench.scale import _slope, measure, measure_side_by_side
 
 
 def test_slope_of_a_power_law_is_its_exponent() -> None:
@@ -33,7 +33,7 @@ def test_measure_reports_per_robot_step_figures_and_the_field() -> None:
 
 
 def test_dense_side_keeps_ten_robots_per_field() -> None:
-    from services.bench.scale import FIELD, dense_side
+    from services.lab.bench.scale import FIELD, dense_side
 
     assert dense_side(10) == FIELD
     assert math.isclose(dense_side(40), 2 * FIELD)
@@ -48,7 +48,7 @@ def test_the_control_steps_independent_ten_robot_missions_side_by_side() -> None
 def test_run_times_every_size_once_per_round_and_keeps_the_fastest(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from services.bench import scale
+    from services.lab.bench import scale
 
     monkeypatch.setattr(scale, "TEAM_SERIES", [(10, 20), (20, 40)])
     monkeypatch.setattr(scale, "TASK_SERIES", [(10, 20), (10, 40)])
@@ -81,8 +81,8 @@ def test_run_times_every_size_once_per_round_and_keeps_the_fastest(
 
 def test_measure_counts_the_completions_each_robot_learnt() -> None:
     from robot_agent.sim.runner import SimConfig, Simulation
-    from services.bench_deploy import generated_mission
-    from services.mission import parse_mission
+    from services.lab.bench_deploy import generated_mission
+    from services.protocol.mission import parse_mission
 
     row = measure(robots=12, tasks=40, steps=80, side=100.0)
     # the same run again, to count what every robot knows at its end
@@ -96,7 +96,7 @@ def test_measure_counts_the_completions_each_robot_learnt() -> None:
 
 
 def test_larger_teams_run_only_the_constant_density_series(tmp_path: Path) -> None:
-    from services.bench import scale
+    from services.lab.bench import scale
 
     report = scale.run_larger(tmp_path, [10, 20], steps=4, rounds=2)
     rows = report["team_series"]
@@ -112,7 +112,7 @@ def test_larger_teams_run_only_the_constant_density_series(tmp_path: Path) -> No
 def test_the_cli_takes_larger_team_sizes_of_large_teams_only(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from services.cli import main
+    from services.devtools.cli import main
 
     for bad, why in (("5,200", "at least 10"), ("200", "at least two different")):
         with pytest.raises(SystemExit) as exc:

@@ -6,7 +6,7 @@ import pytest
 
 
 def test_the_teams_bench_runs_and_validates_every_run() -> None:
-    from services.bench.teams import cell
+    from services.lab.bench.teams import cell
 
     row = cell(robots=12, loss=0.3, seeds=2)
     assert row["runs"] == 2 and row["killed"] == 1 and len(row["steps"]) == 2
@@ -15,7 +15,7 @@ def test_the_teams_bench_runs_and_validates_every_run() -> None:
 
 
 def test_the_teams_bench_refuses_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
-    from services.cli import main
+    from services.devtools.cli import main
 
     for bad in (["--robots", "30,x"], ["--robots", "5"], ["--loss", "1.5"], ["--seeds", "0"]):
         with pytest.raises(SystemExit) as exc:

@@ -25,7 +25,7 @@ from typing import Any
 import psutil
 import pytest
 
-from services.chaos import (
+from services.devtools.chaos import (
     DELAY_MS,
     DROP_RATE,
     INFRA,
@@ -43,7 +43,7 @@ from services.chaos import (
     render_markdown,
     summarize,
 )
-from services.testbed import ROOT
+from services.devtools.testbed import ROOT
 
 TEAM = [f"r{i}" for i in range(1, 10)]
 WINDOW = (2.5, 15.0)
@@ -241,7 +241,7 @@ def leftovers(root: Path) -> list[int]:
 def test_a_campaign_run_end_to_end(tmp_path: Path) -> None:
     out = tmp_path / "chaos"
     argv = [
-        sys.executable, "-m", "services.cli", "chaos", "--runs", "1", "--seed", "11",
+        sys.executable, "-m", "services.devtools.cli", "chaos", "--runs", "1", "--seed", "11",
         "--kinds", "robot_kill,commander_kill", "--count", "2", "--out", str(out),
         "--timeout-s", "90",
     ]  # fmt: skip
@@ -276,7 +276,7 @@ def test_a_campaign_run_end_to_end(tmp_path: Path) -> None:
     trace = Path(run["trace_dir"])
     assert (trace / "world.jsonl").exists()
     check = subprocess.run(
-        [sys.executable, "-m", "services.cli", "trace", "check", str(trace), "--json"],
+        [sys.executable, "-m", "services.devtools.cli", "trace", "check", str(trace), "--json"],
         cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert check.returncode == (1 if run["violations"] else 0), check.stdout + check.stderr

@@ -13,7 +13,7 @@ MISSION = ROOT / "missions" / "construction-9.json"
 
 def mrcf(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
+        [sys.executable, "-m", "services.devtools.cli", *args],
         cwd=ROOT,
         capture_output=True,
         text=True,

@@ -24,7 +24,7 @@ import uvicorn
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
-from services.cli import main
+from services.devtools.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "missions" / "construction-9.json"
@@ -201,7 +201,7 @@ def test_connection_refused_is_one_clear_line(capsys: pytest.CaptureFixture[str]
 def test_connection_refused_from_the_real_command() -> None:
     url = f"http://127.0.0.1:{_free_port()}"
     proc = subprocess.run(
-        [sys.executable, "-m", "services.cli", "status", "--api", url],
+        [sys.executable, "-m", "services.devtools.cli", "status", "--api", url],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -296,7 +296,7 @@ def test_mission_list_abort_and_status(
 def test_a_422_message_that_names_its_place_is_not_prefixed_twice() -> None:
     import httpx
 
-    from services.launcher import http_error_lines
+    from services.devtools.launcher import http_error_lines
 
     detail = [
         {"loc": ["body", "tasks"], "msg": "tasks: 4097 tasks; at most 4096", "type": "t"},

@@ -27,10 +27,10 @@ import zenoh
 
 from mission_commander.config import CommanderSettings
 from mission_commander.main import create_app
-from services import keys
-from services.fabric import Publishers, session_config
-from services.testbed import free_port, wait_for, zenoh_router
-from services.wire import (
+from services.devtools.testbed import free_port, wait_for, zenoh_router
+from services.protocol import keys
+from services.protocol.fabric import Publishers, session_config
+from services.protocol.wire import (
     Ack,
     Control,
     MissionPackage,

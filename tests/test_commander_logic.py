@@ -43,10 +43,10 @@ from mission_commander.lifecycle import (
 )
 from mission_commander.store import MissionRow, Store
 from robot_agent.core.messages import Status
-from services import keys, wire
-from services.fabric import Received
-from services.mission import Mission
-from services.wire import (
+from services.protocol import keys, wire
+from services.protocol.fabric import Received
+from services.protocol.mission import Mission
+from services.protocol.wire import (
     MAX_LISTINGS,
     MAX_PACKAGE,
     MAX_PAYLOAD,

@@ -34,7 +34,7 @@ import httpx
 import psutil
 import pytest
 
-from services.testbed import wait_for
+from services.devtools.testbed import wait_for
 from tests.deployment import (
     MISSION,
     Deployment,

@@ -1,6 +1,6 @@
 """Well-formed but hostile messages reach the core: it never raises.
 
-The wire (services/wire.py) lets through any message of the right shape: ids that match
+The wire (services/protocol/wire.py) lets through any message of the right shape: ids that match
 the pattern, finite numbers. A peer can still lie: name tasks or robots that do not
 exist, award coalitions of strangers, claim to lead a task it never won, send costs of
 1e300 or -1e300, re-broadcast knowledge of tasks that are not in the mission. Hypothesis
@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 from robot_agent.core import messages as m
 from robot_agent.core.robot import RobotCore
 from robot_agent.core.tables import MissionTables
-from services.mission import load_mission
-from services.testbed import ROOT
+from services.devtools.testbed import ROOT
+from services.protocol.mission import load_mission
 from tests.core_helpers import Link
 
 SPEC = load_mission(ROOT / "missions" / "construction-9.json").to_spec()

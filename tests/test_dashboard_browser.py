@@ -42,7 +42,7 @@ import pytest
 from playwright.sync_api import ConsoleMessage, Page, expect, sync_playwright
 
 from mission_commander.routes.dashboard import STATIC_DIR
-from services.testbed import ROOT, free_port, wait_for
+from services.devtools.testbed import ROOT, free_port, wait_for
 from tests.deployment import TOKEN, Deployment, deployed, stop_process
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -264,16 +264,16 @@ def test_dashboard_stays_responsive_with_30_robots_and_200_tasks(tmp_path: Path)
     mission.write_text(json.dumps(big_mission()))
     trace = tmp_path / "big.jsonl"
     sim = subprocess.run(
-        [sys.executable, "-m", "services.cli", "sim", "--mission", str(mission), "--seed", "1",
-         "--loss", "0.1", "--trace", str(trace)],
+        [sys.executable, "-m", "services.devtools.cli", "sim", "--mission", str(mission),
+         "--seed", "1", "--loss", "0.1", "--trace", str(trace)],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert sim.returncode == 0, sim.stdout + sim.stderr
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "replay", str(trace), "--mission", str(mission),
-         "--port", str(port), "--paused"],
+        [sys.executable, "-m", "services.devtools.cli", "replay", str(trace),
+         "--mission", str(mission), "--port", str(port), "--paused"],
         cwd=ROOT,
         stdout=(tmp_path / "replay.log").open("wb"),
         stderr=subprocess.STDOUT,

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 from robot_agent.sim.runner import SimConfig, run_sim
-from services.mission import load_mission
-from services.trace import dumps
+from services.protocol.mission import load_mission
+from services.protocol.trace import dumps
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "missions" / "construction-9.json"
@@ -19,8 +19,8 @@ CONFIG = SimConfig(seed=11, loss=0.4, kills=(("r6", 30),), malfunctions=(("r4", 
 SCRIPT = """
 import sys
 from robot_agent.sim.runner import SimConfig, run_sim
-from services.mission import load_mission
-from services.trace import dumps
+from services.protocol.mission import load_mission
+from services.protocol.trace import dumps
 spec = load_mission(sys.argv[1]).to_spec()
 cfg = SimConfig(seed=11, loss=0.4, kills=(("r6", 30),), malfunctions=(("r4", 20),))
 sys.stdout.write(dumps(run_sim(spec, cfg).trace))

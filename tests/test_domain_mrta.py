@@ -17,10 +17,10 @@ from robot_agent.core.messages import Command
 from robot_agent.core.model import MissionSpec, RobotSpec, Task, covers
 from robot_agent.executor import KinematicExecutor
 from robot_agent.sim.runner import SimConfig, Simulation
-from services.bench.instances import BENCH_DIR, MrtaInstance, read_mrta
-from services.bench.mrta import mrta_mission, mrta_planner, run_mrta
-from services.mission import load_mission
-from services.validator import validate
+from services.lab.bench.instances import BENCH_DIR, MrtaInstance, read_mrta
+from services.lab.bench.mrta import mrta_mission, mrta_planner, run_mrta
+from services.lab.validator import validate
+from services.protocol.mission import load_mission
 
 ROOT = Path(__file__).resolve().parent.parent
 NAMES = ["000000", "000001", "000002"]
@@ -99,8 +99,8 @@ def test_plan_is_deterministic_and_cached() -> None:
     _, c = _plan(inst)
     assert c == a
     script = (
-        "import sys; from services.bench.instances import read_mrta;"
-        "from services.bench.mrta import mrta_mission;"
+        "import sys; from services.lab.bench.instances import read_mrta;"
+        "from services.lab.bench.mrta import mrta_mission;"
         "from robot_agent.core.domains.mrta import plan_makespan;"
         "i = read_mrta(sys.argv[1]); m = mrta_mission(i);"
         "print(plan_makespan(m.team, m.tasks, i.locations[-1]))"

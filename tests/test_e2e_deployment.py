@@ -21,8 +21,8 @@ from typing import Any
 import httpx
 import pytest
 
-from services.testbed import wait_for
-from services.wire import MAX_PAYLOAD, MAX_TASKS
+from services.devtools.testbed import wait_for
+from services.protocol.wire import MAX_PAYLOAD, MAX_TASKS
 from tests.deployment import (
     Deployment,
     achieved_at_least,

@@ -18,8 +18,8 @@ import pytest
 
 from robot_agent.core.model import MissionSpec, RobotSpec, Task
 from robot_agent.sim.runner import SimConfig, SimResult
-from services import experiment
-from services.experiment import (
+from services.lab import experiment
+from services.lab.experiment import (
     GridResult,
     RunRecord,
     failure_schedule,
@@ -272,9 +272,9 @@ class _FakeSim:
 @pytest.fixture
 def fake_sim(monkeypatch: pytest.MonkeyPatch) -> _FakeSim:
     spec = _spec()
-    mission_mod = types.ModuleType("services.mission")
+    mission_mod = types.ModuleType("services.protocol.mission")
     mission_mod.load_mission = lambda path: types.SimpleNamespace(to_spec=lambda: spec)  # type: ignore[attr-defined]
-    validator_mod = types.ModuleType("services.validator")
+    validator_mod = types.ModuleType("services.lab.validator")
 
     def validate(mission: MissionSpec, trace: list[dict[str, Any]]) -> list[_Violation]:
         assert trace, "validate must see the trace before it is dropped"
@@ -282,8 +282,8 @@ def fake_sim(monkeypatch: pytest.MonkeyPatch) -> _FakeSim:
         return [_Violation(0, "fake-rule", "t1", "r1", "step 0: lossy")] if lossy else []
 
     validator_mod.validate = validate  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "services.mission", mission_mod)
-    monkeypatch.setitem(sys.modules, "services.validator", validator_mod)
+    monkeypatch.setitem(sys.modules, "services.protocol.mission", mission_mod)
+    monkeypatch.setitem(sys.modules, "services.lab.validator", validator_mod)
     sim = _FakeSim()
     monkeypatch.setattr(experiment, "run_sim", sim)
     return sim

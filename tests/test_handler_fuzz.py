@@ -35,14 +35,14 @@ from hypothesis import strategies as st
 
 from mission_commander.fleet import Fleet, Tally
 from netem.injector import FaultInjector
-from netem.rules import FaultRules
 from robot_agent.agent import Agent
 from robot_agent.core.model import RobotSpec
-from services import keys
-from services.config import DeploymentSettings
-from services.fabric import ChannelInbox, Publishers, Received
-from services.mission import MissionError, parse_mission
-from services.wire import (
+from services.protocol import keys
+from services.protocol.config import DeploymentSettings
+from services.protocol.fabric import ChannelInbox, Publishers, Received
+from services.protocol.faults import FaultRules
+from services.protocol.mission import MissionError, parse_mission
+from services.protocol.wire import (
     Ack,
     AgentEvents,
     Control,

@@ -14,7 +14,7 @@ from robot_agent.core.model import RobotSpec, Task
 from robot_agent.core.robot import RobotCore
 from robot_agent.core.tables import MissionTables
 from robot_agent.hearing import LINGER_STEPS, RegionHearing
-from services import keys
+from services.protocol import keys
 
 PUSH = frozenset({"push"})
 

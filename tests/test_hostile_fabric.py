@@ -24,15 +24,15 @@ from typing import Any
 import httpx
 import psutil
 
-from netem.rules import FaultRules
-from services import keys
-from services.config import FabricSettings
-from services.deploy_trace import merge
-from services.fabric import Publishers, open_session
-from services.mission import load_mission
-from services.testbed import ROOT, wait_for
-from services.validator import format_violations, validate
-from services.wire import (
+from services.devtools.testbed import ROOT, wait_for
+from services.lab.validator import format_violations, validate
+from services.protocol import keys
+from services.protocol.config import FabricSettings
+from services.protocol.deploy_trace import merge
+from services.protocol.fabric import Publishers, open_session
+from services.protocol.faults import FaultRules
+from services.protocol.mission import load_mission
+from services.protocol.wire import (
     MAX_PAYLOAD,
     Ack,
     AgentEvents,

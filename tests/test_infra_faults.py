@@ -24,7 +24,7 @@ from typing import Any
 import httpx
 import pytest
 
-from services.testbed import wait_for
+from services.devtools.testbed import wait_for
 from tests.deployment import (
     Deployment,
     achieved_at_least,

@@ -28,9 +28,9 @@ from robot_agent.core.regions import Regions
 from robot_agent.core.robot import IDLE_REACH, NEAR_REDRAW, SCOPED_BROADCASTS, RobotCore
 from robot_agent.core.tables import MissionTables
 from robot_agent.sim.runner import SimConfig, Simulation, run_sim
-from services.bench_deploy import generated_mission
-from services.mission import parse_mission
-from services.validator import validate
+from services.lab.bench_deploy import generated_mission
+from services.lab.validator import validate
+from services.protocol.mission import parse_mission
 
 PUSH = frozenset({"push"})
 

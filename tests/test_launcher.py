@@ -1,7 +1,7 @@
 """The local launcher: its plan is compose.yaml exactly (but for the documented remappings),
 and its process mechanics (start order, health, restart policies, clean stop) are real.
 
-The real-process tests run `python -m services.cli up --no-mission --compose FILE` against
+The real-process tests run `python -m services.devtools.cli up --no-mission --compose FILE` against
 small compose files of dummy `python -c` services, so they need none of the deployment's
 own services. They poll against deadlines and never assert on timing.
 """
@@ -27,7 +27,7 @@ import psutil
 import pytest
 import yaml
 
-from services.launcher import (
+from services.devtools.launcher import (
     ComposeError,
     Dependency,
     HttpProbe,
@@ -408,7 +408,7 @@ def launch(tmp_path: Path) -> Iterator[Callable[..., Run]]:
         with log.open("wb") as out:
             proc = subprocess.Popen(
                 [
-                    *(sys.executable, "-m", "services.cli", "up", "--no-mission"),
+                    *(sys.executable, "-m", "services.devtools.cli", "up", "--no-mission"),
                     *("--compose", str(compose), "--data-dir", str(data)),
                     *args,
                 ],

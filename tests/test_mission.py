@@ -1,4 +1,4 @@
-"""Tests of the mission file model (services/mission.py) and of the shipped missions.
+"""Tests of the mission file model (services/protocol/mission.py) and of the shipped missions.
 
 The shipped missions must load and validate and have the promised shape and robustness:
 construction-9 (the paper's domain) stays staffable after any 2 robot failures, warehouse-5
@@ -20,7 +20,7 @@ import pytest
 from pydantic import ValidationError
 
 from robot_agent.core import model as core
-from services.mission import (
+from services.protocol.mission import (
     MAX_ERRORS,
     Mission,
     MissionError,

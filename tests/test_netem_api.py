@@ -28,13 +28,13 @@ import zenoh
 from fastapi import FastAPI
 
 from netem.main import create_app
-from netem.rules import FaultRules
 from netem.schedule import parse_schedule
-from services import keys
-from services.config import DeploymentSettings
-from services.fabric import Inbox, Publishers, session_config
-from services.testbed import free_port, zenoh_router
-from services.wire import KillOrder, MissionAnnounce, RobotAnnounce, decode, encode
+from services.devtools.testbed import free_port, zenoh_router
+from services.protocol import keys
+from services.protocol.config import DeploymentSettings
+from services.protocol.fabric import Inbox, Publishers, session_config
+from services.protocol.faults import FaultRules
+from services.protocol.wire import KillOrder, MissionAnnounce, RobotAnnounce, decode, encode
 
 ROOT = Path(__file__).resolve().parent.parent
 TOKEN = "test-token"

@@ -1,4 +1,5 @@
-"""The agents' netem layer (netem/drop.py) applies the rules as netem/rules.py states them."""
+"""The agents' netem layer (robot_agent/drop.py) applies the rules as
+services/protocol/faults.py states them."""
 
 from __future__ import annotations
 
@@ -6,8 +7,8 @@ import random
 
 import pytest
 
-from netem.drop import DropLayer
-from netem.rules import FaultRule, FaultRules
+from robot_agent.drop import DropLayer
+from services.protocol.faults import FaultRule, FaultRules
 
 NOW = 1_000.0
 

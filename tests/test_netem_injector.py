@@ -7,12 +7,12 @@ from pathlib import Path
 import pytest
 
 from netem.injector import FaultInjector, UnknownRobots, UnknownRule
-from netem.rules import FaultRules
 from netem.schedule import parse_schedule
 from netem.schemas import DelayRequest, DropRequest, KillRequest
-from services import keys
-from services.fabric import Received
-from services.wire import KillOrder, MissionAnnounce, RobotAnnounce, decode, encode
+from services.protocol import keys
+from services.protocol.fabric import Received
+from services.protocol.faults import FaultRules
+from services.protocol.wire import KillOrder, MissionAnnounce, RobotAnnounce, decode, encode
 
 T0 = 1_800_000_000.0
 

@@ -29,8 +29,8 @@ from schemathesis.specs.openapi.checks import status_code_conformance
 from mission_commander.config import CommanderSettings
 from mission_commander.main import create_app as create_commander
 from netem.main import create_app as create_injector
-from services.config import DeploymentSettings
-from services.testbed import zenoh_router
+from services.devtools.testbed import zenoh_router
+from services.protocol.config import DeploymentSettings
 from tests.test_netem_api import serving
 
 TOKEN = "fuzz-token"

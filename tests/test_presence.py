@@ -1,8 +1,9 @@
-"""services/presence.py: deaths confirmed only while connected, blinks forgiven, returns seen."""
+"""services/protocol/presence.py: deaths confirmed only while connected, blinks forgiven,
+returns seen."""
 
 from __future__ import annotations
 
-from services.presence import Presence
+from services.protocol.presence import Presence
 
 
 def test_a_deletion_while_connected_is_confirmed_after_confirm_s() -> None:

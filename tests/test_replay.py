@@ -33,8 +33,8 @@ import httpx
 import pytest
 
 from mission_commander.schemas import CoalitionOut, MissionOut, RobotOut
-from services.replay import Player, load_source
-from services.testbed import ROOT, free_port, wait_for
+from services.devtools.replay import Player, load_source
+from services.devtools.testbed import ROOT, free_port, wait_for
 
 Message = tuple[str, dict[str, Any]]
 
@@ -87,7 +87,16 @@ def replay_server(tmp_path: Path, *args: str) -> Iterator[str]:
     port = free_port()
     log = tmp_path / f"replay-{port}.log"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "replay", *args, "--port", str(port), "--paused"],
+        [
+            sys.executable,
+            "-m",
+            "services.devtools.cli",
+            "replay",
+            *args,
+            "--port",
+            str(port),
+            "--paused",
+        ],
         cwd=ROOT,
         stdout=log.open("wb"),
         stderr=subprocess.STDOUT,
@@ -181,8 +190,9 @@ def check_shapes(snapshot: dict[str, Any]) -> None:
 def sim_trace(tmp_path: Path) -> Path:
     trace = tmp_path / "run.jsonl"
     proc = subprocess.run(
-        [sys.executable, "-m", "services.cli", "sim", "--mission", "missions/construction-9.json",
-         "--seed", "2", "--loss", "0.1", "--kill", "r7@40", "--trace", str(trace)],
+        [sys.executable, "-m", "services.devtools.cli", "sim",
+         "--mission", "missions/construction-9.json", "--seed", "2", "--loss", "0.1",
+         "--kill", "r7@40", "--trace", str(trace)],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -327,7 +337,15 @@ def test_replay_of_a_deployment_trace_directory(
 def test_replay_refuses_what_it_cannot_replay(tmp_path: Path, deploy_dir: Path) -> None:
     def replay(*args: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
-            [sys.executable, "-m", "services.cli", "replay", *args, "--port", str(free_port())],
+            [
+                sys.executable,
+                "-m",
+                "services.devtools.cli",
+                "replay",
+                *args,
+                "--port",
+                str(free_port()),
+            ],
             cwd=ROOT,
             capture_output=True,
             text=True,

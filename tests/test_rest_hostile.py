@@ -29,11 +29,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from netem.main import create_app as create_injector
-from services.config import DeploymentSettings
-from services.http_limits import MAX_ECHO
-from services.mission import MAX_ERRORS
-from services.testbed import ProcessSet, free_port, wait_for, zenoh_router
-from services.wire import MAX_PACKAGE
+from services.devtools.testbed import ProcessSet, free_port, wait_for, zenoh_router
+from services.protocol.config import DeploymentSettings
+from services.protocol.http_limits import MAX_ECHO
+from services.protocol.mission import MAX_ERRORS
+from services.protocol.wire import MAX_PACKAGE
 from tests.test_commander_api import FakeRobot, FakeWorld
 from tests.test_netem_api import serving
 
@@ -378,7 +378,7 @@ def test_an_upload_just_under_the_limit_is_read(http: httpx.Client) -> None:
 
 def test_an_upload_of_thousands_of_problems_lists_a_hundred(commander: CommanderProcess) -> None:
     """80,000 unknown dependencies (0.8 MB): the validator builds at most MAX_ERRORS
-    problems (services/mission.py), the last saying more were found, and /health answers
+    problems (services/protocol/mission.py), the last saying more were found, and /health answers
     all along (the validation runs off the event loop anyway)."""
     done = slow_upload(commander)
     errors = assert_small_error(done.response, 422, MANY_ERRORS)["detail"]

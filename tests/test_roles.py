@@ -28,7 +28,7 @@ from robot_agent.core.model import Task
 from robot_agent.core.robot import RobotCore
 from robot_agent.core.states import TaskState
 from robot_agent.sim.runner import SimConfig, Simulation
-from services.mission import load_mission
+from services.protocol.mission import load_mission
 from tests.core_helpers import (
     BOTH,
     FIND,

@@ -12,8 +12,8 @@ from robot_agent.core.robot import GRID_MIN_TASKS
 from robot_agent.core.selection import select
 from robot_agent.core.spatial import GridLayout, TaskGrid
 from robot_agent.sim.runner import SimConfig, Simulation
-from services.bench_deploy import generated_mission
-from services.mission import parse_mission
+from services.lab.bench_deploy import generated_mission
+from services.protocol.mission import parse_mission
 
 coord = st.floats(min_value=-50, max_value=150, allow_nan=False)
 OPS = ["add", "remove", "search"]

@@ -23,8 +23,8 @@ from typing import Any
 import pytest
 
 from mission_commander.store import MissionRow, Store
-from services.testbed import ROOT
-from services.trace_check import TraceCheckError, check_dir
+from services.devtools.testbed import ROOT
+from services.devtools.trace_check import TraceCheckError, check_dir
 
 MINI: dict[str, Any] = {
     "name": "mini",
@@ -86,7 +86,7 @@ def mission_file(root: Path) -> Path:
 
 def mrcf(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
+        [sys.executable, "-m", "services.devtools.cli", *args],
         cwd=ROOT,
         capture_output=True,
         text=True,

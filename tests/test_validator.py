@@ -15,8 +15,8 @@ from typing import Any
 import pytest
 
 from robot_agent.core.model import MissionSpec, RobotSpec, Task
-from services.trace import Event
-from services.validator import RULES, Violation, format_violations, validate
+from services.lab.validator import RULES, Violation, format_violations, validate
+from services.protocol.trace import Event
 
 MISSION = MissionSpec(
     name="box-push",

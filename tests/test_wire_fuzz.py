@@ -3,7 +3,7 @@
 Every payload on the fabric reaches `decode_message` (coordination keys) or `decode(M, ...)`
 (every other key), so whatever bytes anyone puts there must end as a WireError, which
 the drivers count and drop. A RecursionError or ValueError escaping instead kills the
-receiving process (before services/wire.py's depth guard, one 100 kB bracket bomb on a
+receiving process (before services/protocol/wire.py's depth guard, one 100 kB bracket bomb on a
 coordination key made 8 of 9 agents exit).
 
 - `HOSTILE`: a corpus of the payloads known to hurt (nesting bombs, huge numbers, NaN,
@@ -32,11 +32,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from netem.rules import FaultRule, FaultRules
 from robot_agent.core import messages as core
-from services import wire
-from services.mission import MissionError, parse_mission
-from services.wire import (
+from services.protocol import wire
+from services.protocol.faults import FaultRule, FaultRules
+from services.protocol.mission import MissionError, parse_mission
+from services.protocol.wire import (
     MAX_PACKAGE,
     MAX_PAYLOAD,
     MAX_TASKS,
@@ -194,9 +194,13 @@ def _subclasses(cls: type[WireModel]) -> list[type[WireModel]]:
 
 
 # Every model a decoder is asked for: the deployment's and the core messages' (decode_message
-# validates into those first), wherever they are defined (services.wire, netem.rules).
+# validates into those first), wherever they are defined (services.protocol.wire, .faults).
 WIRE_MODELS = sorted(
-    {m for m in _subclasses(WireModel) if m.__module__ in ("services.wire", "netem.rules")},
+    {
+        m
+        for m in _subclasses(WireModel)
+        if m.__module__ in ("services.protocol.wire", "services.protocol.faults")
+    },
     key=lambda m: m.__name__,
 )
 CORE_MODELS = [wire._MODELS[m.kind] for m in CORE_EXAMPLES]
@@ -772,7 +776,7 @@ def test_parse_mission_on_the_corpus_of_missions() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m tests.test_wire_fuzz [COMMIT]`: decode_message on a typical Status with
-    the working tree's services/wire.py against the one of COMMIT (default 3a82ad3, before
+    the working tree's services/protocol/wire.py against the one of COMMIT (default 3a82ad3, before
     the depth guard), alternating in one process, best of 400 rounds of 500 calls each."""
     import importlib.util
     import subprocess
@@ -784,7 +788,7 @@ def main(argv: list[str] | None = None) -> int:
 
     commit = (argv if argv is not None else sys.argv[1:])[:1] or ["3a82ad3"]
     source = subprocess.run(
-        ["git", "show", f"{commit[0]}:services/wire.py"],
+        ["git", "show", f"{commit[0]}:services/protocol/wire.py"],
         capture_output=True,
         check=True,
         cwd=Path(__file__).parent,

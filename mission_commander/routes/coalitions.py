@@ -10,7 +10,7 @@ from fastapi import APIRouter
 
 from mission_commander.deps import CommanderDep
 from mission_commander.schemas import CoalitionOut
-from services.http_limits import GuardedRoute, error_responses
+from services.protocol.http_limits import GuardedRoute, error_responses
 
 router = APIRouter(prefix="/coalitions", tags=["coalitions"], route_class=GuardedRoute)
 

@@ -3,7 +3,7 @@
 The page (mission_commander/static/: index.html, app.js, style.css; plain JavaScript
 modules and SVG, no build step, nothing fetched from the internet) draws the map, the task
 DAG, the coalitions and robots, the event log, charts and the controls, all fed live by
-`GET /api/v1/events` (see routes/events.py). `services/replay.py` serves the very same
+`GET /api/v1/events` (see routes/events.py). `services/devtools/replay.py` serves the very same
 files over a recorded trace.
 
 Rules:
@@ -44,8 +44,8 @@ from fastapi.staticfiles import StaticFiles
 from mission_commander.commander import UnknownMission
 from mission_commander.config import CommanderSettings
 from mission_commander.deps import CommanderDep, MissionId, RuleId, SettingsDep, TokenDep
-from services import launcher
-from services.http_limits import GuardedRoute, error_responses
+from services.devtools import launcher
+from services.protocol.http_limits import GuardedRoute, error_responses
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 INDEX = STATIC_DIR / "index.html"

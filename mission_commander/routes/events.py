@@ -13,7 +13,7 @@ from fastapi import APIRouter
 from sse_starlette import EventSourceResponse
 
 from mission_commander.deps import CommanderDep
-from services.http_limits import GuardedRoute, error_responses
+from services.protocol.http_limits import GuardedRoute, error_responses
 
 router = APIRouter(tags=["events"], route_class=GuardedRoute)
 

@@ -10,7 +10,7 @@ from fastapi import APIRouter
 
 from mission_commander.deps import CommanderDep
 from mission_commander.schemas import Health
-from services.http_limits import GuardedRoute, error_responses
+from services.protocol.http_limits import GuardedRoute, error_responses
 
 router = APIRouter(tags=["health"], route_class=GuardedRoute)
 

@@ -7,7 +7,7 @@ Rules:
   | aborted).
 - 422 lists every problem as FastAPI does (`loc`, `msg`, `type`); 409 when another mission
   is active or the mission already ended; 404 for an unknown id.
-- Hostile input (services/http_limits.py): the upload is at most MRCF_MAX_BODY_BYTES (413
+- Hostile input (services/protocol/http_limits.py): the upload is at most MRCF_MAX_BODY_BYTES (413
   before it is read), needs `application/json` (415) and the token before it is parsed
   (401); `after` is bounded to SQLite's integers (0 .. 2**63-1) and `limit` to 1 .. 10,000,
   so a query parameter is a 422 naming it, never a 500.
@@ -30,8 +30,8 @@ from mission_commander.commander import Commander, MissionConflict, UnknownMissi
 from mission_commander.deps import CommanderDep, MissionId, TokenDep
 from mission_commander.lifecycle import LiveRobot, MissionRecord, UploadRejected, validate_upload
 from mission_commander.schemas import EventOut, MissionOut, Submitted
-from services.http_limits import GuardedRoute, error_responses
-from services.wire import MAX_TASKS, fabric_limits
+from services.protocol.http_limits import GuardedRoute, error_responses
+from services.protocol.wire import MAX_TASKS, fabric_limits
 
 router = APIRouter(prefix="/missions", tags=["missions"], route_class=GuardedRoute)
 
@@ -101,7 +101,7 @@ async def submit_mission(
     mission: Annotated[
         dict[str, Any],
         Body(
-            description="A mission file (services/mission.py). Without `team`, the live"
+            description="A mission file (services/protocol/mission.py). Without `team`, the live"
             " robots are the team.",
             examples=[MISSION_EXAMPLE],
         ),

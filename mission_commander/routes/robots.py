@@ -6,7 +6,7 @@ from fastapi import APIRouter, HTTPException, status
 
 from mission_commander.deps import CommanderDep, RobotId
 from mission_commander.schemas import RobotOut
-from services.http_limits import GuardedRoute, error_responses
+from services.protocol.http_limits import GuardedRoute, error_responses
 
 router = APIRouter(prefix="/robots", tags=["robots"], route_class=GuardedRoute)
 

@@ -11,7 +11,7 @@ from fastapi import APIRouter
 
 from netem.deps import BackendsDep
 from netem.schemas import Backends
-from services.http_limits import GuardedRoute
+from services.protocol.http_limits import GuardedRoute
 
 router = APIRouter(tags=["backends"], route_class=GuardedRoute)
 

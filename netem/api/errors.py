@@ -7,7 +7,7 @@ starting with "path"); `reason` is the message without pydantic's
 "Value error, " prefix. `loc` and `msg` carry the same, so generic FastAPI clients (and
 `mrcf faults`) print one `field: reason` line per error. Nothing is echoed whole: fields
 and reasons are cut to a few hundred characters and at most 100 errors are listed
-(services/http_limits.py `clip_errors`).
+(services/protocol/http_limits.py `clip_errors`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from netem.schemas import FAULT_TYPES
-from services.http_limits import clip_errors
+from services.protocol.http_limits import clip_errors
 
 PARAMETER_SOURCES = ("path", "query", "header", "cookie")
 

@@ -6,7 +6,7 @@ target, how it was killed (sigkill or kill_order). Kill targets must be known ag
 (`GET /agents`), else 404 and nobody is killed. DELETE of an id that is not an active
 rule is 404. Mutations need the bearer token when MRCF_API_TOKEN is set; it is checked
 before the body is read (401), a body that is not `application/json` is 415 and one over
-the injector's limit 413 (services/http_limits.py).
+the injector's limit 413 (services/protocol/http_limits.py).
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from fastapi import APIRouter, Body, HTTPException, Path, status
 
 from netem.deps import Authorized, InjectorDep
 from netem.injector import UnknownRobots, UnknownRule
-from netem.rules import FaultRule
 from netem.schemas import FaultCreated, FaultRequest, FaultsView, ResetDone
-from services.http_limits import GuardedRoute, error_responses
+from services.protocol.faults import FaultRule
+from services.protocol.http_limits import GuardedRoute, error_responses
 
 router = APIRouter(tags=["faults"], route_class=GuardedRoute)
 

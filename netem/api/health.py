@@ -6,7 +6,7 @@ from fastapi import APIRouter
 
 from netem.deps import InjectorDep
 from netem.schemas import Health
-from services.http_limits import GuardedRoute, error_responses
+from services.protocol.http_limits import GuardedRoute, error_responses
 
 router = APIRouter(tags=["health"], route_class=GuardedRoute)
 

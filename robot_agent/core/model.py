@@ -2,7 +2,7 @@
 
 Rules:
 - These are plain frozen dataclasses: the core must not depend on pydantic or any I/O
-  library. `services.mission` validates JSON into pydantic models and converts them here.
+  library. `services.protocol.mission` validates JSON into pydantic models and converts them here.
 - Time is counted in steps (integers). A robot moves `speed` world units per step.
 - A robot qualifies for a task when its capabilities are a superset of `reqcap` and,
   if the task has a `jointcap` (skills its coalition must cover jointly: each held by at

@@ -6,7 +6,7 @@ within its neighbourhood disc (a completion also when a task depending on it doe
 drivers use these regions to avoid handing a robot what it would drop:
 - the simulator's routing index (`robot_agent/sim/interest.py`);
 - a deployment's Zenoh keys: an agent publishes a task broadcast to its regions' keys and
-  subscribes to the regions it hears (`services/keys.py`, `robot_agent/agent.py`).
+  subscribes to the regions it hears (`services/protocol/keys.py`, `robot_agent/agent.py`).
 
 Regions are coarse cells over every task's site (about NEAR_TASKS / 2 tasks each): a
 robot's disc overlaps a few of them. They follow from the mission alone, so every robot

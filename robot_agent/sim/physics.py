@@ -12,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 
 from robot_agent.core.model import Task, covers
-from services.trace import Event
+from services.protocol.trace import Event
 
 
 def tally_work(

@@ -1,0 +1,125 @@
+"""What a user would lose: `lost_items` compares a run's traces (jsonl) with the
+commander's event log and the robots' processes."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+
+def _read_jsonl(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    out: list[dict[str, Any]] = []
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            e = json.loads(line)
+        except ValueError:
+            continue  # empty, or cut short by a SIGKILL
+        if isinstance(e, dict):
+            out.append(e)
+    return out
+
+
+def lost_items(
+    trace_dir: Path,
+    events: Sequence[Mapping[str, Any]] | None,
+    robots: Sequence[str],
+    killed: Iterable[str],
+    processes: Mapping[str, Mapping[str, Any]],
+) -> list[dict[str, Any]]:
+    """What a user would lose (see the rules in services/devtools/chaos/__init__.py): `events` is
+    the commander's event log (None: unreadable), `processes` the robots' entries of
+    launcher.json."""
+    killed = set(killed)
+    out: list[dict[str, Any]] = []
+    world = _read_jsonl(trace_dir / "world.jsonl")
+    if events is None:
+        out.append({"kind": "event_log", "detail": "the commander's event log could not be read"})
+    else:
+        logged: Counter[tuple[str, str]] = Counter()
+        achieved_logged: set[str] = set()
+        kills_logged: set[str] = set()
+        for e in events:
+            raw = e.get("data")
+            data: Mapping[str, Any] = raw if isinstance(raw, dict) else {}
+            source, kind = str(data.get("source", "")), str(e.get("kind", ""))
+            logged[(source, kind)] += 1
+            if source == "world" and kind == "achieved":
+                achieved_logged.add(str(data.get("task")))
+            if source == "world" and kind == "kill":
+                kills_logged.add(str(data.get("robot")))
+        for e in world:
+            if e.get("ev") == "achieved" and str(e.get("task")) not in achieved_logged:
+                out.append(
+                    {
+                        "kind": "achieved_event",
+                        "task": e.get("task"),
+                        "detail": f"{e.get('task')}: achieved by the world at step"
+                        f" {e.get('step')}, missing from the commander's event log",
+                    }
+                )
+            if e.get("ev") == "kill" and str(e.get("robot")) not in kills_logged:
+                out.append(
+                    {
+                        "kind": "kill_event",
+                        "robot": e.get("robot"),
+                        "detail": f"{e.get('robot')}: seen dead by the world at step"
+                        f" {e.get('step')}, missing from the commander's event log",
+                    }
+                )
+        if any(e.get("ev") == "end" for e in world) and not logged[("world", "end")]:
+            out.append({"kind": "end_event", "detail": "the commander's event log lacks the end"})
+        sources = [("world", "work", sum(1 for e in world if e.get("ev") == "work"))]
+        for rid in robots:
+            trace = _read_jsonl(trace_dir / f"{rid}.jsonl")
+            for ev in ("role", "warning"):
+                sources.append((rid, ev, sum(1 for e in trace if e.get("ev") == ev)))
+        for source, ev, n in sources:
+            missing = n - logged[(source, ev)]
+            if missing > 0:
+                out.append(
+                    {
+                        "kind": "events",
+                        "source": source,
+                        "ev": ev,
+                        "missing": missing,
+                        "of": n,
+                        "detail": f"{missing} of {n} {ev} events of {source} missing"
+                        " from the commander's event log",
+                    }
+                )
+    # A robot taken for dead (paused past its lease) is lost only if it never came back:
+    # a `revive` after its last `kill` is the world taking it back as a fresh member.
+    last_kill: dict[str, Mapping[str, Any]] = {}
+    for e in world:
+        rid = str(e.get("robot"))
+        if e.get("ev") == "kill":
+            last_kill[rid] = e
+        elif e.get("ev") == "revive":
+            last_kill.pop(rid, None)
+    for rid, e in sorted(last_kill.items()):
+        if rid not in killed:
+            out.append(
+                {
+                    "kind": "robot",
+                    "robot": rid,
+                    "detail": f"{rid}: marked dead by the world at step {e.get('step')},"
+                    " never killed, never back",
+                }
+            )
+    for rid in robots:
+        proc = processes.get(rid, {})
+        if rid not in killed and proc and proc.get("state") not in ("running", None):
+            out.append(
+                {
+                    "kind": "robot_process",
+                    "robot": rid,
+                    "detail": f"{rid}: its process is {proc.get('state')} (exit code"
+                    f" {proc.get('returncode')}), never killed",
+                }
+            )
+    return out

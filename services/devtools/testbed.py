@@ -1,0 +1,419 @@
+"""A local testbed of real processes: router, world and agents, no mission commander.
+
+Integration tests and the deployment benchmarks use it to run the agents' side of the
+protocol directly: `Testbed` starts a Zenoh router on a free port, `start_team` the world
+and one agent process per robot, `distribute_and_start` does what the commander does
+(the mission package and the start by query/reply, retried until every ack), and `Watch`
+follows WorldState and RobotState.
+
+`start_deployment` runs the whole deployment instead (`mrcf up --no-mission` on free
+ports, the launcher and its 13 services, a data directory of its own) for harnesses such
+as `mrcf chaos` (services/devtools/chaos/); `stop_deployment` stops it and reports leftovers.
+
+Rules: wait by polling against a deadline (never a fixed sleep); every process started
+here is killed, with its whole process group, in `ProcessSet.close()` (call it from a
+`finally`); callbacks only enqueue.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import json
+import os
+import queue
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import httpx
+import psutil
+import zenoh
+
+from robot_agent.core.model import MissionSpec
+from services.protocol import keys
+from services.protocol.fabric import session_config
+from services.protocol.wire import (
+    Ack,
+    Control,
+    MissionPackage,
+    RobotState,
+    RosterEntry,
+    WorldState,
+    decode,
+    encode,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+T = TypeVar("T")
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def wait_for(what: str, check: Callable[[], T | None], timeout: float, every: float = 0.05) -> T:
+    """Poll `check` until it returns something truthy, or fail naming `what`."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = check()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(every)
+
+
+@contextlib.contextmanager
+def zenoh_router() -> Iterator[str]:
+    """A Zenoh router in this process on a free port; yields its endpoint."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(session_config("router", ep))
+    try:
+        yield ep
+    finally:
+        router.close()
+
+
+def port_open(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+class ProcessSet:
+    """Child processes of a test, each in its own session, logs in `log_dir`."""
+
+    def __init__(self, log_dir: Path, env: dict[str, str]) -> None:
+        self.log_dir = log_dir
+        self.env = {**os.environ, **env, "PYTHONUNBUFFERED": "1"}
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        log_dir.mkdir(parents=True, exist_ok=True)
+
+    def start(
+        self, name: str, *args: str, env: dict[str, str] | None = None
+    ) -> subprocess.Popen[bytes]:
+        log = (self.log_dir / f"{name}.log").open("wb")
+        proc = subprocess.Popen(
+            [sys.executable, *args],
+            cwd=ROOT,
+            env={**self.env, **(env or {})},
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        log.close()
+        self.procs[name] = proc
+        return proc
+
+    def log(self, name: str) -> str:
+        path = self.log_dir / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+    def close(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + 10
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=5)
+
+
+class Testbed:
+    """A router on a free port, a client session, and the processes started on it."""
+
+    __test__ = False  # not a pytest test class
+
+    def __init__(self, tmp: Path, extra_env: dict[str, str] | None = None) -> None:
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.data = tmp / "data"
+        env = {"MRCF_ZENOH_ENDPOINT": self.endpoint, "MRCF_DATA_DIR": str(self.data)}
+        self.procs = ProcessSet(tmp / "logs", env | (extra_env or {}))
+        self.session: zenoh.Session | None = None
+        try:
+            self.procs.start("router", "-m", "services.router")
+            wait_for("the router's port", lambda: port_open(self.port), 20)
+            self.session = zenoh.open(session_config("client", self.endpoint))
+        except BaseException:
+            self.procs.close()
+            raise
+
+    def close(self) -> None:
+        try:
+            if self.session is not None:
+                self.session.close()
+        finally:
+            self.procs.close()
+
+    @property
+    def zsession(self) -> zenoh.Session:
+        assert self.session is not None
+        return self.session
+
+    def query(self, key: str, payload: bytes, timeout: float = 1.0) -> Ack | None:
+        for reply in self.zsession.get(key, payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                return decode(Ack, reply.ok.payload.to_bytes())
+        return None
+
+    def alive(self) -> set[str]:
+        replies = self.zsession.liveliness().get(keys.ALIVE_ALL, timeout=1.0)
+        return {keys.robot_of(str(r.ok.key_expr)) for r in replies if r.ok is not None}
+
+    def start_team(self, spec: MissionSpec, world: bool = True, timeout: float = 60) -> list[str]:
+        if world:
+            self.procs.start("world", "-m", "services.world")
+        for r in spec.team:
+            self.procs.start(
+                r.id,
+                "-m",
+                "robot_agent",
+                "--id",
+                r.id,
+                "--capabilities",
+                ",".join(sorted(r.capabilities)),
+                "--speed",
+                str(r.speed),
+                "--start",
+                f"{r.start[0]},{r.start[1]}",
+            )
+        ids = sorted(r.id for r in spec.team)
+        wait_for("every agent's liveliness token", lambda: set(ids) <= self.alive(), timeout)
+        return ids
+
+    def distribute_and_start(
+        self,
+        mission: dict[str, Any],
+        spec: MissionSpec,
+        mission_id: str,
+        tick_s: float,
+        seed: int = 1,
+    ) -> float:
+        """The commander's job, minimally: package to world and robots, then the start."""
+        roster = [
+            RosterEntry(id=r.id, capabilities=sorted(r.capabilities), speed=r.speed, start=r.start)
+            for r in spec.team
+        ]
+        package = encode(
+            MissionPackage(
+                mission_id=mission_id, mission=mission, roster=roster, tick_s=tick_s, seed=seed
+            )
+        )
+        for key in [keys.WORLD_MISSION, *(keys.mission_query(r.id) for r in spec.team)]:
+            wait_for(f"an ack from {key}", functools.partial(self._acked, key, package), 30)
+        start = Control(op="start", mission_id=mission_id, start_at=time.time() + 0.5)
+        payload = encode(start)
+        for key in [keys.WORLD_CONTROL, *(keys.control_query(r.id) for r in spec.team)]:
+            wait_for(f"a start ack from {key}", functools.partial(self._acked, key, payload), 30)
+        return start.start_at
+
+    def _acked(self, key: str, payload: bytes) -> bool:
+        ack = self.query(key, payload)
+        return ack is not None and ack.ok
+
+
+class Watch:
+    """Latest WorldState and RobotStates, fed by callbacks that only enqueue."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.q: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+
+        def put(sample: zenoh.Sample) -> None:
+            self.q.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+        self.subs = [
+            session.declare_subscriber(keys.WORLD_STATE, put),
+            session.declare_subscriber(keys.STATE_ALL, put),
+        ]
+        self.world: WorldState | None = None
+        self.robots: dict[str, RobotState] = {}
+
+    def pump(self) -> None:
+        while True:
+            try:
+                key, data = self.q.get_nowait()
+            except queue.Empty:
+                return
+            if key == keys.WORLD_STATE:
+                self.world = decode(WorldState, data)
+            else:
+                st = decode(RobotState, data)
+                self.robots[st.robot] = st
+
+    def completed(self) -> bool:
+        self.pump()
+        return self.world is not None and self.world.completed
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+
+
+# --------------------------------------------------------------------------- the deployment
+
+
+def poll(check: Callable[[], T | None], timeout: float, every: float = 0.1) -> T | None:
+    """Like `wait_for`, but None at the deadline instead of raising (for harnesses that
+    record a timeout rather than fail on it)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = check()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            return None
+        time.sleep(every)
+
+
+def process_tree(pid: int) -> set[int]:
+    """The pids of every descendant of `pid` (empty once it is gone)."""
+    try:
+        return {p.pid for p in psutil.Process(pid).children(recursive=True)}
+    except psutil.NoSuchProcess:
+        return set()
+
+
+def process_running(pid: int | None) -> bool:
+    """Whether `pid` is a live process (not a zombie)."""
+    if pid is None or pid <= 0:
+        return False
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+@dataclass
+class LocalDeployment:
+    """`mrcf up --no-mission` on free ports with a data directory of its own.
+
+    `start_deployment` starts it (the launcher runs compose.yaml's services as local
+    processes and restarts them per their policy), `deployment_ready` says when the
+    commander sees the robots announced, `stop_deployment` stops it and returns the pids
+    it had to SIGKILL because stopping the launcher left them behind.
+    """
+
+    proc: subprocess.Popen[bytes]
+    data: Path
+    api: str
+    faults: str
+    zenoh_port: int
+    token: str
+    # Every process the launcher had started by the time the deployment was ready.
+    known: set[int] = field(default_factory=set)
+
+    @property
+    def auth(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"} if self.token else {}
+
+    def plan(self) -> dict[str, Any]:
+        """DATA_DIR/launcher.json ({} while absent or unreadable)."""
+        try:
+            plan: dict[str, Any] = json.loads((self.data / "launcher.json").read_text())
+        except (OSError, ValueError):
+            return {}
+        return plan
+
+    def service(self, name: str) -> dict[str, Any]:
+        services = self.plan().get("services")
+        entry = services.get(name) if isinstance(services, dict) else None
+        return entry if isinstance(entry, dict) else {}
+
+    def pid(self, name: str) -> int | None:
+        pid = self.service(name).get("pid")
+        return int(pid) if isinstance(pid, int) and pid > 0 else None
+
+    def get(self, path: str, timeout: float = 5.0) -> Any:
+        r = httpx.get(f"{self.api}{path}", timeout=timeout)
+        r.raise_for_status()
+        return r.json()
+
+    def try_get(self, path: str, timeout: float = 5.0) -> Any:
+        try:
+            return self.get(path, timeout)
+        except (httpx.HTTPError, ValueError):
+            return None
+
+
+def start_deployment(
+    workdir: Path, tick: float | None = None, token: str | None = None
+) -> LocalDeployment:
+    """Start `mrcf up --no-mission` on free ports, data in workdir/data, its output in
+    workdir/launcher.log. Returns at once; poll `deployment_ready` before using it."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    data = workdir / "data"
+    token = secrets.token_urlsafe(16) if token is None else token
+    api_port, faults_port, zenoh_port = free_port(), free_port(), free_port()
+    argv = [
+        sys.executable, "-m", "services.devtools.cli", "up", "--no-mission",
+        "--zenoh-port", str(zenoh_port), "--api-port", str(api_port),
+        "--faults-port", str(faults_port), "--data-dir", str(data),
+        f"--token={token}",  # one attached value: a token may start with "-"
+    ]  # fmt: skip
+    if tick is not None:
+        argv += ["--tick", str(tick)]
+    with (workdir / "launcher.log").open("wb") as log:
+        proc = subprocess.Popen(
+            argv, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+    return LocalDeployment(
+        proc,
+        data,
+        f"http://127.0.0.1:{api_port}",
+        f"http://127.0.0.1:{faults_port}",
+        zenoh_port,
+        token,
+    )
+
+
+def deployment_ready(dep: LocalDeployment, robots: int = 9) -> bool:
+    """The launcher's plan file exists and the commander sees `robots` robots alive with
+    their specs announced; remembers the launcher's processes for `stop_deployment`."""
+    if dep.proc.poll() is not None or not (dep.data / "launcher.json").exists():
+        return False
+    rows = dep.try_get("/api/v1/robots", timeout=2.0)
+    ready = isinstance(rows, list) and (
+        sum(1 for r in rows if isinstance(r, dict) and r.get("alive") and r.get("speed")) >= robots
+    )
+    if ready:
+        dep.known |= process_tree(dep.proc.pid)
+    return ready
+
+
+def stop_deployment(dep: LocalDeployment, grace_s: float = 40.0) -> list[int]:
+    """SIGTERM the launcher (it stops its services), SIGKILL its group if it does not
+    exit within `grace_s`; then SIGKILL every process it started that is still running
+    and return those leftovers (empty when the launcher cleaned up after itself)."""
+    known = dep.known | process_tree(dep.proc.pid)
+    if dep.proc.poll() is None:
+        dep.proc.send_signal(signal.SIGTERM)
+        try:
+            dep.proc.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(dep.proc.pid, signal.SIGKILL)
+            dep.proc.wait(timeout=10)
+    leftovers = sorted(pid for pid in known if process_running(pid))
+    for pid in leftovers:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return leftovers

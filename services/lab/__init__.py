@@ -1,0 +1,1 @@
+"""The benchmark lab: experiments, benchmarks, the trace validator (see docs/design.md)."""

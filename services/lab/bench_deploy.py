@@ -1,0 +1,261 @@
+"""Deployment benchmarks: real processes on a real Zenoh router (services/devtools/testbed.py).
+
+- `speed`: one mission deployed at 0% loss; wall time from start to completion, against
+  the simulator's steps for the same mission and seed times the tick.
+- `latency`: coordination-message latency between two processes on loopback: a real
+  Status payload published by one process, decoded by another (the agents' code path:
+  reliable publisher, callback that only enqueues, drain, wire decode) and echoed back.
+  One-way latency = round trip / 2. Agents read their inbox once per tick, so in a
+  running mission a message also waits up to one tick for the receiver's next step.
+- `ticks`: N agents (default 30) on one machine run a generated mission; the tick overrun
+  rate is overrun ticks / ticks over all agents (a tick overruns when it starts more than
+  half a tick late or a step is skipped).
+
+Numbers go to stdout as JSON; nothing here is a test (the machines are shared and noisy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import random
+import statistics
+import struct
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from robot_agent.core.messages import Status
+from robot_agent.sim.runner import SimConfig, run_sim
+from services.devtools.testbed import ROOT, Testbed, Watch, wait_for
+from services.lab.validator import validate
+from services.protocol import keys
+from services.protocol.deploy_trace import merge
+from services.protocol.fabric import Publishers
+from services.protocol.mission import load_mission, parse_mission
+from services.protocol.wire import encode_message
+
+
+def bench_speed(mission_path: Path, tick: float, seed: int) -> dict[str, Any]:
+    spec = load_mission(mission_path).to_spec()
+    sim = run_sim(spec, SimConfig(seed=seed, loss=0.0))
+    with tempfile.TemporaryDirectory() as tmp:
+        bed = Testbed(Path(tmp))
+        try:
+            bed.start_team(spec)
+            watch = Watch(bed.zsession)
+            try:
+                start_at = bed.distribute_and_start(
+                    json.loads(mission_path.read_text()), spec, "bench-speed", tick, seed
+                )
+                wait_for("mission completion", watch.completed, sim.steps * tick * 4 + 60)
+                wall = time.time() - start_at
+                assert watch.world is not None
+                world_steps = watch.world.step + 1
+                overruns = sum(s.tick_overruns for s in watch.robots.values())
+                ticks = sum(s.ticks for s in watch.robots.values())
+            finally:
+                watch.close()
+            violations = validate(spec, merge(spec, bed.data / "traces" / "bench-speed"))
+        finally:
+            bed.close()
+    return {
+        "mission": spec.name,
+        "tick_s": tick,
+        "sim_steps": sim.steps,
+        "sim_steps_x_tick_s": round(sim.steps * tick, 2),
+        "deployed_steps": world_steps,
+        "wall_s": round(wall, 2),
+        "ratio": round(wall / (sim.steps * tick), 3),
+        "tick_overrun_rate": round(overruns / max(ticks, 1), 4),
+        "violations": [str(v) for v in violations],
+    }
+
+
+# The echo peer: the same subscribe/decode path as an agent, on keys.coord("bench", ...).
+ECHO = """
+import queue, sys, zenoh
+from services.protocol.fabric import Publishers, session_config
+from services.protocol.wire import decode_message
+endpoint = sys.argv[1]
+q = queue.SimpleQueue()
+with zenoh.open(session_config("client", endpoint)) as s:
+    pubs = Publishers(s)
+    sub = s.declare_subscriber("mrcf/coord/bench/a/b", lambda x: q.put(x.payload.to_bytes()))
+    print("ready", flush=True)
+    while True:
+        data = q.get()
+        if data == b"stop":
+            break
+        decode_message(data[8:])  # the agents' decode path
+        pubs.put("mrcf/coord/bench/b/a", data)
+    sub.undeclare()
+    pubs.close()
+"""
+
+
+def bench_latency(n: int, rate_hz: float) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        bed = Testbed(Path(tmp))
+        try:
+            echo = bed.procs.start("echo", "-c", ECHO, bed.endpoint)
+            wait_for("the echo process", lambda: "ready" in bed.procs.log("echo"), 30)
+            got: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
+            sub = bed.zsession.declare_subscriber(
+                keys.coord("bench", "b", "a"),
+                lambda s: got.put((time.perf_counter(), s.payload.to_bytes())),
+            )
+            pubs = Publishers(bed.zsession)
+            status = Status(
+                "a", "leader", "push_a1", "a", 12.5, True, True, (10.0, 20.0),
+                frozenset({"find_a", "find_b"}), frozenset({"find_a", "find_b", "push_a1"}),
+                3, ("a", "b", "c"), 14.0, (),
+            )  # fmt: skip
+            body = encode_message(status)
+            rtts: list[float] = []
+            warmup = 50
+            for i in range(n + warmup):
+                t0 = time.perf_counter()
+                pubs.put(keys.coord("bench", "a", "b"), struct.pack("d", t0) + body)
+                t1, data = got.get(timeout=5)
+                if i >= warmup:
+                    assert struct.unpack("d", data[:8])[0] == t0
+                    rtts.append(t1 - t0)
+                time.sleep(max(0.0, 1.0 / rate_hz - (time.perf_counter() - t0)))
+            pubs.put(keys.coord("bench", "a", "b"), b"stop")
+            echo.wait(timeout=10)
+            sub.undeclare()
+            pubs.close()
+        finally:
+            bed.close()
+    one_way = sorted(r / 2 * 1e3 for r in rtts)
+    q = statistics.quantiles(one_way, n=100)
+    return {
+        "messages": n,
+        "payload_bytes": len(body),
+        "one_way_ms": {
+            "p50": round(q[49], 3),
+            "p99": round(q[98], 3),
+            "max": round(one_way[-1], 3),
+        },
+        "round_trip_ms": {"p50": round(q[49] * 2, 3), "p99": round(q[98] * 2, 3)},
+    }
+
+
+def generated_mission(robots: int, tasks: int, seed: int, side: float = 100.0) -> dict[str, Any]:
+    """A flat-ish mission for N robots: three layers of push tasks needing 1 to 3 robots.
+
+    A task of the second or third layer depends on 0 to 2 tasks of the layer before
+    (bounded fan-in: the mission's size grows linearly with its number of tasks). Start
+    poses and task sites are uniform over a `side` x `side` field."""
+    rng = random.Random(f"bench-ticks:{seed}")
+    team = [
+        {
+            "id": f"r{i + 1}",
+            "capabilities": ["push"] + (["heavy"] if i % 3 == 0 else []),
+            "speed": rng.choice([0.8, 1.0, 1.5]),
+            "start": [round(rng.uniform(0, side), 1), round(rng.uniform(0, side), 1)],
+        }
+        for i in range(robots)
+    ]
+    out = []
+    for i in range(tasks):
+        layer = i * 3 // tasks
+        prev = [j for j in range(i) if j * 3 // tasks == layer - 1] if layer else []
+        deps = [f"t{j}" for j in sorted(rng.sample(prev, min(len(prev), rng.choice([0, 1, 2]))))]
+        out.append(
+            {
+                "id": f"t{i}",
+                "kind": "push",
+                "reqcap": ["push"],
+                "reqno": rng.choice([1, 1, 2, 2, 3]),
+                "location": [round(rng.uniform(0, side), 1), round(rng.uniform(0, side), 1)],
+                "work": rng.randint(4, 10),
+                "hard_deps": deps,
+            }
+        )
+    return {"name": f"generated-{robots}x{tasks}", "tasks": out, "team": team}
+
+
+def bench_ticks(robots: int, tasks: int, tick: float, seconds: float) -> dict[str, Any]:
+    mission = generated_mission(robots, tasks, seed=1)
+    spec = parse_mission(mission).to_spec()
+    with tempfile.TemporaryDirectory() as tmp:
+        bed = Testbed(Path(tmp))
+        try:
+            bed.start_team(spec, timeout=180)
+            watch = Watch(bed.zsession)
+            try:
+                start_at = bed.distribute_and_start(mission, spec, "bench-ticks", tick)
+                deadline = start_at + seconds
+                while time.time() < deadline and not watch.completed():
+                    time.sleep(0.2)
+                watch.pump()
+                states = dict(watch.robots)
+                world = watch.world
+            finally:
+                watch.close()
+        finally:
+            bed.close()
+    ticks = sum(s.ticks for s in states.values())
+    agent_ticks = max(ticks, 1)
+    overruns = sum(s.tick_overruns for s in states.values())
+    worst = max(states.values(), key=lambda s: s.tick_overruns / max(s.ticks, 1), default=None)
+    return {
+        "robots": robots,
+        "tasks": tasks,
+        "tick_s": tick,
+        "seconds": seconds,
+        "agents_reporting": len(states),
+        "ticks": ticks,
+        "overruns": overruns,
+        "tick_overrun_rate": round(overruns / max(ticks, 1), 4),
+        "worst_agent": (
+            {"robot": worst.robot, "rate": round(worst.tick_overruns / max(worst.ticks, 1), 4)}
+            if worst
+            else None
+        ),
+        "tasks_achieved": len(world.achieved) if world else 0,
+        # coordination messages an agent took in per tick; of them, a large team's task
+        # broadcasts (by region), and those its core then left out as not near it
+        "received_per_agent_tick": round(sum(s.received for s in states.values()) / agent_ticks, 2),
+        "region_received_per_agent_tick": round(
+            sum(s.region_received for s in states.values()) / agent_ticks, 2
+        ),
+        "ignored_per_agent_tick": round(sum(s.ignored for s in states.values()) / agent_ticks, 2),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="mrcf bench deploy", description=(__doc__ or "").splitlines()[0]
+    )
+    sub = p.add_subparsers(dest="what", required=True)
+    s = sub.add_parser("speed")
+    s.add_argument("--mission", default=str(ROOT / "missions" / "construction-9.json"))
+    s.add_argument("--tick", type=float, default=0.1)
+    s.add_argument("--seed", type=int, default=1)
+    lat = sub.add_parser("latency")
+    lat.add_argument("--messages", type=int, default=2000)
+    lat.add_argument("--rate", type=float, default=200.0, help="messages per second")
+    t = sub.add_parser("ticks")
+    t.add_argument("--robots", type=int, default=30)
+    t.add_argument("--tasks", type=int, default=60)
+    t.add_argument("--tick", type=float, default=0.1)
+    t.add_argument("--seconds", type=float, default=40.0)
+    args = p.parse_args(argv)
+    if args.what == "speed":
+        result = bench_speed(Path(args.mission), args.tick, args.seed)
+    elif args.what == "latency":
+        result = bench_latency(args.messages, args.rate)
+    else:
+        result = bench_ticks(args.robots, args.tasks, args.tick, args.seconds)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

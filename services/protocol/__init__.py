@@ -1,0 +1,1 @@
+"""The protocol layer: what crosses a process boundary (see docs/design.md)."""

@@ -1,0 +1,199 @@
+"""Zenoh session helpers: the one place that builds session configs and subscriptions.
+
+Rules:
+- Multicast scouting is always off; endpoints are explicit (MRCF_ZENOH_ENDPOINT).
+- Callbacks only enqueue (`queue.SimpleQueue.put`, never blocking, never calling Zenoh);
+  the owner's loop drains the queue. `Inbox` packages that rule. `ChannelInbox` goes one
+  step further for the hot loops (agents, world): no Python callback at all, Zenoh's own
+  FIFO channel holds the samples until the loop drains them with `try_recv`, so the
+  receiving threads never contend for the GIL with the loop.
+- Publishers declare `reliability=RELIABLE` explicitly (the Python default is best effort)
+  and block on congestion rather than drop: message loss is injected by netem, on purpose,
+  never by the fabric.
+- Every session is closed by its owner (`with open_session(...)` or `close()`): a Python
+  process holding an unclosed session with callback subscribers hangs at exit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import queue
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from services.protocol.config import FabricSettings
+
+
+def session_config(
+    mode: str, endpoint: str, lease_ms: int = 3000, listen: bool | None = None
+) -> zenoh.Config:
+    """A Zenoh config: `router` listens on `endpoint`, `client`/`peer` connect to it."""
+    if mode not in ("router", "client", "peer"):
+        raise ValueError(f"unknown zenoh mode {mode!r}")
+    conf: dict[str, Any] = {
+        "mode": mode,
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}},
+    }
+    if listen or (listen is None and mode == "router"):
+        conf["listen"] = {"endpoints": [endpoint]}
+    else:
+        # Reconnect fast after the router restarts (Zenoh's default waits up to 4 s
+        # between tries): the others' liveliness tokens come back with the connection.
+        conf["connect"] = {
+            "endpoints": [endpoint],
+            "retry": {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2},
+        }
+        # Without a listener of its own, a peer or client only talks through the router.
+        conf["listen"] = {"endpoints": []}
+    return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def open_session(settings: FabricSettings | None = None) -> zenoh.Session:
+    s = settings or FabricSettings()
+    return zenoh.open(session_config(s.zenoh_mode, s.zenoh_endpoint, s.zenoh_lease_ms))
+
+
+def connected(session: zenoh.Session) -> bool:
+    """Whether `session` is connected to a router (or a peer) right now."""
+    try:
+        if session.is_closed():
+            return False
+        info = session.info
+        return bool(list(info.routers_zid()) or list(info.peers_zid()))
+    except zenoh.ZError:
+        return False
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    key: str
+    payload: bytes
+    deleted: bool = False
+
+
+class Inbox:
+    """Subscriptions whose callbacks only enqueue; `drain()` empties the queue."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._queue: queue.SimpleQueue[Received] = queue.SimpleQueue()
+        self._subs: list[Any] = []
+
+    def _put(self, sample: zenoh.Sample) -> None:
+        self._queue.put(
+            Received(
+                str(sample.key_expr),
+                sample.payload.to_bytes(),
+                sample.kind == zenoh.SampleKind.DELETE,
+            )
+        )
+
+    def subscribe(self, key_expr: str) -> None:
+        self._subs.append(self.session.declare_subscriber(key_expr, self._put))
+
+    def subscribe_liveliness(self, key_expr: str, history: bool = True) -> None:
+        self._subs.append(
+            self.session.liveliness().declare_subscriber(key_expr, self._put, history=history)
+        )
+
+    def drain(self, limit: int | None = None) -> Iterator[Received]:
+        n = 0
+        while limit is None or n < limit:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            n += 1
+            yield item
+
+    def get(self, timeout: float) -> Received | None:
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        for sub in self._subs:
+            with contextlib.suppress(zenoh.ZError):  # the session may be closed already
+                sub.undeclare()
+        self._subs.clear()
+
+
+class ChannelInbox:
+    """Subscriptions with Zenoh FIFO channels, drained by the owner's loop."""
+
+    CAPACITY = 16384  # samples per subscription; a loop drains it at every tick
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._subs: dict[str, Any] = {}  # key expression -> its subscriber
+
+    def subscribe(self, key_expr: str) -> None:
+        """Subscribe to `key_expr` (once: subscribing again changes nothing)."""
+        if key_expr in self._subs:
+            return
+        handler: zenoh.handlers.FifoChannel[zenoh.Sample] = zenoh.handlers.FifoChannel(
+            self.CAPACITY
+        )
+        self._subs[key_expr] = self.session.declare_subscriber(key_expr, handler)
+
+    def unsubscribe(self, key_expr: str) -> None:
+        """Stop the subscription to `key_expr`; what it received and was not drained yet
+        is dropped with it."""
+        sub = self._subs.pop(key_expr, None)
+        if sub is not None:
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+
+    def subscribe_liveliness(self, key_expr: str, history: bool = True) -> None:
+        handler: zenoh.handlers.FifoChannel[zenoh.Sample] = zenoh.handlers.FifoChannel(
+            self.CAPACITY
+        )
+        self._subs[f"liveliness:{key_expr}"] = self.session.liveliness().declare_subscriber(
+            key_expr, handler, history=history
+        )
+
+    def drain(self) -> Iterator[Received]:
+        for sub in list(self._subs.values()):
+            while (sample := sub.try_recv()) is not None:
+                yield Received(
+                    str(sample.key_expr),
+                    sample.payload.to_bytes(),
+                    sample.kind == zenoh.SampleKind.DELETE,
+                )
+
+    def close(self) -> None:
+        for sub in self._subs.values():
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+        self._subs.clear()
+
+
+class Publishers:
+    """Reliable publishers declared once per key and reused."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._pubs: dict[str, zenoh.Publisher] = {}
+
+    def put(self, key: str, payload: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.session.declare_publisher(
+                key,
+                reliability=zenoh.Reliability.RELIABLE,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,
+            )
+        pub.put(payload)
+
+    def close(self) -> None:
+        for pub in self._pubs.values():
+            with contextlib.suppress(zenoh.ZError):
+                pub.undeclare()
+        self._pubs.clear()
