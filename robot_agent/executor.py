@@ -5,7 +5,7 @@ target at `speed` world units per step and, once there, executes. A real robot r
 this class with its own motion stack and perception, keeping the three methods.
 
 Rules (the same as the simulator's world, robot_agent/sim/runner.py; both move by
-robot_agent/core/kinematics.py):
+services/protocol/physics.py):
 - a step either moves the robot toward its target or, if it starts the step at the
   target and the command says so, executes there; a command with a target but no task
   (a planner's standby) only moves the robot, it never executes;
@@ -15,9 +15,9 @@ robot_agent/core/kinematics.py):
 
 from __future__ import annotations
 
-from robot_agent.core.kinematics import reached, step_toward
 from robot_agent.core.messages import Command, Observation
 from robot_agent.core.model import RobotSpec
+from services.protocol.physics import reached, step_toward
 
 
 class KinematicExecutor:

@@ -43,12 +43,11 @@ from typing import Any
 
 import zenoh
 
-from robot_agent.core.model import Task
-from robot_agent.sim.physics import tally_work
 from services.protocol import keys
 from services.protocol.config import DeploymentSettings
 from services.protocol.fabric import ChannelInbox, Publishers, connected, open_session
 from services.protocol.mission import MissionError, parse_mission
+from services.protocol.physics import Task, reached, tally_work
 from services.protocol.presence import Presence
 from services.protocol.trace import Event
 from services.protocol.wire import (
@@ -65,7 +64,6 @@ from services.protocol.wire import (
 )
 
 FRESH_STEPS = 2
-AT_SITE_EPS = 1e-6
 
 
 class WorldModel:
@@ -171,10 +169,7 @@ class WorldModel:
             if step - e.step > FRESH_STEPS or e.task in self.achieved:
                 continue
             loc = self.tasks[e.task].location
-            if (
-                abs(e.position[0] - loc[0]) > AT_SITE_EPS
-                or abs(e.position[1] - loc[1]) > AT_SITE_EPS
-            ):
+            if not reached((e.position[0], e.position[1]), loc):
                 continue
             executing.setdefault(e.task, []).append(robot)
         worked, achieved, active = tally_work(

@@ -26,7 +26,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from robot_agent.core.cost import CostFn, construction_cost
-from robot_agent.core.kinematics import reached, step_toward
 from robot_agent.core.messages import Achieved, Command, Message, Observation
 from robot_agent.core.model import MissionSpec, RobotSpec
 from robot_agent.core.params import CoreParams
@@ -34,7 +33,7 @@ from robot_agent.core.robot import SCOPED_BROADCASTS, Planner, RobotCore
 from robot_agent.core.tables import MissionTables
 from robot_agent.sim.interest import InterestIndex
 from robot_agent.sim.network import Network
-from robot_agent.sim.physics import tally_work
+from services.protocol.physics import reached, step_toward, tally_work
 from services.protocol.trace import Event
 
 PlannerFactory = Callable[[RobotSpec], Planner]

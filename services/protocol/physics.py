@@ -1,18 +1,45 @@
-"""The one rule of task progress, shared by the simulator and the deployment's world.
+"""The rules of the physical world, shared by the simulator and the deployment's world (and
+the agents' kinematic executor): the one home of the motion rule, the at-site rule and the
+rule of task progress.
 
-A task's progress goes up by one in a step when at least `reqno` of the robots executing
-it at its site count — their work counts when they are healthy (not malfunctioning) and
-hold the task's reqcap — and, for a joint-skill task, the counted robots together hold
-every skill of its `jointcap`. At `work` the task is achieved. Every robot executing at the site
-adds one step of active time, counted or not.
+Motion: a robot moves straight toward its target at `speed` world units per step, and has
+reached it (is at the site) when within AT_SITE_EPS on both axes.
+
+Progress: a task's progress goes up by one in a step when at least `reqno` of the robots
+executing it at its site count — their work counts when they are healthy (not
+malfunctioning) and hold the task's reqcap — and, for a joint-skill task, the counted
+robots together hold every skill of its `jointcap`. At `work` the task is achieved. Every
+robot executing at the site adds one step of active time, counted or not.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 
 from robot_agent.core.model import Task, covers
 from services.protocol.trace import Event
+
+__all__ = ["AT_SITE_EPS", "Point", "Task", "reached", "step_toward", "tally_work"]
+
+Point = tuple[float, float]
+
+AT_SITE_EPS = 1e-9
+
+
+def reached(position: Point, target: Point) -> bool:
+    dx, dy = abs(position[0] - target[0]), abs(position[1] - target[1])
+    return dx <= AT_SITE_EPS and dy <= AT_SITE_EPS
+
+
+def step_toward(position: Point, target: Point, speed: float) -> Point:
+    """Where one step of motion at `speed` takes a robot from `position` to `target`."""
+    x, y = position
+    dx, dy = target[0] - x, target[1] - y
+    dist = math.hypot(dx, dy)
+    if dist <= speed:
+        return target
+    return (x + dx / dist * speed, y + dy / dist * speed)
 
 
 def tally_work(
