@@ -12,6 +12,8 @@ from typing import Literal
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from services.protocol.ports import API_PORT, DEFAULT_ZENOH_ENDPOINT, FAULTS_PORT
+
 
 class FabricSettings(BaseSettings):
     """How a process joins the Zenoh fabric."""
@@ -19,7 +21,7 @@ class FabricSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="MRCF_", extra="ignore")
 
     # The router's endpoint (clients connect to it; the router listens on it).
-    zenoh_endpoint: str = Field(default="tcp/127.0.0.1:7447", pattern=r"^(tcp|udp|quic)/.+:\d+$")
+    zenoh_endpoint: str = Field(default=DEFAULT_ZENOH_ENDPOINT, pattern=r"^(tcp|udp|quic)/.+:\d+$")
     # "client" for every service but the router; "peer" also works (connects to the router).
     zenoh_mode: Literal["client", "peer"] = "client"
     # Zenoh transport lease in milliseconds: how long a hung process stays "alive". >= 500.
@@ -30,9 +32,9 @@ class DeploymentSettings(FabricSettings):
     # Coordination tick in seconds (one core step). 0.01 .. 5.
     tick_s: float = Field(default=0.1, gt=0.005, le=5.0)
     # Mission commander HTTP port.
-    api_port: int = Field(default=8000, ge=1, le=65535)
+    api_port: int = Field(default=API_PORT, ge=1, le=65535)
     # Fault injector HTTP port.
-    faults_port: int = Field(default=8001, ge=1, le=65535)
+    faults_port: int = Field(default=FAULTS_PORT, ge=1, le=65535)
     # Bearer token for mutating endpoints; empty means no authentication.
     api_token: str = ""
     # Where services keep their state (SQLite database, traces).

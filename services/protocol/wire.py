@@ -29,6 +29,7 @@ from typing import Annotated, Any, ClassVar, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from robot_agent.core import messages as core
+from services.protocol.states import MissionState
 
 WIRE_VERSION: Literal[1] = 1
 MAX_PAYLOAD = 256 * 1024
@@ -518,7 +519,7 @@ class KillOrder(WireModel):
 
 class MissionAnnounce(WireModel):
     mission_id: Id
-    state: Literal["distributing", "running", "completed", "failed", "aborted"]
+    state: MissionState
     start_at: float = 0.0
     tick_s: float = 0.1
 
