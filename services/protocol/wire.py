@@ -29,6 +29,7 @@ from typing import Annotated, Any, ClassVar, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from robot_agent.core import messages as core
+from robot_agent.core import model as core_model
 from services.protocol.states import MissionState
 
 WIRE_VERSION: Literal[1] = 1
@@ -430,10 +431,27 @@ class AgentEvents(WireModel):
 
 
 class RosterEntry(WireModel):
+    """One robot of a mission's team as the package carries it; the one conversion between
+    the roster and the core's RobotSpec, both ways."""
+
     id: Id
     capabilities: list[Id]
     speed: Annotated[float, Field(gt=0, allow_inf_nan=False)]
     start: Point
+
+    @classmethod
+    def of(cls, spec: core_model.RobotSpec) -> RosterEntry:
+        return cls(
+            id=spec.id, capabilities=sorted(spec.capabilities), speed=spec.speed, start=spec.start
+        )
+
+    def to_core(self) -> core_model.RobotSpec:
+        return core_model.RobotSpec(
+            id=self.id,
+            capabilities=frozenset(self.capabilities),
+            speed=float(self.speed),
+            start=(float(self.start[0]), float(self.start[1])),
+        )
 
 
 class MissionPackage(WireModel):
