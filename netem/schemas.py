@@ -22,10 +22,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from robot_agent.core.messages import MESSAGE_TYPES
-from services.protocol.faults import FaultRule, Target
+from services.protocol.faults import MESSAGE_KINDS, FaultRule, Target
 
-MESSAGE_KINDS: tuple[str, ...] = tuple(sorted(MESSAGE_TYPES))
 MAX_DURATION_S = 86_400.0
 MIN_DURATION_S = 0.1
 

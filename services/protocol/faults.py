@@ -18,7 +18,11 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
+from robot_agent.core.messages import MESSAGE_TYPES
 from services.protocol.wire import Id, WireModel
+
+# The coordination message kinds a drop or delay rule may name (`kinds`).
+MESSAGE_KINDS: tuple[str, ...] = tuple(sorted(MESSAGE_TYPES))
 
 # How far ahead of a receiver's clock a rule set's version (its injector's clock in ms)
 # may be: clocks of one deployment agree within seconds; beyond is a forgery.
