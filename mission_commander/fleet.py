@@ -29,13 +29,15 @@ Rules:
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from mission_commander.schemas import CoalitionOut, RobotOut, TaskOut
 from services.protocol import keys
 from services.protocol.fabric import Received
 from services.protocol.mission import Mission
 from services.protocol.presence import Presence
+from services.protocol.states import FleetTaskState, RoleName
 from services.protocol.wire import (
     AgentEvents,
     RobotAnnounce,
@@ -46,9 +48,8 @@ from services.protocol.wire import (
     decode,
 )
 
-TaskStateName = Literal["free", "auctioned", "executing", "achieved"]
-_RANK: dict[str, int] = {"free": 0, "auctioned": 1, "executing": 2, "achieved": 3}
-_FROM_ROBOT: dict[str, TaskStateName] = {
+_RANK: dict[FleetTaskState, int] = {"free": 0, "auctioned": 1, "executing": 2, "achieved": 3}
+_FROM_ROBOT: dict[str, FleetTaskState] = {
     "auctioned": "auctioned",
     "selected": "auctioned",
     "awarded": "executing",
@@ -57,7 +58,7 @@ _FROM_ROBOT: dict[str, TaskStateName] = {
     "others": "executing",
     "achieved": "achieved",
 }
-_FROM_ROLE: dict[str, TaskStateName] = {
+_FROM_ROLE: dict[RoleName, FleetTaskState] = {
     "auctioneer": "auctioned",
     "leader": "executing",
     "member": "executing",
@@ -100,7 +101,7 @@ class RobotView:
             return sorted(self.announce.capabilities)
         return sorted(self.state.capabilities) if self.state is not None else []
 
-    def row(self, now: float) -> dict[str, Any]:
+    def row(self, now: float) -> RobotOut:
         """The robot as GET /robots shows it."""
         s, a = self.state, self.announce
         position: tuple[float, float] | None = None
@@ -108,28 +109,28 @@ class RobotView:
             position = s.position
         elif a is not None:
             position = a.start
-        return {
-            "id": self.id,
-            "capabilities": self.capabilities,
-            "alive": self.alive,
-            "mission": s.mission if s else None,
-            "step": s.step if s else None,
-            "role": s.role if s and self.alive else None,
-            "task": s.task if s and self.alive else None,
-            "leader": s.leader if s and self.alive else None,
-            "position": list(position) if position is not None else None,
-            "last_seen": round(max(0.0, now - self.last_seen), 3),
-            "healthy": s.healthy if s else True,
-            "sent": s.sent if s else 0,
-            "received": s.received if s else 0,
-            "dropped": s.dropped if s else 0,
-            "malformed": s.malformed if s else 0,
-            "warnings": s.warnings if s else 0,
-            "cost": s.cost if s else 0.0,
-            "speed": a.speed if a else None,
-            "host": a.host if a else None,
-            "pid": a.pid if a else None,
-        }
+        return RobotOut(
+            id=self.id,
+            capabilities=self.capabilities,
+            alive=self.alive,
+            mission=s.mission if s else None,
+            step=s.step if s else None,
+            role=s.role if s and self.alive else None,
+            task=s.task if s and self.alive else None,
+            leader=s.leader if s and self.alive else None,
+            position=list(position) if position is not None else None,
+            last_seen=round(max(0.0, now - self.last_seen), 3),
+            healthy=s.healthy if s else True,
+            sent=s.sent if s else 0,
+            received=s.received if s else 0,
+            dropped=s.dropped if s else 0,
+            malformed=s.malformed if s else 0,
+            warnings=s.warnings if s else 0,
+            cost=s.cost if s else 0.0,
+            speed=a.speed if a else None,
+            host=a.host if a else None,
+            pid=a.pid if a else None,
+        )
 
 
 @dataclass
@@ -243,21 +244,6 @@ def _same_robot(key: str, rid: str, claimed: str) -> None:
 # --------------------------------------------------------------------- derived views
 
 
-@dataclass(frozen=True, slots=True)
-class TaskView:
-    id: str
-    kind: str
-    reqno: int
-    state: TaskStateName
-    leader: str | None
-    members: list[str]
-    progress: int
-    work: int
-
-    def row(self) -> dict[str, Any]:
-        return asdict(self)
-
-
 def achieved_tasks(world: WorldState | None, states: Iterable[RobotState]) -> set[str]:
     """Tasks the world or any robot of the mission knows to be achieved."""
     done = set(world.achieved) if world is not None else set()
@@ -272,7 +258,7 @@ def task_views(
     world: WorldState | None,
     reported: Iterable[RobotState],
     live: Iterable[RobotState],
-) -> list[TaskView]:
+) -> list[TaskOut]:
     """Each task's coarse state, coalition and progress (see the module rules).
 
     `reported`: the last state of every robot of the mission, alive or not (for what is
@@ -280,9 +266,9 @@ def task_views(
     reported = list(reported)
     live = list(live)
     done = achieved_tasks(world, reported)
-    best: dict[str, TaskStateName] = {}
+    best: dict[str, FleetTaskState] = {}
 
-    def raise_to(tid: str, state: TaskStateName) -> None:
+    def raise_to(tid: str, state: FleetTaskState) -> None:
         if _RANK[state] > _RANK[best.get(tid, "free")]:
             best[tid] = state
 
@@ -295,7 +281,7 @@ def task_views(
             raise_to(st.task, _FROM_ROLE[st.role])
     views = []
     for t in mission.tasks:
-        state: TaskStateName = "achieved" if t.id in done else best.get(t.id, "free")
+        state: FleetTaskState = "achieved" if t.id in done else best.get(t.id, "free")
         leaders = [st for st in live if st.role == "leader" and st.task == t.id]
         workers = [st.robot for st in live if st.role in ("leader", "member") and st.task == t.id]
         leader: str | None = None
@@ -316,7 +302,7 @@ def task_views(
         if state == "achieved":
             progress = t.work
         views.append(
-            TaskView(
+            TaskOut(
                 id=t.id,
                 kind=t.kind,
                 reqno=t.reqno,
@@ -330,34 +316,11 @@ def task_views(
     return views
 
 
-@dataclass(frozen=True, slots=True)
-class CoalitionView:
-    task: str
-    leader: str
-    members: list[str]
-    max_cost: float
-    mission: str | None
-    step: int
-
-    def row(self) -> dict[str, Any]:
-        return {
-            "task": self.task,
-            "leader": self.leader,
-            "members": self.members,
-            "max_cost": self.max_cost,
-            "mission": self.mission,
-            "step": self.step,
-        }
-
-    def shape(self) -> tuple[str, str, tuple[str, ...]]:
-        return (self.task, self.leader, tuple(self.members))
-
-
-def coalitions(live: Iterable[RobotState]) -> list[CoalitionView]:
+def coalitions(live: Iterable[RobotState]) -> list[CoalitionOut]:
     """One entry per live robot that reports itself leader of a task, by task then leader
     (two entries for one task are a duplicate coalition, precaution 2)."""
     out = [
-        CoalitionView(
+        CoalitionOut(
             task=st.task,
             leader=st.robot,
             members=sorted(set(st.members) | {st.robot}),

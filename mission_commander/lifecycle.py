@@ -32,20 +32,16 @@ import re
 import secrets
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, cast, get_args
+from typing import Any
 
 from pydantic import ValidationError
 
-from robot_agent.core.model import RobotSpec
 from services.protocol import keys
 from services.protocol.mission import Mission, MissionError, format_validation_error
+from services.protocol.states import MISSION_STATES, MissionState
 from services.protocol.wire import MissionPackage, RobotAnnounce, RosterEntry, encode, fabric_limits
 
-State = Literal["distributing", "running", "completed", "failed", "aborted"]
-ACTIVE: frozenset[str] = frozenset({"distributing", "running"})
-TERMINAL: frozenset[str] = frozenset({"completed", "failed", "aborted"})
-
-TRANSITIONS: frozenset[tuple[str, str]] = frozenset(
+TRANSITIONS: frozenset[tuple[MissionState, MissionState]] = frozenset(
     {
         ("distributing", "running"),
         ("distributing", "failed"),
@@ -61,16 +57,27 @@ class MissionStateError(RuntimeError):
     """A state change that TRANSITIONS does not allow."""
 
 
-def check_transition(current: State, new: State) -> None:
+class MissionConflict(Exception):
+    """The request conflicts with a mission's state (HTTP 409)."""
+
+
+class UnknownMission(KeyError):
+    """No mission with that id (HTTP 404)."""
+
+    def __str__(self) -> str:
+        return f"no mission {self.args[0]!r}; GET /api/v1/missions lists the known ones"
+
+
+def check_transition(current: MissionState, new: MissionState) -> None:
     if (current, new) not in TRANSITIONS:
         raise MissionStateError(f"no mission transition from {current} to {new}")
 
 
-def parse_state(text: str) -> State:
+def parse_state(text: str) -> MissionState:
     """A state name read back from the store."""
-    for state in get_args(State):
+    for state in MISSION_STATES:
         if text == state:
-            return cast(State, state)
+            return state
     raise MissionStateError(f"unknown mission state {text!r}")
 
 
@@ -85,7 +92,7 @@ class MissionRecord:
     roster: list[RosterEntry]
     seed: int
     tick_s: float
-    state: State
+    state: MissionState
     created_at: float
     start_at: float | None = None
     finished_at: float | None = None
@@ -259,12 +266,8 @@ def unstaffable(mission: Mission, achieved: set[str], able: Sequence[RosterEntry
     if not todo:
         return []
     rest = mission.model_copy(update={"tasks": todo, "team": None})
-    specs = [
-        RobotSpec(r.id, frozenset(r.capabilities), float(r.speed), (r.start[0], r.start[1]))
-        for r in able
-    ]
     try:
-        rest.to_spec(team=specs)
+        rest.to_spec(team=[r.to_core() for r in able])
     except MissionError as exc:
         return exc.errors
     return []

@@ -1,18 +1,30 @@
-"""Response models of the REST API (what /docs shows and what clients may rely on).
+"""The rows the dashboard and REST clients see: one model per row type, for every producer.
+
+The REST routes answer with these models, the SSE stream's payloads are built from them
+(`payload()`), and the replay server (services/devtools/replay/) builds the very same rows
+from a recorded trace, so the page (mission_commander/static/) reads one shape whatever
+feeds it. `docs/design.md` describes the data flow.
 
 Rules: times are epoch seconds (float) or durations in seconds; `last_seen` is seconds
 ago; steps count the mission's coordination ticks from step 0. Fields are never removed
-within API version v1; new optional ones may be added.
+within API version v1; new optional ones may be added. A counter is null only where it
+was not recorded (a replay of a deployment trace, which carries no message counters); the
+live commander always knows it. State names come from services/protocol/states.py.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Literal
 
 from pydantic import BaseModel
 
-MissionStateName = Literal["distributing", "running", "completed", "failed", "aborted"]
-TaskStateName = Literal["free", "auctioned", "executing", "achieved"]
+from services.protocol.states import FleetTaskState, MissionState, RoleName
+
+
+def payload(model: BaseModel) -> dict[str, Any]:
+    """A row as the event stream carries it (the JSON the REST route would answer)."""
+    return model.model_dump(mode="json")
 
 
 class Health(BaseModel):
@@ -24,16 +36,18 @@ class Health(BaseModel):
 
 class Submitted(BaseModel):
     id: str
-    state: MissionStateName
+    state: MissionState
     team: list[str] = []
     seed: int = 0
 
 
 class TaskOut(BaseModel):
+    """A task as the fleet sees it (mission_commander/fleet.py's rules)."""
+
     id: str
     kind: str
     reqno: int
-    state: TaskStateName
+    state: FleetTaskState
     leader: str | None
     members: list[str]
     progress: int
@@ -41,9 +55,11 @@ class TaskOut(BaseModel):
 
 
 class MissionOut(BaseModel):
+    """A mission's status: GET /missions/{id}, the stream's "mission" event."""
+
     id: str
     name: str
-    state: MissionStateName
+    state: MissionState
     reason: str = ""  # why it failed or was aborted; while it runs, why it is stalled
     stalled: str = ""  # while it runs: why it makes no progress ("" when it does)
     created_at: float
@@ -58,25 +74,27 @@ class MissionOut(BaseModel):
     active_time: int  # robot-steps executing at task sites (WorldState.active_time)
     elapsed_s: float  # since step 0, frozen when the mission ends
     warnings: int  # sum of the robots' precaution warnings
-    messages: int  # sum of coordination messages sent
-    dropped: int  # sum of deliveries dropped (fault injection)
+    messages: int | None  # sum of coordination messages sent
+    dropped: int | None  # sum of deliveries dropped (fault injection)
 
 
 class RobotOut(BaseModel):
+    """A robot: GET /robots, the stream's "robot" event."""
+
     id: str
     capabilities: list[str]
     alive: bool
     mission: str | None
     step: int | None
-    role: Literal["auctioneer", "leader", "member"] | None
+    role: RoleName | None
     task: str | None
     leader: str | None
     position: list[float] | None
     last_seen: float
     healthy: bool
-    sent: int
-    received: int
-    dropped: int
+    sent: int | None
+    received: int | None
+    dropped: int | None
     malformed: int
     warnings: int
     cost: float
@@ -85,7 +103,15 @@ class RobotOut(BaseModel):
     pid: int | None
 
 
+class ReplayRobotOut(RobotOut):
+    """A robot of a replay: the step it died at, so the map marks where (null while alive)."""
+
+    died_step: int | None = None
+
+
 class CoalitionOut(BaseModel):
+    """A coalition: GET /coalitions, one entry of the stream's "coalition" event."""
+
     task: str
     leader: str
     members: list[str]
@@ -94,8 +120,69 @@ class CoalitionOut(BaseModel):
     step: int
 
 
+class Coalitions(BaseModel):
+    """The stream's "coalition" event: every coalition at once."""
+
+    coalitions: list[CoalitionOut]
+
+
+class Notice(BaseModel):
+    """A warning of the commander's own on the stream and in the mission's log."""
+
+    source: Literal["commander"] = "commander"
+    mission: str | None = None
+    kind: str
+    detail: str
+
+    def data(self) -> dict[str, Any]:
+        return self.model_dump(mode="json", exclude_none=True)
+
+
+class Snapshot(BaseModel):
+    """The stream's first event: the whole view at once."""
+
+    robots: Sequence[RobotOut]
+    coalitions: list[CoalitionOut]
+    mission: MissionOut | None
+    zenoh: bool
+
+
+class LogItem(BaseModel):
+    """One streamed event a replay snapshot carries again, as it was streamed."""
+
+    event: str
+    data: dict[str, Any]
+
+
+class ReplaySnapshot(Snapshot):
+    """A replay's snapshot: its robots, its clock, chart samples so far, recent events."""
+
+    robots: Sequence[ReplayRobotOut]
+    replay: dict[str, Any]
+    history: list[dict[str, Any]]
+    log: list[LogItem]
+
+
 class EventOut(BaseModel):
     seq: int
     ts: float
     kind: str
     data: dict[str, Any]
+
+
+class DashboardConfig(BaseModel):
+    """GET /api/v1/dashboard/config: what the page may offer."""
+
+    mode: Literal["live", "replay"]
+    auth: bool  # mutations need a token
+    faults: bool  # fault controls are available
+    tick_s: float
+    replay: dict[str, Any] | None = None  # a replay's status
+
+
+class MissionDefinition(BaseModel):
+    """GET /api/v1/dashboard/missions/{id}: the mission as distributed (tasks with their
+    locations and dependencies, the roster as team)."""
+
+    id: str
+    mission: dict[str, Any]

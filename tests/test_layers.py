@@ -71,4 +71,4 @@ def test_every_module_is_in_a_layer() -> None:
         and m not in PACKAGE_ROOTS
         and not any(_within(m, p) for p in prefixes)
     )
-    assert not unplaced, f"modules in no layer (add them to pyproject.toml and here): {unplaced}"
+    assert not unplaced, f"modules in no layer (add them to a layer in pyproject.toml): {unplaced}"
