@@ -1,6 +1,6 @@
 """`python -m services.router`: a Zenoh router as a Python session in router mode.
 
-It listens on MRCF_ZENOH_ENDPOINT (default tcp/127.0.0.1:7447) and runs until SIGTERM or
+It listens on MRCF_ZENOH_ENDPOINT (default `ports.DEFAULT_ZENOH_ENDPOINT`) and runs until SIGTERM or
 SIGINT, then closes its session. compose.yaml may use the eclipse/zenoh image instead,
 with the same endpoint.
 """

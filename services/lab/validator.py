@@ -29,8 +29,8 @@ Rules (the `rule` of each `Violation`):
   that came back as a fresh member); the roles its kill ended stay ended.
 - role: a robot holds at most one of auctioneer / leader / member (on any task) at a
   time: a "begin" while another role is active is a violation, an "end" must match an
-  active (role, task), role names must be one of `services.protocol.trace.ROLES`. A kill ends the
-  robot's active role implicitly (a later "end" matching it is accepted).
+  active (role, task), role names must be one of `services.protocol.states.ROLE_NAMES`. A
+  kill ends the robot's active role implicitly (a later "end" matching it is accepted).
 - complete: the trace must end with an `end` event saying completed=true, and then every
   task must have an `achieved` event. Otherwise one violation: "mission not complete: N
   tasks not achieved: ...".
@@ -61,7 +61,8 @@ from dataclasses import dataclass
 from typing import Any, Final
 
 from robot_agent.core.model import MissionSpec, Task, covers
-from services.protocol.trace import ROLES, Event
+from services.protocol.states import ROLE_NAMES
+from services.protocol.trace import Event
 
 RULES: Final = (
     "hard_dep",
@@ -609,7 +610,7 @@ class _Checker:
             why = f"role event op must be 'begin' or 'end', got {op!r}"
             self.bad_format(step, why, tid, robot)
             return
-        if role not in ROLES:
+        if role not in ROLE_NAMES:
             self.report(step, "role", tid, robot, f"{robot} {op}s unknown role {role!r} on {tid}")
             return
         held = (role, tid)

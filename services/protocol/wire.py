@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from robot_agent.core import messages as core
 from robot_agent.core import model as core_model
-from services.protocol.states import MissionState
+from services.protocol.states import MissionState, RoleName
 
 WIRE_VERSION: Literal[1] = 1
 MAX_PAYLOAD = 256 * 1024
@@ -155,7 +155,7 @@ class _Terminate(WireModel):
 class _Status(WireModel):
     kind: Literal["status"]
     src: Id
-    role: Literal["auctioneer", "leader", "member"] | None
+    role: RoleName | None
     task: Id | None
     leader: Id | None
     cost: Num
@@ -397,7 +397,7 @@ class RobotState(WireModel):
     robot: Id
     mission: Id | None
     step: Step
-    role: Literal["auctioneer", "leader", "member"] | None
+    role: RoleName | None
     task: Id | None
     leader: Id | None
     members: list[Id] = []

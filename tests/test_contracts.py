@@ -1,0 +1,74 @@
+"""Every contract has one home (docs/design.md, "Contracts and where they live"), and the
+copies that must exist outside it (compose.yaml, the core's enums) agree with it.
+
+The drift this guards against was real: the at-site tolerance was 1e-9 in one module and
+1e-6 in another, the mission states were written out three times, the ports in three files.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import yaml
+
+from robot_agent.core.states import Role
+from services.protocol import ports, states
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("robot_agent", "services", "mission_commander", "netem")
+
+
+def _sources() -> dict[str, str]:
+    return {
+        str(p.relative_to(ROOT)): p.read_text()
+        for pkg in PACKAGES
+        for p in sorted((ROOT / pkg).rglob("*.py"))
+    }
+
+
+def _defined_in(pattern: str) -> list[str]:
+    rx = re.compile(pattern, re.M)
+    return sorted(path for path, text in _sources().items() if rx.search(text))
+
+
+def test_role_names_are_the_cores_roles() -> None:
+    assert tuple(r.value for r in Role) == states.ROLE_NAMES
+
+
+def test_the_at_site_rule_is_defined_once() -> None:
+    assert _defined_in(r"^\s*AT_SITE_EPS\s*=") == ["services/protocol/physics.py"]
+    assert _defined_in(r"^def reached\(") == ["services/protocol/physics.py"]
+
+
+def test_mission_states_are_written_once() -> None:
+    assert _defined_in(r"Literal\[\s*\"distributing\"") == ["services/protocol/states.py"]
+    assert _defined_in(r"Literal\[\s*\"free\",\s*\"auctioned\"") == ["services/protocol/states.py"]
+    assert _defined_in(r"Literal\[\s*\"auctioneer\"") == ["services/protocol/states.py"]
+
+
+def test_ports_are_written_once() -> None:
+    for port in (ports.ZENOH_PORT, ports.API_PORT, ports.FAULTS_PORT, ports.REPLAY_PORT):
+        assert _defined_in(rf"(?<![\d.]){port}(?!\d)") == ["services/protocol/ports.py"], port
+
+
+def test_compose_publishes_the_well_known_ports() -> None:
+    compose = yaml.safe_load((ROOT / "compose.yaml").read_text())
+    services = compose["services"]
+    published = {
+        name: {int(str(p).split(":")[-1]) for p in svc.get("ports", [])}
+        for name, svc in services.items()
+    }
+    assert published["router"] == {ports.ZENOH_PORT}
+    assert published["commander"] == {ports.API_PORT}
+    assert published["faults"] == {ports.FAULTS_PORT}
+
+
+def test_the_roster_conversion_is_written_once() -> None:
+    # RosterEntry.of / to_core in services/protocol/wire.py; the mission model's own
+    # RobotSpec.to_core in services/protocol/mission.py validates a mission file's team.
+    assert _defined_in(r"RosterEntry\(\s*id=") == []
+    assert _defined_in(r"core\.RobotSpec\(") == [
+        "services/protocol/mission.py",
+        "services/protocol/wire.py",
+    ]
