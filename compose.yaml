@@ -2,17 +2,19 @@
 # fault injector and the nine robots of missions/construction-9.json, one process each.
 #
 # This file is the one description of a deployment. `docker compose up --build` runs it in
-# containers; `mrcf up` (services/devtools/launcher.py) runs the very same commands with the same
+# containers; `mrcf up` (services/devtools/launcher/) runs the very same commands with the same
 # environment as local processes, remapping only addresses, ports, the data directory and
-# the bind address (the rules are at the top of services/devtools/launcher.py, and
+# the bind address (the rules are at the top of services/devtools/launcher/__init__.py, and
 # tests/test_launcher.py checks that the two agree).
 #
 # Set MRCF_API_TOKEN (for example in a .env file beside this one) to require
 # `Authorization: Bearer <token>` on the commander's and fault injector's mutating endpoints.
 #
-# Healthchecks are python one-liners (the image has no curl). The launcher reads them too,
-# so keep to the three forms it knows: socket.create_connection(('127.0.0.1', PORT)),
-# urllib.request.urlopen('http://127.0.0.1:PORT/...'), and os.kill(1, 0) (process is up).
+# Healthchecks are python one-liners (the image has no curl). Beside each, x-mrcf-probe says
+# the same as data for `mrcf up`, which never reads the healthcheck: {tcp: HOST:PORT} for
+# socket.create_connection((HOST, PORT)), {http: URL} for urllib.request.urlopen(URL), and
+# {process: true} for os.kill(1, 0) (process is up). tests/test_launcher.py checks that the
+# two name the same address.
 
 name: mrcf
 
@@ -52,6 +54,7 @@ x-robot: &robot
   healthcheck:
     <<: *healthcheck-timing
     test: ["CMD", "python", "-c", "import os; os.kill(1, 0)"]
+  x-mrcf-probe: {process: true}
 
 services:
   # The Zenoh router everyone connects to. The eclipse/zenoh image could be used instead,
@@ -71,6 +74,7 @@ services:
         - python
         - -c
         - import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()
+    x-mrcf-probe: {tcp: "127.0.0.1:7447"}
 
   # The simulated physical world: robot poses, task sites and work progress.
   world:
@@ -87,6 +91,7 @@ services:
     healthcheck:
       <<: *healthcheck-timing
       test: ["CMD", "python", "-c", "import os; os.kill(1, 0)"]
+    x-mrcf-probe: {process: true}
 
   # Mission upload, distribution, start/abort, status and the dashboard (REST on 8000).
   commander:
@@ -114,6 +119,7 @@ services:
         - python
         - -c
         - import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/v1/health', timeout=2)
+    x-mrcf-probe: {http: "http://127.0.0.1:8000/api/v1/health"}
 
   # The fault injector: message drops, delays, partitions and kills (REST on 8001).
   faults:
@@ -135,6 +141,7 @@ services:
         - python
         - -c
         - import urllib.request; urllib.request.urlopen('http://127.0.0.1:8001/api/v1/health', timeout=2)
+    x-mrcf-probe: {http: "http://127.0.0.1:8001/api/v1/health"}
 
   # The team of missions/construction-9.json (ids, capabilities, speeds, start poses).
   r1:

@@ -28,14 +28,17 @@ import pytest
 import yaml
 
 from services.devtools.launcher import (
+    PROBE_FIELD,
     ComposeError,
     Dependency,
     HttpProbe,
+    Launcher,
     Options,
     ProcessProbe,
     RestartPolicy,
     ServicePlan,
     TcpProbe,
+    UpConfig,
     alive_robots,
     interpolate,
     plan,
@@ -46,6 +49,7 @@ COMPOSE = ROOT / "compose.yaml"
 MISSION = ROOT / "missions" / "construction-9.json"
 ENVIRON = {"PATH": "/usr/bin:/bin", "HOME": "/tmp", "MRCF_API_TOKEN": "from-the-env"}
 DEADLINE_S = 60.0
+PROBE = PROBE_FIELD
 
 
 def _compose() -> dict[str, Any]:
@@ -126,6 +130,42 @@ def test_plan_is_compose_but_for_the_documented_remappings(
     for p in plans:
         for d in p.depends_on:
             assert order.index(d.service) < order.index(p.name)
+
+
+def test_each_probe_names_what_its_healthcheck_tests() -> None:
+    """compose.yaml's x-mrcf-probe (what `mrcf up` probes) and healthcheck (what Docker
+    runs) say the same thing, so the two cannot drift apart."""
+    services = _compose()["services"]
+    for name, svc in services.items():
+        test = " ".join(svc["healthcheck"]["test"][3:])
+        probe = svc[PROBE]
+        assert len(probe) == 1, name
+        if "tcp" in probe:
+            host, _, port = probe["tcp"].rpartition(":")
+            assert f"socket.create_connection(('{host}', {port})" in test, name
+        elif "http" in probe:
+            assert f"urllib.request.urlopen('{probe['http']}'" in test, name
+        else:
+            assert probe == {"process": True}, name
+            assert "os.kill(1, 0)" in test, name
+    by = _by_name(plan(COMPOSE, Options(environ=ENVIRON)))
+    assert isinstance(by["router"].probe, TcpProbe)
+    assert {n for n, p in by.items() if isinstance(p.probe, HttpProbe)} == {"commander", "faults"}
+
+
+@pytest.mark.parametrize("faults_port", [8001, 18001])
+def test_the_commander_gets_the_fault_injectors_local_url(faults_port: int) -> None:
+    """The dashboard's fault controls reach the fault injector at MRCF_FAULTS_URL: under
+    `mrcf up` that is the injector's local URL (--faults-port), whatever the host's
+    environment says, and the one the launcher publishes in launcher.json."""
+    environ = {**ENVIRON, "MRCF_FAULTS_URL": "http://elsewhere:9"}
+    opts = Options(faults_port=faults_port, api_port=18000, zenoh_port=17447, environ=environ)
+    by = _by_name(plan(COMPOSE, opts))
+    url = f"http://127.0.0.1:{faults_port}"
+    assert by["commander"].environment["MRCF_FAULTS_URL"] == url
+    assert by["commander"].env["MRCF_FAULTS_URL"] == url
+    assert by["faults"].environment["MRCF_FAULTS_PORT"] == str(faults_port)
+    assert Launcher(list(by.values()), UpConfig(COMPOSE, opts)).faults_url == url
 
 
 def test_compose_services_and_shared_settings() -> None:
@@ -272,6 +312,7 @@ def test_port_and_host_remapping(tmp_path: Path) -> None:
                         "test": 'python -c "import urllib.request; '
                         "urllib.request.urlopen('http://api:8000/health')\""
                     },
+                    "x-mrcf-probe": {"http": "http://api:8000/health"},
                 },
             }
         },
@@ -313,7 +354,10 @@ def test_plan_errors(tmp_path: Path) -> None:
         with pytest.raises(ComposeError, match=match):
             plan(_write(tmp_path, {"services": services}), Options(environ={}))
 
-    bad({"a": {"command": "x", "healthcheck": {"test": ["CMD", "curl", "-f", "x"]}}}, "curl")
+    bad({"a": {"command": "x", "healthcheck": {"test": ["CMD", "curl", "-f", "x"]}}}, PROBE)
+    for probe in ({"tcp": "router"}, {"tcp": 7447}, {"http": "router:80"}, {"ftp": "x:1"}):
+        bad({"a": {"command": "x", PROBE: probe}}, "x-mrcf-probe must be")
+    bad({"a": {"command": "x", PROBE: {"process": True, "tcp": "a:1"}}}, "x-mrcf-probe must be")
     bad({"a": {"command": "x", "depends_on": ["b"]}}, "unknown service 'b'")
     bad(
         {"a": {"command": "x", "depends_on": ["b"]}, "b": {"command": "x", "depends_on": ["a"]}},
@@ -443,12 +487,15 @@ LISTENER = (
     "s.listen(); time.sleep(3600)"
 )
 TCP_HEALTH = {
-    "test": [
-        "CMD",
-        "python",
-        "-c",
-        "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()",
-    ]
+    "healthcheck": {
+        "test": [
+            "CMD",
+            "python",
+            "-c",
+            "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()",
+        ]
+    },
+    PROBE: {"tcp": "127.0.0.1:7447"},
 }
 # Exits 1 unless the router already accepts connections: proves the health wait; it then
 # ignores SIGTERM, so stopping it needs the SIGKILL escalation.
@@ -473,7 +520,7 @@ def test_up_starts_in_order_and_sigterm_leaves_no_process_behind(
                 "environment": {"MRCF_ZENOH_ENDPOINT": "tcp/0.0.0.0:7447"},
                 "ports": ["7447:7447"],
                 "restart": "unless-stopped",
-                "healthcheck": TCP_HEALTH,
+                **TCP_HEALTH,
             },
             "worker": {
                 "command": ["python", "-c", STUBBORN],
@@ -573,7 +620,7 @@ def test_unhealthy_dependency_stops_the_launch(launch: Callable[..., Run]) -> No
         {
             "router": {
                 "command": ["python", "-c", "import sys; print('router broke'); sys.exit(4)"],
-                "healthcheck": TCP_HEALTH,
+                **TCP_HEALTH,
             },
             "worker": {
                 "command": ["python", "-c", "import time; time.sleep(3600)"],
