@@ -30,9 +30,8 @@ from services.protocol import keys
 LINGER_STEPS = 10
 # A robot hears regions this many region sides beyond its disc: a disc that moves or
 # widens between two steps (a robot gone idle reaches further) then loses little put
-# meanwhile. `mrcf bench deploy ticks --robots 30 --tasks 300` (docs/results.md): without
-# it the median of tasks achieved in 40 s was 3% lower than when every agent heard every
-# broadcast; with it the same, the agents taking in 56% of the task broadcasts.
+# meanwhile (what the margin costs and saves: docs/results.md, "The deployment", the
+# regions table of `mrcf bench deploy ticks`).
 PAD_CELLS = 0.5
 # How long a copy is remembered to recognise the next ones (they are put back to back).
 COPY_MEMORY_STEPS = 3

@@ -1,4 +1,4 @@
-"""Readers for the benchmark instances of `../shared/benchmarks/` and tour checks.
+"""Readers for the benchmark instances of `benchmarks/` and tour checks.
 
 Rules:
 - TSPLIB: `NAME`, `DIMENSION`, `EDGE_WEIGHT_TYPE : EUC_2D` and a `NODE_COORD_SECTION` of
