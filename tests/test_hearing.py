@@ -102,11 +102,12 @@ def test_an_unbounded_disc_holds_one_subscription_to_every_region_and_none_other
     hearing, core = _setup()
     inbox = _Inbox()
     hearing.update(core, 0, inbox)
-    core.near_radius = math.inf
+    assert core.hood is not None
+    core.hood.radius = math.inf
     hearing.update(core, 1, inbox)
     assert inbox.keys == {keys.coord_region("m", "*", None)}  # no overlap: no double copy
-    core._near_key = None  # drawn afresh at the next step
-    core._update_neighbourhood()
+    core.hood.redraw()  # drawn afresh, whatever changed
+    core.hood.update(core)
     hearing.update(core, 2, inbox)
     assert keys.coord_region("m", "*", None) not in inbox.keys
     assert inbox.keys and all(not k.endswith("/*") for k in inbox.keys)

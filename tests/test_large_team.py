@@ -11,6 +11,7 @@ import random
 import pytest
 
 from robot_agent.core.gossip import Gossip
+from robot_agent.core.knowledge import remote
 from robot_agent.core.messages import (
     Achieved,
     Award,
@@ -24,8 +25,9 @@ from robot_agent.core.messages import (
     Warning,
 )
 from robot_agent.core.model import RobotSpec, Task
+from robot_agent.core.neighbourhood import IDLE_REACH, NEAR_REDRAW
 from robot_agent.core.regions import Regions
-from robot_agent.core.robot import IDLE_REACH, NEAR_REDRAW, SCOPED_BROADCASTS, RobotCore
+from robot_agent.core.robot import SCOPED_BROADCASTS, RobotCore
 from robot_agent.core.tables import MissionTables
 from robot_agent.sim.runner import SimConfig, Simulation, run_sim
 from services.lab.bench_deploy import generated_mission
@@ -153,7 +155,8 @@ def test_a_completion_is_taken_where_it_unblocks_a_near_task() -> None:
     # even when t5 itself were out of reach; t95 (50, 90) does not.
     core = _core(team=40, pos=(50.0, 10.0))
     core.step(0, [Observation((50.0, 10.0), None, 0, False, True)])
-    core.near_radius = 5.0  # only t15 itself is near
+    assert core.hood is not None
+    core.hood.radius = 5.0  # only t15 itself is near
     assert core.wants(Achieved("r5", "t5"))
     assert not core.wants(Achieved("r5", "t95"))
     assert not core.wants(Offer("r5", "t5", 3))
@@ -186,7 +189,7 @@ def test_a_large_team_learns_every_completion_gossip_brings_but_only_starts_that
     core = _core(team=40, pos=(0.0, 0.0))
     obs = Observation((0.0, 0.0), None, 0, False, True)
     core.step(0, [obs])
-    assert not core._relevant("t99") and not core._relevant("t98")  # (90, 90), (80, 90)
+    assert not core.wants(Offer("r5", "t99", 5)) and not core.wants(Offer("r5", "t98", 5))
     gossip = Status(
         "r5", None, None, None, 0.0, False, True, (90.0, 90.0), frozenset({"t99"}),
         frozenset({"t98"}),
@@ -202,20 +205,20 @@ def test_a_far_completion_is_only_remembered_and_counts_once_its_cell_is_seen() 
     core = _core(team=40, pos=(0.0, 0.0))
     obs = Observation((0.0, 0.0), None, 0, False, True)
     core.step(0, [obs])
-    grid = core._grid
+    grid = core.grid
     assert grid is not None
-    seen = {c: list(b) for c, b in grid._cells.items()}
+    seen = {c: list(b) for c, b in grid.visited_cells.items()}
     far = frozenset({"t9", "t99"})  # (90, 0), (90, 90); t19 (90, 10) waits on t9
-    assert core._far("t9") and core._far("t99")
+    assert remote(core, "t9") and remote(core, "t99")
     core.step(1, [obs, Status("r5", None, None, None, 0.0, False, True, (90.0, 90.0), far,
                               frozenset())])  # fmt: skip
     assert far <= core.achieved
-    assert {c: list(b) for c, b in grid._cells.items()} == seen  # none visited or changed
-    assert far <= set(core._gossip_achieved.items)
+    assert {c: list(b) for c, b in grid.visited_cells.items()} == seen  # none visited or changed
+    assert far <= set(core.gossip_achieved.items)
     held = {t.id for t in grid.held()}  # every cell seen now, filled from what it knows
     assert "t19" in held and not held & far
     assert "t10" not in held  # still waits on t0
-    assert not core._far("t0")  # (0, 0): near, and what waits on it is near too
+    assert not remote(core, "t0")  # (0, 0): near, and what waits on it is near too
     core.step(2, [obs, Status("r5", None, None, None, 0.0, False, True, (0.0, 0.0),
                               frozenset({"t0"}), frozenset())])  # fmt: skip
     assert "t10" in {t.id for t in grid.held()} and "t0" not in {t.id for t in grid.held()}
@@ -277,7 +280,8 @@ def test_an_idle_robot_hears_only_near_auctions_but_still_takes_up_a_far_task() 
     assert core.achieved == done
     offered = [n for n in range(1, NEAR_REDRAW + 1) if _offers(core.step(n, [obs]).messages)]
     # drawn afresh NEAR_REDRAW steps after the last time
-    assert core.near_radius == core._radius_cap * IDLE_REACH < math.hypot(90.0, 90.0)
+    assert core.hood is not None
+    assert core.near_radius == core.hood.radius_cap * IDLE_REACH < math.hypot(90.0, 90.0)
     assert not core.wants(Offer("r5", "t99", 4))
     offered += [n for n in range(NEAR_REDRAW + 1, 40) if _offers(core.step(n, [obs]).messages)]
     assert offered[:1] == [int(core.params.auction_hold * math.hypot(90.0, 90.0))]  # from 0

@@ -7,8 +7,8 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from robot_agent.core.action import GRID_MIN_TASKS
 from robot_agent.core.model import Task
-from robot_agent.core.robot import GRID_MIN_TASKS
 from robot_agent.core.selection import select
 from robot_agent.core.spatial import GridLayout, TaskGrid
 from robot_agent.sim.runner import SimConfig, Simulation
@@ -180,9 +180,9 @@ def test_a_robot_of_a_large_team_fills_only_the_cells_near_its_path() -> None:
     sim = Simulation(spec, SimConfig(seed=2, loss=0.0, record_trace=False))
     for _ in range(60):
         sim.step()
-    grids = [c._grid for c in sim.cores.values() if c._grid is not None]
+    grids = [c.grid for c in sim.cores.values() if c.grid is not None]
     assert len(grids) == 100
-    filled = sorted(len(g._cells) for g in grids)
+    filled = sorted(len(g.visited_cells) for g in grids)
     cells = max(len(g.layout.cells) for g in grids)
     # measured: median 50 and at most 82 of 225 after 60 steps
     assert filled[len(filled) // 2] < cells / 3, (filled, cells)
@@ -195,7 +195,7 @@ def test_grid_choice_equals_the_full_ranking_along_a_run() -> None:
     spec = parse_mission(generated_mission(30, 300, seed=3)).to_spec()
     sim = Simulation(spec, SimConfig(seed=3, loss=0.2, record_trace=False))
     compared = 0
-    assert all(c._grid is not None for c in sim.cores.values())
+    assert all(c.grid is not None for c in sim.cores.values())
     assert all(len(c.capable) > GRID_MIN_TASKS for c in sim.cores.values())
     while sim.now < 120 and not sim.done:
         sim.step()

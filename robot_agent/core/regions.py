@@ -1,6 +1,6 @@
 """The regions a large team's task broadcasts are addressed to, and those a robot hears.
 
-A large team scopes task broadcasts (`RobotCore.wants`): a robot takes in an offer,
+A large team scopes task broadcasts (`neighbourhood.py`): a robot takes in an offer,
 award, cancel, termination or completion only for a task it is involved in or that lies
 within its neighbourhood disc (a completion also when a task depending on it does). Both
 drivers use these regions to avoid handing a robot what it would drop:
@@ -23,7 +23,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 
-from robot_agent.core.robot import NEAR_TASKS, RobotCore
+from robot_agent.core.neighbourhood import NEAR_TASKS
+from robot_agent.core.robot import RobotCore
 from robot_agent.core.spatial import Cell, GridLayout
 from robot_agent.core.tables import MissionTables
 

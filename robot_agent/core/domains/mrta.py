@@ -60,7 +60,7 @@ from robot_agent.core.model import RobotSpec, Task, covers
 from robot_agent.core.states import Role
 
 if TYPE_CHECKING:
-    from robot_agent.core.robot import RobotCore
+    from robot_agent.core.planning import CoreView
 
 Point = tuple[float, float]
 
@@ -486,7 +486,7 @@ def greedy_makespan(
 
 
 class MrtaPlanner:
-    """One robot's strategy over the team plan (give each RobotCore its own instance)."""
+    """One robot's strategy over the team plan (give each robot core its own instance)."""
 
     def __init__(
         self,
@@ -535,7 +535,7 @@ class MrtaPlanner:
 
     # -- the strategy API the core calls
 
-    def cost(self, core: RobotCore, task: Task) -> float:
+    def cost(self, core: CoreView, task: Task) -> float:
         self._check(core)
         if self.fallback is not None:
             return construction_cost(core.spec, core.position, task, core.progress.get(task.id, 0))
@@ -558,7 +558,7 @@ class MrtaPlanner:
             return self._travel(core, task)
         return math.inf
 
-    def standby(self, core: RobotCore) -> Point | None:
+    def standby(self, core: CoreView) -> Point | None:
         """Where to wait without executing: the site of my next planned task."""
         self._check(core)
         self._tick(core)
@@ -573,23 +573,23 @@ class MrtaPlanner:
 
     # -- helpers
 
-    def _travel(self, core: RobotCore, task: Task) -> float:
+    def _travel(self, core: CoreView, task: Task) -> float:
         return math.dist(core.position, task.location) / core.spec.speed
 
-    def _next(self, core: RobotCore) -> str | None:
+    def _next(self, core: CoreView) -> str | None:
         achieved = core.achieved
         for t in self.mine:
             if t not in achieved:
                 return t
         return None
 
-    def _ready(self, core: RobotCore, m: str, t: str) -> bool:
+    def _ready(self, core: CoreView, m: str, t: str) -> bool:
         task = core.peer_task.get(m)
         return self._done_before(core, m, t) and (
             core.peer_role.get(m) is None or task == t or task in core.achieved
         )
 
-    def _done_before(self, core: RobotCore, m: str, t: str) -> bool:
+    def _done_before(self, core: CoreView, m: str, t: str) -> bool:
         """Whether every task before t in m's planned list is known achieved."""
         achieved = core.achieved
         for before in self.routes.get(m, ()):
@@ -599,11 +599,11 @@ class MrtaPlanner:
                 return False
         return False
 
-    def _fall_back(self, core: RobotCore, reason: str) -> None:
+    def _fall_back(self, core: CoreView, reason: str) -> None:
         if self.fallback is None:
             self.fallback, self.fallback_at = reason, core.now
 
-    def _check(self, core: RobotCore) -> None:
+    def _check(self, core: CoreView) -> None:
         """Once a step: fall back when a robot is gone or does not follow the plan."""
         if self.fallback is not None or self._checked == core.now:
             return
@@ -637,7 +637,7 @@ class MrtaPlanner:
                 self._fall_back(core, f"{r} is {role} of {peer_t} off plan")
                 return
 
-    def _tick(self, core: RobotCore) -> None:
+    def _tick(self, core: CoreView) -> None:
         """Once a step (while idle or auctioning): failed auctions and stalls."""
         if self.fallback is not None or self._ticked == core.now:
             return
@@ -646,7 +646,7 @@ class MrtaPlanner:
         if reason is not None:
             self._fall_back(core, reason)
 
-    def _failures(self, core: RobotCore) -> str | None:
+    def _failures(self, core: CoreView) -> str | None:
         """My auctions of my next task failed max_failed times; or another robot opened
         more than max_failed + 1 auctions of one task (its opener gave up: it fell back,
         or a member never bids)."""
@@ -667,7 +667,7 @@ class MrtaPlanner:
         self._auctioned = auctioned
         return None
 
-    def _stall(self, core: RobotCore) -> str | None:
+    def _stall(self, core: CoreView) -> str | None:
         """Steps spent waiting while the team makes no progress."""
         # Waiting: holding no role in an execution while the mission is not done (even
         # with my own list done: a stuck teammate's tasks may need me after a fallback).
@@ -684,7 +684,7 @@ class MrtaPlanner:
         limit = max(self.stall_after, 2 + 16 * p.max_backoff + p.auction_window)
         return f"no progress for {limit} steps" if self._still >= limit else None
 
-    def _signature(self, core: RobotCore) -> object:
+    def _signature(self, core: CoreView) -> object:
         """The team's progress as this robot knows it. Roles held on one's next planned
         task and planned openers' offers count (an auction retried after a cancel); roles
         off plan do not, so a robot that fell back cannot hide a stall."""

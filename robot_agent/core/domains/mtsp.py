@@ -35,7 +35,7 @@ from robot_agent.core.domains.routes import (
 from robot_agent.core.model import Task
 
 if TYPE_CHECKING:
-    from robot_agent.core.robot import RobotCore
+    from robot_agent.core.planning import CoreView
 
 
 @lru_cache(maxsize=64)
@@ -47,7 +47,7 @@ def _initial_plan(
 
 
 class MtspPlanner:
-    """One robot's route planner (give each RobotCore its own instance)."""
+    """One robot's route planner (give each robot core its own instance)."""
 
     def __init__(
         self,
@@ -76,7 +76,7 @@ class MtspPlanner:
 
     # -- the strategy API the core calls
 
-    def cost(self, core: RobotCore, task: Task) -> float:
+    def cost(self, core: CoreView, task: Task) -> float:
         if core.task == task.id:
             return math.hypot(
                 task.location[0] - core.position[0], task.location[1] - core.position[1]
@@ -84,16 +84,16 @@ class MtspPlanner:
         self._refresh(core)
         return self._cost.get(task.id, math.inf)
 
-    def standby(self, core: RobotCore) -> Point | None:
+    def standby(self, core: CoreView) -> Point | None:
         """An idle robot stays where it is."""
         return None
 
-    def observe(self, core: RobotCore) -> None:
+    def observe(self, core: CoreView) -> None:
         """Nothing to do eagerly: the plan is repaired lazily when a cost is asked."""
 
     # -- planning
 
-    def _taken(self, core: RobotCore) -> frozenset[str]:
+    def _taken(self, core: CoreView) -> frozenset[str]:
         out = set(core.achieved)
         me = self.me
         for t, v in core.views.items():
@@ -105,14 +105,14 @@ class MtspPlanner:
             out.add(core.task)
         return frozenset(out)
 
-    def _alive(self, core: RobotCore) -> tuple[str, ...]:
+    def _alive(self, core: CoreView) -> tuple[str, ...]:
         return tuple(
             rid
             for rid in self.ids
             if rid == self.me or core.now - core.robots_last.get(rid, 0) <= self.dead_after
         )
 
-    def _anchor(self, core: RobotCore, rid: str) -> Point:
+    def _anchor(self, core: CoreView, rid: str) -> Point:
         if rid == self.me:
             if core.task is not None and core.task in self.index:
                 return core.tasks[core.task].location
@@ -122,7 +122,7 @@ class MtspPlanner:
             return core.tasks[t].location
         return core.positions.get(rid, dict(self.team)[rid])
 
-    def _refresh(self, core: RobotCore) -> None:
+    def _refresh(self, core: CoreView) -> None:
         step_key = (core.now, core.task, core.role)
         if step_key == self._step_key:
             return
