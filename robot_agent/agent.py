@@ -57,6 +57,7 @@ from services.protocol.fabric import ChannelInbox, Publishers, connected, open_s
 from services.protocol.faults import FaultRules
 from services.protocol.mission import MissionError, parse_mission
 from services.protocol.presence import Presence
+from services.protocol.trace import core_event_record
 from services.protocol.wire import (
     Ack,
     AgentEvents,
@@ -357,15 +358,7 @@ class Agent:
         run.executor.apply(out.command)
         self._publish_effort(pubs, run, step, out.command.task)
         if out.events:
-            events = [
-                {"ev": e.ev, "step": step, "robot": self.spec.id}
-                | (
-                    {"op": e.op, "role": e.role, "task": e.task}
-                    if e.ev == "role"
-                    else {"precaution": e.precaution, "task": e.task, "reason": e.reason}
-                )
-                for e in out.events
-            ]
+            events = [core_event_record(self.spec.id, step, e) for e in out.events]
             self._record(pubs, run, events)
         changed = (run.core.role.value if run.core.role else None, run.core.task)
         if changed != self._last_state or step % self._state_every == 0:

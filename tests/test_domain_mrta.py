@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from robot_agent.core.domains.mrta import MrtaPlanner, TeamPlan, greedy_makespan, plan_makespan
+from robot_agent.core.domains.makespan import TeamPlan, greedy_makespan, plan_makespan
+from robot_agent.core.domains.mrta import MrtaPlanner
 from robot_agent.core.messages import Command
 from robot_agent.core.model import MissionSpec, RobotSpec, Task, covers
 from robot_agent.executor import KinematicExecutor
@@ -101,7 +102,7 @@ def test_plan_is_deterministic_and_cached() -> None:
     script = (
         "import sys; from services.lab.bench.instances import read_mrta;"
         "from services.lab.bench.mrta import mrta_mission;"
-        "from robot_agent.core.domains.mrta import plan_makespan;"
+        "from robot_agent.core.domains.makespan import plan_makespan;"
         "i = read_mrta(sys.argv[1]); m = mrta_mission(i);"
         "print(plan_makespan(m.team, m.tasks, i.locations[-1]))"
     )

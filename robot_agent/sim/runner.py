@@ -34,7 +34,7 @@ from robot_agent.core.tables import MissionTables
 from robot_agent.sim.interest import InterestIndex
 from robot_agent.sim.network import Network
 from services.protocol.physics import reached, step_toward, tally_work
-from services.protocol.trace import Event
+from services.protocol.trace import Event, core_event_record
 
 PlannerFactory = Callable[[RobotSpec], Planner]
 
@@ -189,30 +189,11 @@ class Simulation:
             inbox.extend(self.network.take(s, rid))
             out = self.cores[rid].step(s, inbox)
             for e in out.events:
-                if e.ev == "warning":
-                    name = e.precaution or "unknown"
+                event = core_event_record(rid, s, e)
+                if event["ev"] == "warning":
+                    name = event["precaution"]
                     self.warnings[name] = self.warnings.get(name, 0) + 1
-                    self._record(
-                        {
-                            "ev": "warning",
-                            "step": s,
-                            "robot": rid,
-                            "precaution": name,
-                            "task": e.task,
-                            "reason": e.reason,
-                        }
-                    )
-                else:
-                    self._record(
-                        {
-                            "ev": "role",
-                            "step": s,
-                            "robot": rid,
-                            "op": e.op,
-                            "role": e.role,
-                            "task": e.task,
-                        }
-                    )
+                self._record(event)
             self._send(s, rid, out.messages)
             self.commands[rid] = out.command
         self.network.forget(s)

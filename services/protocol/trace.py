@@ -31,9 +31,26 @@ import json
 from collections.abc import Iterable
 from typing import Any
 
+from robot_agent.core.messages import CoreEvent
+
 Event = dict[str, Any]
 
 ROLES = ("auctioneer", "leader", "member")
+
+
+def core_event_record(robot: str, step: int, e: CoreEvent) -> Event:
+    """A robot core's `CoreEvent` as its trace event: a warning (the precaution that
+    fired) or a role change. The one conversion, for the simulator and the agents."""
+    if e.ev == "warning":
+        return {
+            "ev": "warning",
+            "step": step,
+            "robot": robot,
+            "precaution": e.precaution or "unknown",
+            "task": e.task,
+            "reason": e.reason,
+        }
+    return {"ev": "role", "step": step, "robot": robot, "op": e.op, "role": e.role, "task": e.task}
 
 
 def dumps(trace: Iterable[Event]) -> str:
