@@ -1,4 +1,4 @@
-"""Unit tests of the seven precautions (DESIGN.md section 5), one or two per precaution.
+"""Unit tests of the seven precautions (`docs/design.md`, "Core"), one or two each.
 
 Each test sets up the conflict by hand (or on a few cores wired by `Link`), then asserts
 the warning's name, the exact messages, and the resolution (roles and task states).

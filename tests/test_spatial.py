@@ -184,7 +184,7 @@ def test_a_robot_of_a_large_team_fills_only_the_cells_near_its_path() -> None:
     assert len(grids) == 100
     filled = sorted(len(g.visited_cells) for g in grids)
     cells = max(len(g.layout.cells) for g in grids)
-    # measured: median 50 and at most 82 of 225 after 60 steps
+    # what a run gave is in docs/core-notes.md (spatial.py)
     assert filled[len(filled) // 2] < cells / 3, (filled, cells)
     assert filled[-1] < cells / 2, (filled, cells)
 

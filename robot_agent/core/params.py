@@ -48,9 +48,10 @@ class CoreParams:
     released_memory: int = 6
     # The largest team that runs the paper's protocol as it is: every Status and every
     # task message broadcast to the whole team. A larger team runs the large-team
-    # protocol (see RobotCore): statuses to the coalition peers, the auctioneers one bid
-    # to and `status_fanout` robots drawn at random each step (gossip); task broadcasts
-    # taken in only near the task. Deliveries then grow linearly with the team. >= 2.
+    # protocol (`neighbourhood.py`, `status.py`): statuses to the coalition peers, the
+    # auctioneers one bid to and `status_fanout` robots drawn at random each step
+    # (gossip); task broadcasts taken in only near the task. Deliveries then grow
+    # linearly with the team. >= 2.
     broadcast_team: int = 9
     # Gossip recipients of a Status per step, in a large team. >= 1.
     status_fanout: int = 4
@@ -58,8 +59,7 @@ class CoreParams:
     # fraction of its travel time to it: the nearest robots open first, and the others,
     # hearing their offers, bid instead of opening auctions of their own. Without it
     # every idle robot auctions the task that just became ready (a herd), and precaution
-    # 2 cancels all but one auction; late in a mission, with many robots idle and few
-    # tasks ready, that grew quadratically with the team. 0 disables. >= 0.
+    # 2 cancels all but one auction (`docs/core-notes.md`). 0 disables. >= 0.
     auction_hold: float = 0.15
 
     def validate(self) -> CoreParams:

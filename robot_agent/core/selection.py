@@ -2,7 +2,7 @@
 
 Rules:
 - Candidates are only tasks the robot is capable of whose hard dependencies are achieved
-  (and, in mrcf, whose soft dependencies have started: see RobotCore docs). They come in
+  (and, in mrcf, whose soft dependencies have started: see `knowledge.py`). They come in
   three kinds, in priority order: JOIN (a running coalition whose max cost is above this
   robot's cost, or that is short of members), AWARD (an auctioneer awarded it to this
   robot), FREE (nobody is known to auction or execute it).

@@ -19,16 +19,15 @@ Rules:
   distance (a disc, not a square: half the cells of Chebyshev rings for the same
   radius). Beyond SHELL_CELLS cells, whole Chebyshev rings follow, bound (k - 1) * cell.
 - A search remembers which of its groups held nothing (`_void`, from the cell it started
-  in): the next search from that cell skips them, until an `add` into one of them. Late
-  in a mission an idle robot stays put and searched, every step, through the same empty
-  cells out to the few tasks still ready; the cells are visited already and only an
-  `add` can fill one, so skipping them yields the same tasks (a caller can see no
-  difference: an empty group adds nothing, and any stop it would have caused the next
-  group, with a bound as large or larger, causes too).
+  in): the next search from that cell skips them, until an `add` into one of them (an
+  idle robot that stays put searches the same empty cells every step; see
+  `docs/core-notes.md`). The cells are visited already and only an `add` can fill one,
+  so skipping them yields the same tasks (a caller can see no difference: an empty
+  group adds nothing, and any stop it would have caused the next group, with a bound as
+  large or larger, causes too).
 - Once every cell has been visited and few hold a task (fewer than one in SPARSE), the
-  groups are those cells alone, one per group, by the same bound (late in a mission a
-  search went through hundreds of empty cells for a few ready tasks). The bounds hold
-  either way, so a caller's search finds the same.
+  groups are those cells alone, one per group, by the same bound (`docs/core-notes.md`).
+  The bounds hold either way, so a caller's search finds the same.
 - Group order, cell order within a group and task order within a cell are fixed, so
   iteration is deterministic. The caller keeps the search exact by stopping only when a
   group's bound exceeds its best cost (any cost >= travel distance).

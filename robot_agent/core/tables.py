@@ -3,11 +3,10 @@
 A simulator runs every robot's core in one process: if each core copied the mission's
 tables (tasks by id, the tasks it can do, what depends on what) a large team's working
 set would grow as robots x tasks, and the step would slow down from cache misses alone
-(measured: a random dict lookup costs 3.6x more over 200 dicts of 1,000 tasks than over
-25 of 125). So the simulator builds one `MissionTables` and hands it to every core; the
-per-capability views (and their grid layouts) are shared among robots with the same
-capabilities. A deployment's
-agent holds its own. Nothing here is mutated after construction.
+(`docs/core-notes.md`). So the simulator builds one `MissionTables` and hands it to every
+core; the per-capability views (and their grid layouts) are shared among robots with the
+same capabilities. A deployment's agent holds its own. Nothing here is mutated after
+construction.
 """
 
 from __future__ import annotations
