@@ -1,19 +1,16 @@
 """The whole deployment for tests: `mrcf up --no-mission` on free ports, as a user runs it.
 
 `deployed(tmp_path)` starts the launcher (router, world, commander, fault injector and the
-9 agents of construction-9), waits until the commander sees the 9 robots announced, and
-on the way out stops the launcher and fails if any process it started is left behind.
-`upload`, `mission`, `achieved_at_least`, `completed` and `valid_trace` are what the
-end-to-end tests do with construction-9 on it, over REST.
+9 agents of construction-9) with services/devtools/testbed.py's `start_deployment`, waits
+until the commander sees the 9 robots announced, and on the way out stops the launcher and
+fails if any process it started is left behind. `upload`, `mission`, `achieved_at_least`,
+`completed` and `valid_trace` are what the end-to-end tests do with construction-9 on it,
+over REST.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -21,110 +18,67 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-import psutil
 
-from services.devtools.testbed import ROOT, free_port, wait_for
+from services.devtools.testbed import (
+    ROOT,
+    LocalDeployment,
+    deployment_ready,
+    process_running,
+    start_deployment,
+    stop_deployment,
+    stop_process,
+    wait_for,
+)
 from services.lab.validator import format_violations, validate
 from services.protocol.deploy_trace import merge
 from services.protocol.mission import load_mission
 
+__all__ = [
+    "MISSION",
+    "TOKEN",
+    "Deployment",
+    "achieved_at_least",
+    "completed",
+    "deployed",
+    "mission",
+    "running",
+    "stop_process",
+    "upload",
+    "valid_trace",
+]
+
 TOKEN = "e2e-secret-token"
 MISSION = ROOT / "missions" / "construction-9.json"
+ROBOTS = 9
+
+running = process_running
 
 
 @dataclass
-class Deployment:
-    proc: subprocess.Popen[bytes]
-    data: Path
-    api: str
-    faults: str
+class Deployment(LocalDeployment):
+    """A running deployment whose services the tests address by pid."""
 
-    @property
-    def auth(self) -> dict[str, str]:
-        return {"Authorization": f"Bearer {TOKEN}"}
-
-    def plan(self) -> dict[str, Any]:
-        plan: dict[str, Any] = json.loads((self.data / "launcher.json").read_text())
-        return plan
-
-    def pid(self, service: str) -> int:
-        pid = self.plan()["services"][service]["pid"]
-        return int(pid) if pid else -1
-
-    def get(self, path: str) -> Any:
-        r = httpx.get(f"{self.api}{path}", timeout=5)
-        r.raise_for_status()
-        return r.json()
-
-    def try_get(self, path: str) -> Any:
-        try:
-            return self.get(path)
-        except (httpx.HTTPError, ValueError):
-            return None
-
-
-def children(pid: int) -> set[int]:
-    try:
-        return {p.pid for p in psutil.Process(pid).children(recursive=True)}
-    except psutil.NoSuchProcess:
-        return set()
-
-
-def running(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
-    except psutil.NoSuchProcess:
-        return False
-
-
-def stop_process(proc: subprocess.Popen[bytes], known: set[int]) -> list[int]:
-    """SIGTERM the launcher, SIGKILL what is left; returns the leftovers it had to kill."""
-    known |= children(proc.pid)
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=40)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=10)
-    leftovers = [pid for pid in known if running(pid)]
-    for pid in leftovers:
-        os.kill(pid, signal.SIGKILL)
-    return leftovers
+    def pid(self, name: str) -> int:
+        """The pid of the service's current (or last) process, which every service has once
+        the deployment is ready; fails naming the service when launcher.json has none."""
+        pid = super().pid(name)
+        assert pid is not None, f"no pid of {name} in {self.data / 'launcher.json'}"
+        return pid
 
 
 @contextmanager
 def deployed(tmp_path: Path, tick: float = 0.1) -> Iterator[Deployment]:
-    data = tmp_path / "data"
-    api_port, faults_port, zenoh_port = free_port(), free_port(), free_port()
-    proc = subprocess.Popen(
-        [
-            sys.executable, "-m", "services.devtools.cli", "up", "--no-mission",
-            "--zenoh-port", str(zenoh_port), "--api-port", str(api_port),
-            "--faults-port", str(faults_port), "--data-dir", str(data),
-            "--tick", str(tick), "--token", TOKEN,
-        ],
-        cwd=ROOT,
-        stdout=(tmp_path / "launcher.log").open("wb"),
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )  # fmt: skip
-    dep = Deployment(proc, data, f"http://127.0.0.1:{api_port}", f"http://127.0.0.1:{faults_port}")
-    known: set[int] = set()
+    dep = Deployment(**vars(start_deployment(tmp_path, tick=tick, token=TOKEN)))
     try:
-        wait_for("the launcher's plan file", lambda: (data / "launcher.json").exists(), 60)
-
-        def robots_up() -> bool:
-            robots = dep.try_get("/api/v1/robots")
-            return bool(robots) and sum(1 for r in robots if r["alive"] and r.get("speed")) >= 9
-
-        wait_for("the commander and 9 announced robots", robots_up, 120)
-        known = children(proc.pid)
+        wait_for("the launcher's plan file", lambda: (dep.data / "launcher.json").exists(), 60)
+        wait_for(
+            f"the commander and {ROBOTS} announced robots",
+            lambda: deployment_ready(dep, ROBOTS),
+            120,
+        )
         yield dep
     finally:
-        leftovers = stop_process(proc, known)
+        leftovers = stop_deployment(dep)
         assert not leftovers, f"processes left behind after the launcher stopped: {leftovers}"
 
 

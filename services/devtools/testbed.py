@@ -28,7 +28,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -209,10 +209,7 @@ class Testbed:
         seed: int = 1,
     ) -> float:
         """The commander's job, minimally: package to world and robots, then the start."""
-        roster = [
-            RosterEntry(id=r.id, capabilities=sorted(r.capabilities), speed=r.speed, start=r.start)
-            for r in spec.team
-        ]
+        roster = [RosterEntry.of(r) for r in spec.team]
         package = encode(
             MissionPackage(
                 mission_id=mission_id, mission=mission, roster=roster, tick_s=tick_s, seed=seed
@@ -400,18 +397,25 @@ def deployment_ready(dep: LocalDeployment, robots: int = 9) -> bool:
 
 
 def stop_deployment(dep: LocalDeployment, grace_s: float = 40.0) -> list[int]:
-    """SIGTERM the launcher (it stops its services), SIGKILL its group if it does not
-    exit within `grace_s`; then SIGKILL every process it started that is still running
-    and return those leftovers (empty when the launcher cleaned up after itself)."""
-    known = dep.known | process_tree(dep.proc.pid)
-    if dep.proc.poll() is None:
-        dep.proc.send_signal(signal.SIGTERM)
+    """Stop the launcher and whatever it left behind (`stop_process`); the leftovers."""
+    return stop_process(dep.proc, dep.known, grace_s)
+
+
+def stop_process(
+    proc: subprocess.Popen[bytes], known: Iterable[int] = (), grace_s: float = 40.0
+) -> list[int]:
+    """SIGTERM `proc` (a launcher stops its services), SIGKILL its group if it does not
+    exit within `grace_s`; then SIGKILL every process below it or in `known` that is still
+    running and return those leftovers (empty when the launcher cleaned up after itself)."""
+    known = {*known, *process_tree(proc.pid)}
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
         try:
-            dep.proc.wait(timeout=grace_s)
+            proc.wait(timeout=grace_s)
         except subprocess.TimeoutExpired:
             with contextlib.suppress(ProcessLookupError):
-                os.killpg(dep.proc.pid, signal.SIGKILL)
-            dep.proc.wait(timeout=10)
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
     leftovers = sorted(pid for pid in known if process_running(pid))
     for pid in leftovers:
         with contextlib.suppress(ProcessLookupError):
