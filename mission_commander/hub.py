@@ -1,8 +1,9 @@
 """Fan-out of live changes to server-sent-event subscribers.
 
 Rules:
-- `publish(event, data)` never blocks and never awaits: it serialises `data` once and
-  puts it on every subscriber's queue (event-loop thread only).
+- `publish(event, data)` never blocks and never awaits: it serialises `data` (a row of
+  mission_commander/schemas.py, or a trace event's object) once and puts it on every
+  subscriber's queue (event-loop thread only).
 - A subscriber that falls `max_backlog` events behind is cut off: its stream ends with a
   "warning" telling the client to reconnect (it then gets a fresh snapshot). One slow
   dashboard never makes the commander buffer without bound.
@@ -13,8 +14,10 @@ from __future__ import annotations
 
 import asyncio
 import json
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Mapping
 from typing import Any
+
+from pydantic import BaseModel
 
 _END = ("", "")
 _OVERFLOW = json.dumps(
@@ -54,23 +57,23 @@ class Hub:
     def unsubscribe(self, sub: Subscription) -> None:
         self._subs.discard(sub)
 
-    async def stream(self, snapshot: Callable[[], dict[str, Any]]) -> AsyncIterator[dict[str, str]]:
+    async def stream(self, snapshot: Callable[[], BaseModel]) -> AsyncIterator[dict[str, str]]:
         """One client's SSE stream: a "snapshot" first, then every published change.
 
         Subscribing and snapshotting happen with no await in between, so no change falls
         into the gap."""
         sub = self.subscribe()
         try:
-            yield {"event": "snapshot", "data": json.dumps(snapshot())}
+            yield {"event": "snapshot", "data": _text(snapshot())}
             async for event, data in sub:
                 yield {"event": event, "data": data}
         finally:
             self.unsubscribe(sub)
 
-    def publish(self, event: str, data: dict[str, Any]) -> None:
+    def publish(self, event: str, data: Mapping[str, Any] | BaseModel) -> None:
         if not self._subs:
             return
-        text = json.dumps(data, separators=(",", ":"))
+        text = _text(data)
         for sub in list(self._subs):
             if sub.queue.qsize() >= self.max_backlog:
                 sub.overflowed = True
@@ -83,3 +86,8 @@ class Hub:
         for sub in self._subs:
             sub.queue.put_nowait(_END)
         self._subs.clear()
+
+
+def _text(data: Mapping[str, Any] | BaseModel) -> str:
+    obj = data.model_dump(mode="json") if isinstance(data, BaseModel) else data
+    return json.dumps(obj, separators=(",", ":"))

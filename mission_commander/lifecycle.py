@@ -36,6 +36,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from mission_commander.errors import UploadRejected
 from services.protocol import keys
 from services.protocol.mission import Mission, MissionError, format_validation_error
 from services.protocol.states import MISSION_STATES, MissionState
@@ -55,17 +56,6 @@ TRANSITIONS: frozenset[tuple[MissionState, MissionState]] = frozenset(
 
 class MissionStateError(RuntimeError):
     """A state change that TRANSITIONS does not allow."""
-
-
-class MissionConflict(Exception):
-    """The request conflicts with a mission's state (HTTP 409)."""
-
-
-class UnknownMission(KeyError):
-    """No mission with that id (HTTP 404)."""
-
-    def __str__(self) -> str:
-        return f"no mission {self.args[0]!r}; GET /api/v1/missions lists the known ones"
 
 
 def check_transition(current: MissionState, new: MissionState) -> None:
@@ -134,14 +124,6 @@ class LiveRobot:
     id: str
     alive: bool
     announce: RobotAnnounce | None
-
-
-class UploadRejected(Exception):
-    """An upload that cannot become a mission; `errors` is FastAPI's 422 `detail` list."""
-
-    def __init__(self, errors: list[dict[str, Any]]) -> None:
-        self.errors = errors
-        super().__init__("; ".join(str(e["msg"]) for e in errors))
 
 
 def _body_errors(exc: ValidationError, data: object, suffix: str = "") -> list[dict[str, Any]]:

@@ -19,8 +19,7 @@ from typing import Any, cast
 import pytest
 import zenoh
 
-from mission_commander import commander as commander_module
-from mission_commander.commander import Commander, MissionConflict
+from mission_commander.commander import Commander
 from mission_commander.config import CommanderSettings
 from mission_commander.distribution import (
     Backoff,
@@ -29,12 +28,12 @@ from mission_commander.distribution import (
     Target,
     check_reply,
 )
+from mission_commander.errors import MissionConflict, UploadRejected
 from mission_commander.fleet import Fleet, Tally, Update, coalitions, task_views
 from mission_commander.lifecycle import (
     LiveRobot,
     MissionStateError,
     StallWatch,
-    UploadRejected,
     check_transition,
     distributed_mission,
     new_mission_id,
@@ -119,14 +118,14 @@ def test_fleet_tracks_liveliness_specs_and_states() -> None:
     st = fleet.apply(Received(keys.state("r1"), encode(_state("r1", role="leader"))), 1.3)
     assert st is not None and (st.kind, st.mission) == ("state", "m-1")
     row = fleet.robots["r1"].row(now=2.0)
-    assert row["alive"] and row["role"] == "leader" and row["capabilities"] == ["lift"]
-    assert row["last_seen"] == pytest.approx(0.7)
+    assert row.alive and row.role == "leader" and row.capabilities == ["lift"]
+    assert row.last_seen == pytest.approx(0.7)
     # A deletion is a death once presence confirms it (the session stayed connected).
     assert fleet.apply(Received(keys.alive("r1"), b"", deleted=True), 3.0) is None
     assert fleet.robots["r1"].alive and fleet.poll(3.1, connected=True) == []
     (lost,) = fleet.poll(3.31, connected=True)
     assert (lost.kind, lost.robot) == ("lost", "r1")
-    assert fleet.robots["r1"].row(3.4)["role"] is None  # the dead lead nothing
+    assert fleet.robots["r1"].row(3.4).role is None  # the dead lead nothing
     assert fleet.alive_ids() == []
 
 
@@ -613,6 +612,13 @@ class _Bytes:
         return self.data
 
 
+class _Sample:
+    """A zenoh Sample's outside: `key_expr`, `payload.to_bytes()`, `kind`."""
+
+    def __init__(self, key: str, payload: _Bytes, kind: zenoh.SampleKind) -> None:
+        self.key_expr, self.payload, self.kind = key, payload, kind
+
+
 class _Reply:
     """A zenoh Reply's outside: `ok.payload.to_bytes()`."""
 
@@ -630,6 +636,7 @@ class FakeSession:
         self.published: list[tuple[str, bytes]] = []
         self.queries: list[tuple[str, bytes]] = []
         self.answer: Callable[[str, bytes], list[_Reply]] = lambda _key, _payload: []
+        self.handlers: list[Callable[[Any], None]] = []
         self.info = self
 
     def is_closed(self) -> bool:
@@ -644,8 +651,16 @@ class FakeSession:
     def liveliness(self) -> FakeSession:
         return self
 
-    def declare_subscriber(self, *_args: Any, **_kw: Any) -> _Declared:
+    def declare_subscriber(
+        self, _key: str, handler: Callable[[Any], None], **_kw: Any
+    ) -> _Declared:
+        self.handlers.append(handler)
         return _Declared()
+
+    def deliver(self, key: str, payload: bytes, deleted: bool) -> None:
+        """A sample (or a liveliness deletion) arrives, as Zenoh calls a subscriber."""
+        kind = zenoh.SampleKind.DELETE if deleted else zenoh.SampleKind.PUT
+        self.handlers[0](_Sample(key, _Bytes(payload), kind))
 
     def declare_publisher(self, key: str, **_kw: Any) -> _Publisher:
         return _Publisher(self.published, key)
@@ -680,14 +695,14 @@ ROSTER = [
 class Deployment:
     """The world and two robots as the commander hears them, every 0.1 s."""
 
-    def __init__(self, c: Commander, mission_id: str, start_at: float) -> None:
-        self.c, self.mission_id, self.start_at = c, mission_id, start_at
+    def __init__(self, session: FakeSession, mission_id: str, start_at: float) -> None:
+        self.session, self.mission_id, self.start_at = session, mission_id, start_at
         self.world = True  # the world publishes its state of the mission
         self.reporting = {"r1", "r2"}  # robots that publish a RobotState of it
         self.done = False
 
     def feed(self, key: str, payload: bytes = b"", deleted: bool = False) -> None:
-        self.c._inbox._queue.put(Received(key, payload, deleted))
+        self.session.deliver(key, payload, deleted)
 
     def token(self, rid: str, present: bool) -> None:
         self.feed(keys.alive(rid), deleted=not present)
@@ -760,7 +775,7 @@ def _scenario(
     async def main() -> None:
         c = Commander(conf, cast(zenoh.Session, session), store)
         await c.start()
-        dep = Deployment(c, "m-1", step_zero)
+        dep = Deployment(session, "m-1", step_zero)
         dep.announce()
         for r in ROSTER:
             dep.token(r.id, True)
@@ -790,6 +805,12 @@ async def _until(what: str, check: Callable[[], Any], timeout: float = 10.0) -> 
 
 def _kinds(store: Store, mission_id: str = "m-1") -> list[str]:
     return [e.kind for e in store.events(mission_id, limit=10_000)]
+
+
+def _warned(store: Store, kind: str, mission_id: str = "m-1") -> bool:
+    """Whether the mission's log holds a warning of `kind`."""
+    events = store.events(mission_id, limit=10_000)
+    return any(e.kind == "warning" and e.data.get("kind") == kind for e in events)
 
 
 def test_a_router_blink_is_no_death_for_the_commander(tmp_path: Path) -> None:
@@ -822,9 +843,8 @@ def test_a_router_blink_is_no_death_for_the_commander(tmp_path: Path) -> None:
 
 
 def test_a_robot_killed_is_seen_lost_within_a_second_and_counted_again_when_back(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path,
 ) -> None:
-    monkeypatch.setattr(commander_module, "STARTUP_SETTLE_S", 0.2)
     seen: dict[str, float] = {}
 
     async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
@@ -836,14 +856,14 @@ def test_a_robot_killed_is_seen_lost_within_a_second_and_counted_again_when_back
         await _until("r2 lost", lambda: not c.fleet.robots["r2"].alive)
         seen["lost"] = time.monotonic() - t0
         # lift needs both lifters: unstaffable (failing only after the 30 s grace)
-        await _until("unstaffable", lambda: c._unstaffable_since is not None)
+        await _until("unstaffable", lambda: _warned(c.store, "unstaffable"))
         dep.token("r2", True)  # SIGCONT: its agent rejoins, the world revives it
         dep.reporting.add("r2")
-        await _until("r2 back and able", lambda: c._unstaffable_since is None)
-        row = next(r for r in c.robots() if r["id"] == "r2")
-        assert row["alive"] and c.get("m-1").state == "running"
+        await _until("r2 back and able", lambda: "staffable" in _kinds(c.store))
+        row = next(r for r in c.robots() if r.id == "r2")
+        assert row.alive and c.get("m-1").state == "running"
 
-    store = _scenario(tmp_path, body, unstaffable_grace_s=30.0)
+    store = _scenario(tmp_path, body, unstaffable_grace_s=30.0, startup_settle_s=0.2)
     try:
         assert seen["lost"] < 1.0
         kinds = _kinds(store)
@@ -862,7 +882,7 @@ def test_a_mission_nobody_holds_any_more_fails_as_stalled(tmp_path: Path) -> Non
     async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
         dep.reporting = set()
         t0 = time.monotonic()
-        stalled = await _until("stalled", lambda: c.status(c.get("m-1"))["stalled"])
+        stalled = await _until("stalled", lambda: c.status(c.get("m-1")).stalled)
         said["stalled"] = (time.monotonic() - t0, stalled, c.status(c.get("m-1")))
         with pytest.raises(MissionConflict):
             c.submit(PAIR)
@@ -885,7 +905,7 @@ def test_a_mission_nobody_holds_any_more_fails_as_stalled(tmp_path: Path) -> Non
     try:
         took, stalled, status = said["stalled"]
         assert 0.25 < took < 0.8 and "no robot of the team has reported the mission" in stalled
-        assert status["state"] == "running" and status["reason"] == stalled
+        assert status.state == "running" and status.reason == stalled
         assert 0.9 < said["failed"] < 1.6
         row = store.get_mission("m-1")
         assert row is not None and row.state == "failed"
@@ -900,11 +920,11 @@ def test_a_stall_that_clears_is_logged_and_the_mission_goes_on(tmp_path: Path) -
     async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
         await asyncio.sleep(0.5)
         dep.world = False  # the world restarts
-        await _until("stalled", lambda: c.status(c.get("m-1"))["stalled"])
-        assert "the world's state of the mission stopped" in c.status(c.get("m-1"))["reason"]
+        await _until("stalled", lambda: c.status(c.get("m-1")).stalled)
+        assert "the world's state of the mission stopped" in c.status(c.get("m-1")).reason
         dep.world = True  # back, restored from its trace
-        await _until("cleared", lambda: not c.status(c.get("m-1"))["stalled"])
-        assert c.status(c.get("m-1"))["reason"] == "" and c.get("m-1").state == "running"
+        await _until("cleared", lambda: not c.status(c.get("m-1")).stalled)
+        assert c.status(c.get("m-1")).reason == "" and c.get("m-1").state == "running"
 
     store = _scenario(tmp_path, body, stall_fail_s=5.0)
     try:
@@ -1017,19 +1037,22 @@ def test_a_reloaded_mission_that_no_robot_holds_fails_at_once(tmp_path: Path) ->
         store.close()
 
 
-def test_robots_that_do_not_hold_a_reloaded_mission_cannot_staff_it(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    monkeypatch.setattr(commander_module, "STARTUP_SETTLE_S", 0.2)
-
+def test_robots_that_do_not_hold_a_reloaded_mission_cannot_staff_it(tmp_path: Path) -> None:
     async def body(c: Commander, dep: Deployment, session: FakeSession) -> None:
         dep.reporting = {"r1"}  # r2's agent restarted: it holds nothing
-        await _until("unstaffable", lambda: c._unstaffable_since is not None)
+        await _until("unstaffable", lambda: _warned(c.store, "unstaffable"))
         assert c.get("m-1").state == "running"  # r1 holds it: the grace runs
         assert c.fleet.robots["r2"].alive
 
     answer = _agents_answer(holding={"r1"})
-    store = _scenario(tmp_path, body, time.time() - 60, unstaffable_grace_s=30.0, answer=answer)
+    store = _scenario(
+        tmp_path,
+        body,
+        time.time() - 60,
+        unstaffable_grace_s=30.0,
+        startup_settle_s=0.2,
+        answer=answer,
+    )
     try:
         (event,) = [e for e in store.events("m-1") if e.kind == "not_holding"]
         assert event.data["robots"] == ["r2"]

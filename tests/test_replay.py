@@ -286,33 +286,33 @@ def test_replay_of_a_deployment_trace_directory(
     assert source.mission_id == MINI_ID and source.counters is None
     player = Player(source, playing=False)
     assert player.last == 13
-    assert [r["position"] for r in player.snapshot()["robots"]] == [[0.0, 0.0], [30.0, 0.0]]
+    assert [r.position for r in player.snapshot().robots] == [[0.0, 0.0], [30.0, 0.0]]
 
     player.seek(3)
-    assert player.state.coalitions() == [
+    assert [c.model_dump() for c in player.state.coalitions()] == [
         {"task": "scan", "leader": "r1", "members": ["r1"], "max_cost": pytest.approx(16.142, 1e-3),
          "mission": MINI_ID, "step": 3}
     ]  # fmt: skip
-    rows = {t["id"]: t for t in player.state.task_rows()}
-    assert rows["scan"]["state"] == "executing" and rows["lift"]["state"] == "free"
+    rows = {t.id: t for t in player.state.task_rows()}
+    assert rows["scan"].state == "executing" and rows["lift"].state == "free"
 
     player.seek(6)
-    rows = {t["id"]: t for t in player.state.task_rows()}
-    assert rows["scan"]["state"] == "achieved" and rows["lift"]["state"] == "auctioned"
-    assert player.state.robot_row("r1")["position"] == [10.0, 10.0]  # at scan's site (work)
+    rows = {t.id: t for t in player.state.task_rows()}
+    assert rows["scan"].state == "achieved" and rows["lift"].state == "auctioned"
+    assert player.state.robot_row("r1").position == [10.0, 10.0]  # at scan's site (work)
 
     player.seek(12)
     st = player.state
-    assert st.robot_row("r2")["position"] == [20.0, 10.0]
-    assert st.mission()["state"] == "running" and st.mission()["achieved"] == 2
+    assert st.robot_row("r2").position == [20.0, 10.0]
+    assert st.mission().state == "running" and st.mission().achieved == 2
 
     player.seek(13)
     st = player.state
     mission = st.mission()
-    assert mission["state"] == "completed" and mission["steps"] == 13
-    assert mission["messages"] is None and mission["warnings"] == 1
+    assert mission.state == "completed" and mission.steps == 13
+    assert mission.messages is None and mission.warnings == 1
     r2 = st.robot_row("r2")
-    assert r2["alive"] is False and r2["died_step"] == 13 and r2["role"] is None
+    assert r2.alive is False and r2.died_step == 13 and r2.role is None
     kinds = [d["ev"] for _, d in player.log]
     assert kinds.count("role") == 7 and "kill" in kinds and "warning" in kinds
     assert "pose" not in kinds and "work" not in kinds

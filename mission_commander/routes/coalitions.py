@@ -17,4 +17,4 @@ router = APIRouter(prefix="/coalitions", tags=["coalitions"], route_class=Guarde
 
 @router.get("", responses=error_responses(503))
 async def list_coalitions(commander: CommanderDep) -> list[CoalitionOut]:
-    return [CoalitionOut.model_validate(c) for c in commander.coalitions()]
+    return commander.coalitions()

@@ -3,8 +3,9 @@
 The page (mission_commander/static/: index.html, app.js, style.css; plain JavaScript
 modules and SVG, no build step, nothing fetched from the internet) draws the map, the task
 DAG, the coalitions and robots, the event log, charts and the controls, all fed live by
-`GET /api/v1/events` (see routes/events.py). `services/devtools/replay.py` serves the very same
-files over a recorded trace.
+`GET /api/v1/events` (see routes/events.py). `mrcf replay` (services/devtools/replay/)
+serves the very same files over a recorded trace, with the same rows
+(mission_commander/schemas.py).
 
 Rules:
 - `static_router` serves the page and its files from the package directory (shipped as
@@ -21,9 +22,9 @@ Rules:
   one the commander sees, which also holds inside compose. The caller's Authorization
   header is forwarded; the injector decides, and its status code and body come back as is
   (502 when it cannot be reached). Mutations also pass the commander's own token check.
-- The injector's URL: MRCF_FAULTS_URL if set (compose can give `http://faults:8001`), else
-  the `faults_url` of a running `mrcf up` in DATA_DIR/launcher.json, else
-  http://127.0.0.1:MRCF_FAULTS_PORT. It is resolved per request.
+- The injector's URL is the `faults_url` setting (mission_commander/config.py:
+  MRCF_FAULTS_URL, which compose and `mrcf up` set; by default the injector's default
+  port on this host), read once at the app's start.
 - The proxy routes document what the injector may answer as well as their own codes
   (401 before the body, 413, 415, 502); their bodies are bounded by the commander's
   limit, then by the injector's own (64 KiB).
@@ -31,7 +32,6 @@ Rules:
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated, Any
 from urllib.parse import quote
@@ -41,10 +41,9 @@ from fastapi import APIRouter, Body, HTTPException, Request, status
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
-from mission_commander.commander import UnknownMission
 from mission_commander.config import CommanderSettings
 from mission_commander.deps import CommanderDep, MissionId, RuleId, SettingsDep, TokenDep
-from services.devtools import launcher
+from mission_commander.schemas import DashboardConfig, MissionDefinition
 from services.protocol.http_limits import GuardedRoute, error_responses
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
@@ -68,42 +67,19 @@ router = APIRouter(tags=["dashboard"], route_class=GuardedRoute)
 router.include_router(static_router)
 
 
-def faults_url(settings: CommanderSettings) -> str:
-    """Where the fault injector answers, seen from the commander (see the module rules)."""
-    given = os.environ.get("MRCF_FAULTS_URL", "").strip()
-    if given:
-        return given.rstrip("/")
-    state = launcher.read_state(settings.data_dir)
-    if launcher.launcher_running(state) and state is not None:
-        url = state.get("faults_url")
-        if isinstance(url, str) and url:
-            return url.rstrip("/")
-    host = settings.bind if settings.bind not in ("0.0.0.0", "::", "[::]") else "127.0.0.1"
-    return f"http://{host}:{settings.faults_port}"
-
-
-@router.get(f"{DASHBOARD_API}/config")
-async def config(settings: SettingsDep) -> dict[str, Any]:
+@router.get(f"{DASHBOARD_API}/config", response_model_exclude_none=True)
+async def config(settings: SettingsDep) -> DashboardConfig:
     """What the page may offer: mode, whether a token is needed, fault controls."""
-    return {
-        "mode": "live",
-        "auth": bool(settings.api_token),
-        "faults": True,
-        "tick_s": settings.tick_s,
-    }
+    return DashboardConfig(
+        mode="live", auth=bool(settings.api_token), faults=True, tick_s=settings.tick_s
+    )
 
 
 @router.get(f"{DASHBOARD_API}/missions/{{mission_id}}", responses=error_responses(404, 503))
-async def mission_definition(commander: CommanderDep, mission_id: MissionId) -> dict[str, Any]:
+async def mission_definition(commander: CommanderDep, mission_id: MissionId) -> MissionDefinition:
     """The mission as distributed: tasks (locations, dependencies) and the roster."""
-    try:
-        rec = commander.get(mission_id)
-    except UnknownMission:
-        raise HTTPException(
-            status.HTTP_404_NOT_FOUND,
-            f"no mission {mission_id!r}; GET /api/v1/missions lists the known ones",
-        ) from None
-    return {"id": rec.id, "mission": rec.distributed_mission()}
+    rec = commander.get(mission_id)
+    return MissionDefinition(id=rec.id, mission=rec.distributed_mission())
 
 
 async def _forward(
@@ -113,7 +89,7 @@ async def _forward(
     path: str,
     body: object = None,
 ) -> JSONResponse:
-    base = faults_url(settings)
+    base = settings.faults_url
     headers = {}
     auth = request.headers.get("authorization")
     if auth:

@@ -3,8 +3,9 @@
 The first event is "snapshot" (robots, coalitions, the current or latest mission); then
 "robot", "mission", "coalition", "event" (agent and world trace events, commander acks)
 and "warning" (precaution warnings, lost robots, failed deliveries) as they happen. Each
-event's data is one JSON object. A client that falls far behind is cut off with a final
-"warning" and should reconnect (it gets a fresh snapshot).
+event's data is one JSON object: a row of mission_commander/schemas.py (Snapshot,
+RobotOut, MissionOut, Coalitions, Notice) or a trace event. A client that falls far
+behind is cut off with a final "warning" and should reconnect (it gets a fresh snapshot).
 """
 
 from __future__ import annotations

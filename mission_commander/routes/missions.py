@@ -6,7 +6,8 @@ Rules:
   the background and GET shows its progress (distributing -> running -> completed | failed
   | aborted).
 - 422 lists every problem as FastAPI does (`loc`, `msg`, `type`); 409 when another mission
-  is active or the mission already ended; 404 for an unknown id.
+  is active or the mission already ended; 404 for an unknown id. Routes raise the domain
+  errors (mission_commander/errors.py); the app's handlers answer them.
 - Hostile input (services/protocol/http_limits.py): the upload is at most MRCF_MAX_BODY_BYTES (413
   before it is read), needs `application/json` (415) and the token before it is parsed
   (401); `after` is bounded to SQLite's integers (0 .. 2**63-1) and `limit` to 1 .. 10,000,
@@ -24,11 +25,12 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, HTTPException, Query, status
+from fastapi import APIRouter, Body, Query, status
 
-from mission_commander.commander import Commander, MissionConflict, UnknownMission
+from mission_commander.commander import Commander
 from mission_commander.deps import CommanderDep, MissionId, TokenDep
-from mission_commander.lifecycle import LiveRobot, MissionRecord, UploadRejected, validate_upload
+from mission_commander.errors import UploadRejected
+from mission_commander.lifecycle import validate_upload
 from mission_commander.schemas import EventOut, MissionOut, Submitted
 from services.protocol.http_limits import GuardedRoute, error_responses
 from services.protocol.wire import MAX_TASKS, fabric_limits
@@ -61,16 +63,6 @@ MISSION_EXAMPLE: dict[str, Any] = {
 }
 
 
-def _find(commander: CommanderDep, mission_id: str) -> MissionRecord:
-    try:
-        return commander.get(mission_id)
-    except UnknownMission:
-        raise HTTPException(
-            status.HTTP_404_NOT_FOUND,
-            f"no mission {mission_id!r}; GET /api/v1/missions lists the known ones",
-        ) from None
-
-
 async def _prevalidate(commander: Commander, mission: dict[str, Any]) -> None:
     """Refuse off the event loop what `Commander.submit` would refuse (see the rules)."""
     tasks = mission.get("tasks")
@@ -81,13 +73,8 @@ async def _prevalidate(commander: Commander, mission: dict[str, Any]) -> None:
             for _where, kind, msg in limits
             if kind == "too_many_tasks"
         ]
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, errors)
-    fleet = commander.fleet.robots.items()
-    robots = {rid: LiveRobot(rid, v.alive, v.announce) for rid, v in fleet}
-    try:
-        await asyncio.to_thread(validate_upload, mission, robots)
-    except UploadRejected as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, exc.errors) from None
+        raise UploadRejected(errors)
+    await asyncio.to_thread(validate_upload, mission, commander.live_robots())
 
 
 @router.post(
@@ -113,25 +100,19 @@ async def submit_mission(
 ) -> Submitted:
     await commander.settle_specs()
     await _prevalidate(commander, mission)
-    try:
-        rec = commander.submit(mission, seed)
-    except UploadRejected as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, exc.errors) from None
-    except MissionConflict as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    rec = commander.submit(mission, seed)
     return Submitted(id=rec.id, state=rec.state, team=rec.team, seed=rec.seed)
 
 
 @router.get("", responses=error_responses(503))
 async def list_missions(commander: CommanderDep) -> list[MissionOut]:
     """Every mission, newest first."""
-    recs = list(commander.missions.values())[::-1]
-    return [MissionOut.model_validate(commander.status(r)) for r in recs]
+    return [commander.status(r) for r in commander.all_missions()]
 
 
 @router.get("/{mission_id}", responses=error_responses(404, 503))
 async def get_mission(commander: CommanderDep, mission_id: MissionId) -> MissionOut:
-    return MissionOut.model_validate(commander.status(_find(commander, mission_id)))
+    return commander.status(commander.get(mission_id))
 
 
 @router.get("/{mission_id}/events", responses=error_responses(404, 503))
@@ -144,7 +125,7 @@ async def mission_events(
     limit: Annotated[int, Query(ge=1, le=10_000, description="At most this many events.")] = 1000,
 ) -> list[EventOut]:
     """The mission's persisted event log (state changes, acks, agent and world events)."""
-    rec = _find(commander, mission_id)
+    rec = commander.get(mission_id)
     rows = commander.store.events(rec.id, after=after, limit=limit)
     return [EventOut(seq=r.seq, ts=r.ts, kind=r.kind, data=r.data) for r in rows]
 
@@ -157,9 +138,5 @@ async def mission_events(
 )
 async def abort_mission(commander: CommanderDep, mission_id: MissionId) -> Submitted:
     """Abort now; Control(abort) goes to the world and every robot in the background."""
-    rec = _find(commander, mission_id)
-    try:
-        commander.abort(rec.id)
-    except MissionConflict as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    rec = commander.abort(mission_id)
     return Submitted(id=rec.id, state=rec.state, team=rec.team, seed=rec.seed)

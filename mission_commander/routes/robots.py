@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter
 
 from mission_commander.deps import CommanderDep, RobotId
+from mission_commander.errors import UnknownRobot
 from mission_commander.schemas import RobotOut
 from services.protocol.http_limits import GuardedRoute, error_responses
 
@@ -13,15 +14,12 @@ router = APIRouter(prefix="/robots", tags=["robots"], route_class=GuardedRoute)
 
 @router.get("", responses=error_responses(503))
 async def list_robots(commander: CommanderDep) -> list[RobotOut]:
-    return [RobotOut.model_validate(r) for r in commander.robots()]
+    return commander.robots()
 
 
 @router.get("/{robot_id}", responses=error_responses(404, 503))
 async def get_robot(commander: CommanderDep, robot_id: RobotId) -> RobotOut:
-    for row in commander.robots():
-        if row["id"] == robot_id:
-            return RobotOut.model_validate(row)
-    raise HTTPException(
-        status.HTTP_404_NOT_FOUND,
-        f"no robot {robot_id!r} seen on the fabric; GET /api/v1/robots lists the known ones",
-    )
+    row = commander.views.robot(robot_id)
+    if row is None:
+        raise UnknownRobot(robot_id)
+    return row

@@ -1,0 +1,440 @@
+"""The missions the commander holds: submit, abort, distribution, transitions, the store.
+
+Rules:
+- Every mission is in `records` (oldest first) and in the store; the store is written
+  before anything is published. At most one mission is active (distributing or running):
+  an upload while one is raises MissionConflict; a reload that finds several keeps the
+  newest and fails the others.
+- Distribution (see distribution.py): the MissionPackage to the world, then to every
+  roster robot; once all have acknowledged, start_at = now + start_delay_s and
+  Control(start) to the world and every robot. A phase that misses its deadline fails the
+  mission, and everyone is sent an abort. A reloaded mission that was distributing is
+  distributed again (targets ack repeated queries; a start_at already chosen is kept).
+- A running mission reloaded at start is checked with its robots (`check_holders`): each
+  is sent its Control(start) again (idempotent for a holder; an agent that does not hold
+  it answers "mission not received"), retried until it answers or HOLDERS_WAIT_S. Robots
+  that do not hold it are in `not_holding` and cannot staff it; when none of the team
+  does (the deployment was restarted under the mission), it fails at once, and the next
+  upload is accepted.
+- Every state change is checked against lifecycle.TRANSITIONS, saved (an ended mission
+  with its frozen summary), logged, streamed, and announced: MissionAnnounce on
+  `mrcf/mission/current` (the observer also repeats it every `announce_period_s`).
+  `on_reset` listeners hear of a new mission and of every mission that ended.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import random
+import secrets
+import time
+from collections.abc import Awaitable, Callable, Coroutine, Sequence
+from typing import Any
+
+from pydantic import ValidationError
+
+from mission_commander.config import CommanderSettings
+from mission_commander.distribution import Backoff, Delivery, Distributor, Op, Reply, Target
+from mission_commander.errors import MissionConflict, UnknownMission
+from mission_commander.fleet import Tally
+from mission_commander.lifecycle import (
+    LiveRobot,
+    MissionRecord,
+    check_transition,
+    new_mission_id,
+    parse_state,
+    validate_upload,
+)
+from mission_commander.store import MissionRow, Store
+from mission_commander.stream import EventStream
+from mission_commander.views import Views
+from services.protocol import keys
+from services.protocol.mission import Mission
+from services.protocol.states import ACTIVE_MISSION_STATES, ENDED_MISSION_STATES, MissionState
+from services.protocol.wire import (
+    Ack,
+    Control,
+    MissionAnnounce,
+    MissionPackage,
+    RosterEntry,
+    WireError,
+    decode,
+    encode,
+)
+
+log = logging.getLogger("mrcf.commander")
+
+HOLDERS_WAIT_S = 10.0  # a reloaded running mission's robots are asked this long if they hold it
+
+Spawn = Callable[[Coroutine[Any, Any, None], str], "asyncio.Task[None]"]
+Ask = Callable[[str, bytes, float], Awaitable[list[Reply]]]  # one query, off the event loop
+Publish = Callable[[str, bytes], None]  # one publication, off the event loop
+
+
+class Missions:
+    def __init__(
+        self,
+        settings: CommanderSettings,
+        store: Store,
+        views: Views,
+        stream: EventStream,
+        distributor: Distributor,
+        ask: Ask,
+        spawn: Spawn,
+        publish: Publish,
+    ) -> None:
+        self.settings = settings
+        self.store = store
+        self.views = views
+        self.stream = stream
+        self.distributor = distributor
+        self.records: dict[str, MissionRecord] = {}
+        self.not_holding: dict[str, set[str]] = {}  # mission -> robots that do not hold it
+        self.on_reset: list[Callable[[MissionRecord], None]] = []
+        self.summary_saved_at = 0.0
+        self.closing = False  # the commander stops: no more aborts are sent
+        self._ask = ask
+        self._spawn = spawn
+        self._publish = publish
+        self._distributing: dict[str, asyncio.Task[None]] = {}
+
+    # ------------------------------------------------------------------ queries
+
+    @property
+    def current(self) -> MissionRecord | None:
+        """The active (distributing or running) mission."""
+        for rec in reversed(self.records.values()):
+            if rec.state in ACTIVE_MISSION_STATES:
+                return rec
+        return None
+
+    @property
+    def latest(self) -> MissionRecord | None:
+        return next(reversed(self.records.values()), None)
+
+    def get(self, mission_id: str) -> MissionRecord:
+        rec = self.records.get(mission_id)
+        if rec is None:
+            raise UnknownMission(mission_id)
+        return rec
+
+    # ------------------------------------------------------------------ life
+
+    def load(self) -> None:
+        """Every mission of the store (see the module rules)."""
+        for row in self.store.list_missions():
+            try:
+                rec = _record(row)
+            except (ValidationError, KeyError, TypeError) as exc:
+                log.error(
+                    "mission %s in %s is unreadable, skipped: %s", row.id, self.store.path, exc
+                )
+                continue
+            self.records[rec.id] = rec
+            if rec.state in ACTIVE_MISSION_STATES:
+                self.views.tallies[rec.id] = Tally(rec.summary.get("tally"))
+        active = [r for r in self.records.values() if r.state in ACTIVE_MISSION_STATES]
+        for rec in active[:-1]:  # never more than one; keep the newest
+            self.transition(rec, "failed", "superseded by a newer mission at commander restart")
+
+    def resume(self) -> None:
+        """Distribute again a reloaded distributing mission; check a running one's holders."""
+        for rec in self.records.values():
+            if rec.state == "distributing":
+                log.info("resuming the distribution of %s", rec.id)
+                self._start_distribution(rec)
+            elif rec.state == "running":
+                self.stream.log(rec.id, "reloaded", {"source": "commander", "state": rec.state})
+                self._spawn(self._check_holders(rec), f"holders {rec.id}")
+
+    def save_summaries(self, now: float) -> None:
+        for rec in self.records.values():
+            if rec.state == "running":
+                self.save_summary(rec, now)
+
+    # ------------------------------------------------------------------ commands
+
+    def submit(self, data: Any, robots: dict[str, LiveRobot], seed: int | None) -> MissionRecord:
+        """Validate an upload against `robots` (the live fleet) and start distributing it.
+
+        Raises UploadRejected (422) or MissionConflict (409)."""
+        mission, roster = validate_upload(data, robots)
+        unannounced = sorted(r.id for r in robots.values() if r.alive and r.announce is None)
+        active = self.current
+        if active is not None:
+            raise MissionConflict(
+                f"mission {active.id!r} is {active.state}; wait until it ends or abort it"
+                f" (POST /api/v1/missions/{active.id}/abort)"
+            )
+        rec = MissionRecord(
+            id=new_mission_id(mission.name),
+            name=mission.name,
+            body=data,
+            mission=mission,
+            roster=roster,
+            seed=secrets.randbelow(2**31) if seed is None else seed,
+            tick_s=self.settings.tick_s,
+            state="distributing",
+            created_at=time.time(),
+        )
+        self.store.insert_mission(
+            MissionRow(
+                id=rec.id,
+                name=rec.name,
+                body=rec.body,
+                state=rec.state,
+                created_at=rec.created_at,
+                package=rec.package_fields(),
+            )
+        )
+        self.records[rec.id] = rec
+        self.views.tallies[rec.id] = Tally()
+        for listener in self.on_reset:
+            listener(rec)
+        self.stream.log(rec.id, "state", {"state": rec.state, "team": rec.team, "seed": rec.seed})
+        if unannounced and mission.team is None:
+            self.stream.warn(
+                rec.id,
+                "left_out",
+                f"live robots without an announced spec are not in the team: {unannounced}",
+            )
+        self.stream.flush()
+        self.changed(rec)
+        self._start_distribution(rec)
+        return rec
+
+    def abort(self, mission_id: str) -> MissionRecord:
+        """Abort an active mission: state aborted now, Control(abort) to all in background."""
+        rec = self.get(mission_id)
+        if rec.state in ENDED_MISSION_STATES:
+            raise MissionConflict(f"mission {rec.id!r} is already {rec.state}; nothing to abort")
+        task = self._distributing.pop(rec.id, None)
+        if task is not None:
+            task.cancel()
+        self.transition(rec, "aborted", "aborted by the operator")
+        self._send_abort(rec)
+        return rec
+
+    def fail(self, rec: MissionRecord, reason: str) -> None:
+        log.warning("mission %s failed: %s", rec.id, reason)
+        self.stream.warn(rec.id, "mission_failed", reason)
+        self.transition(rec, "failed", reason)
+        self._send_abort(rec)
+
+    # ------------------------------------------------------------------ distribution
+
+    def _start_distribution(self, rec: MissionRecord) -> None:
+        task = self._spawn(self._distribute(rec), f"distribute {rec.id}")
+        self._distributing[rec.id] = task
+        task.add_done_callback(lambda _t: self._distributing.pop(rec.id, None))
+
+    async def _check_holders(self, rec: MissionRecord) -> None:
+        """Ask the team of a running mission reloaded at start whether they still hold it
+        (see the module rules)."""
+        control = encode(Control(op="start", mission_id=rec.id, start_at=rec.start_at or 0.0))
+        backoff = Backoff(self.settings.retry_initial_s, self.settings.retry_max_s)
+        rng = random.Random(f"{rec.seed}:holders")
+        answers: dict[str, bool] = {}
+        deadline = time.monotonic() + HOLDERS_WAIT_S
+        attempt = 0
+        while rec.state == "running" and time.monotonic() < deadline:
+            todo = [r for r in rec.team if r not in answers]
+            if not todo:
+                break
+            attempt += 1
+            timeout = self.settings.query_timeout_s
+            results = await asyncio.gather(
+                *(self._ask(keys.control_query(r), control, timeout) for r in todo),
+                return_exceptions=True,
+            )
+            for rid, res in zip(todo, results, strict=True):
+                held = None if isinstance(res, BaseException) else holds(res, rid, rec.id)
+                if held is not None:
+                    answers[rid] = held
+            if len(answers) < len(rec.team):
+                await asyncio.sleep(backoff.delay(attempt, rng))
+        if rec.state != "running":
+            return
+        without = sorted(r for r, held in answers.items() if not held)
+        log.info(
+            "mission %s: held by %s, not by %s, no answer from %s",
+            rec.id,
+            sorted(r for r, held in answers.items() if held) or "nobody",
+            without or "nobody",
+            sorted(set(rec.team) - set(answers)) or "nobody",
+        )
+        if not without:
+            return
+        self.not_holding[rec.id] = self.not_holding.get(rec.id, set()) | set(without)
+        self.stream.log(rec.id, "not_holding", {"source": "commander", "robots": without})
+        if len(without) == len(rec.team):
+            self.fail(
+                rec,
+                "nobody holds the mission any more: every robot of the team"
+                f" ({', '.join(without)}) answered that it has not received it (the"
+                " deployment was restarted under it)",
+            )
+
+    async def _distribute(self, rec: MissionRecord) -> None:
+        s = self.settings
+        package = encode(
+            MissionPackage(
+                mission_id=rec.id,
+                mission=rec.distributed_mission(),
+                roster=rec.roster,
+                tick_s=rec.tick_s,
+                seed=rec.seed,
+            )
+        )
+        targets = _targets(rec, control=False)
+        deadline = time.monotonic() + s.distribution_deadline_s
+        # The world first (it must know the mission before any robot can act on it).
+        for phase in (targets[:1], targets[1:]):
+            result = await self.distributor.deliver_all(
+                phase, package, rec.id, "mission", rec.seed, deadline
+            )
+            if rec.state != "distributing":
+                return
+            if not result.ok:
+                self.fail(rec, result.failure("mission package", s.distribution_deadline_s))
+                return
+        if rec.start_at is None:
+            rec.start_at = time.time() + s.start_delay_s
+            self.store.update_mission(rec.id, start_at=rec.start_at)
+            self.stream.log(rec.id, "start_at", {"start_at": rec.start_at})
+            self.changed(rec)
+        control = encode(Control(op="start", mission_id=rec.id, start_at=rec.start_at))
+        result = await self.distributor.deliver_all(
+            _targets(rec, control=True),
+            control,
+            rec.id,
+            "start",
+            rec.seed,
+            time.monotonic() + s.distribution_deadline_s,
+        )
+        if rec.state != "distributing":
+            return
+        if not result.ok:
+            self.fail(rec, result.failure("start order", s.distribution_deadline_s))
+            return
+        self.transition(rec, "running")
+
+    def _send_abort(self, rec: MissionRecord) -> None:
+        if self.closing:
+            return
+        control = encode(Control(op="abort", mission_id=rec.id))
+        deadline = time.monotonic() + self.settings.distribution_deadline_s
+        self._spawn(
+            self._deliver_abort(_targets(rec, control=True), control, rec, "abort", deadline),
+            f"abort {rec.id}",
+        )
+
+    async def _deliver_abort(
+        self, targets: list[Target], payload: bytes, rec: MissionRecord, op: Op, deadline: float
+    ) -> None:
+        result = await self.distributor.deliver_all(
+            targets, payload, rec.id, op, rec.seed, deadline
+        )
+        if not result.ok:
+            reason = result.failure("abort", self.settings.distribution_deadline_s)
+            self.stream.warn(rec.id, "abort_unacknowledged", reason)
+
+    def on_delivery(self, mission_id: str, d: Delivery) -> None:
+        """Every delivery's outcome: in the mission's log, and on the stream."""
+        data = {
+            "op": d.op,
+            "target": d.target,
+            "ok": d.ok,
+            "attempts": d.attempts,
+            "error": d.error,
+            "detail": d.detail,
+        }
+        kind = "ack" if d.ok else "no_ack"
+        self.stream.log(mission_id, kind, data)
+        self.stream.publish(
+            "event" if d.ok else "warning",
+            {"source": "commander", "mission": mission_id, "ev": kind} | data,
+        )
+
+    # ------------------------------------------------------------------ state changes
+
+    def transition(self, rec: MissionRecord, new: MissionState, reason: str = "") -> None:
+        check_transition(rec.state, new)
+        now = time.time()
+        fields: dict[str, Any] = {"state": new}
+        if new in ENDED_MISSION_STATES:
+            rec.finished_at = now
+            rec.summary = self.views.measures(rec, now)
+            rec.reason = reason
+            fields |= {"finished_at": now, "reason": reason, "summary": rec.summary}
+        rec.state = new
+        self.store.update_mission(rec.id, **fields)
+        self.stream.log(rec.id, "state", {"state": new, "reason": reason})
+        self.stream.flush()
+        log.info("mission %s: %s%s", rec.id, new, f" ({reason})" if reason else "")
+        self.changed(rec)
+        if new in ENDED_MISSION_STATES:
+            self.views.tallies.pop(rec.id, None)
+            self.not_holding.pop(rec.id, None)
+            for listener in self.on_reset:
+                listener(rec)
+
+    def changed(self, rec: MissionRecord) -> None:
+        """Tell the world and the dashboards now (state or start_at changed)."""
+        self.stream.mission_now(self.views.status(rec))
+        self.announce(rec)
+
+    def announce(self, rec: MissionRecord) -> None:
+        msg = MissionAnnounce(
+            mission_id=rec.id,
+            state=rec.state,
+            start_at=rec.start_at or 0.0,
+            tick_s=rec.tick_s,
+        )
+        self._publish(keys.MISSION_CURRENT, encode(msg))
+
+    def save_summary(self, rec: MissionRecord, now: float) -> None:
+        rec.summary = self.views.measures(rec, now)
+        self.store.update_mission(rec.id, summary=rec.summary)
+        self.summary_saved_at = now
+
+
+def _targets(rec: MissionRecord, control: bool) -> list[Target]:
+    world = keys.WORLD_CONTROL if control else keys.WORLD_MISSION
+    robot_key = keys.control_query if control else keys.mission_query
+    return [Target("world", world)] + [Target(r, robot_key(r)) for r in rec.team]
+
+
+def holds(replies: Sequence[Reply], robot: str, mission_id: str) -> bool | None:
+    """What a robot's replies to Control(start) say: it holds the mission (True), it does
+    not (False: it refused, "mission not received"), or nothing usable (None)."""
+    for r in replies:
+        if not r.ok:
+            continue
+        try:
+            ack = decode(Ack, r.payload)
+        except WireError:
+            continue
+        if ack.robot == robot and ack.mission_id == mission_id and ack.op == "start":
+            return ack.ok
+    return None
+
+
+def _record(row: MissionRow) -> MissionRecord:
+    pkg = row.package
+    return MissionRecord(
+        id=row.id,
+        name=row.name,
+        body=row.body,
+        mission=Mission.model_validate(row.body),
+        roster=[RosterEntry.model_validate(r) for r in pkg["roster"]],
+        seed=int(pkg["seed"]),
+        tick_s=float(pkg["tick_s"]),
+        state=parse_state(row.state),
+        created_at=row.created_at,
+        start_at=row.start_at,
+        finished_at=row.finished_at,
+        reason=row.reason,
+        summary=row.summary,
+    )

@@ -1,0 +1,341 @@
+"""The fleet observer: what the robots and the world say, and what it means for the mission.
+
+Rules:
+- Zenoh callbacks only enqueue (services.protocol.fabric.Inbox). `run()` drains the inbox
+  every `observe_period_s` into the Fleet view, decides completion and failure of the
+  running mission, and fans the changes out to the event stream and the log. A drain
+  stops after DRAIN_BUDGET_S (the REST routes share the event loop).
+- Who is alive: the fleet's presence (services/protocol/presence.py) with this session's
+  own connection state, read every LINK_POLL_S by a thread of its own (so a busy event
+  loop or a slow publication never makes it stale; a reading older than LINK_STALE_S
+  counts as disconnected). A router restart that makes every token vanish and come back
+  loses nobody; a robot whose token is gone while the commander stays connected is lost
+  within presence's confirm_s; one whose token comes back after that is logged
+  `robot_back` and counts again.
+- A running mission completes when its WorldState says completed or lists every task as
+  achieved. It fails when the live, healthy roster robots (not dead or malfunctioning in
+  the world's view, holding the mission) cannot staff some unachieved task for longer
+  than `unstaffable_grace_s`; no such verdict is given in the commander's first
+  `startup_settle_s` (the liveliness history is still arriving).
+- Stalls (lifecycle.StallWatch): a running mission whose world step does not advance, or
+  that no team robot reports, for `stall_warn_s` is *stalled*: a `warning` of kind
+  `stalled` in its log, the reason in its status; `stall_cleared` when it goes on again;
+  failed with that reason once it lasts `stall_fail_s`.
+- Trace syncs (stream.EventStream.sync_traces) of the active and the latest mission run
+  when `resync_at` says: `startup_settle_s` after the start (what was in flight when the
+  commander subscribed) and RESYNC_AFTER_S after its session reconnects (what was
+  published while the fabric was down).
+- A robot's row goes out when its alive/mission/role/task/leader/health changes, and
+  otherwise at most every ROBOT_EVENT_PERIOD_S; the coalitions when their shape changes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from functools import partial
+from typing import Any
+
+import zenoh
+
+from mission_commander.config import CommanderSettings
+from mission_commander.fleet import Fleet, Update, achieved_tasks
+from mission_commander.lifecycle import MissionRecord, StallWatch, unstaffable
+from mission_commander.missions import Missions
+from mission_commander.schemas import Coalitions
+from mission_commander.stream import EventStream
+from mission_commander.views import Views
+from services.protocol.fabric import Inbox, connected
+from services.protocol.states import ACTIVE_MISSION_STATES
+from services.protocol.wire import RosterEntry
+
+log = logging.getLogger("mrcf.commander")
+
+ROBOT_EVENT_PERIOD_S = 0.5  # a robot's unchanged-role updates go out at most this often
+SUMMARY_SAVE_PERIOD_S = 5.0  # a running mission's summary is saved this often
+DRAIN_LIMIT = 20_000  # samples handled per observer cycle
+DRAIN_BUDGET_S = 0.2  # and at most this long
+LINK_POLL_S = 0.1  # the session's connection state is read this often (well under confirm_s)
+LINK_STALE_S = 1.0  # a connection state older than this counts as disconnected
+RESYNC_AFTER_S = 3.0  # after a reconnection, everyone has reconnected too (presence rejoin_s)
+ROBOT_SIG = ("alive", "mission", "role", "task", "leader", "healthy")
+
+
+class FleetObserver:
+    def __init__(
+        self,
+        settings: CommanderSettings,
+        session: zenoh.Session,
+        inbox: Inbox,
+        missions: Missions,
+        views: Views,
+        stream: EventStream,
+    ) -> None:
+        self.settings = settings
+        self.session = session
+        self.fleet: Fleet = views.fleet
+        self.zenoh_ok = False
+        self._inbox = inbox
+        self._missions = missions
+        self._views = views
+        self._stream = stream
+        self._started_at = time.monotonic()
+        self._unstaffable_since: float | None = None
+        self._robot_sent: dict[str, tuple[float, tuple[Any, ...]]] = {}
+        self._dirty_robots: set[str] = set()
+        self._coalition_shape: tuple[Any, ...] = ()
+        self._malformed_warned_at = 0.0
+        self._link_stop = threading.Event()
+        self._link_thread = threading.Thread(target=self._watch_link, name="mrcf-link", daemon=True)
+        self._link_ok = True
+        self._link_at = time.monotonic()
+        self._link_was_up = True
+        self._resync: tuple[float, str] | None = None  # (monotonic) when to sync traces, why
+        self._watch: StallWatch | None = None
+        self._watch_id = ""
+        missions.on_reset.append(self._reset)
+
+    # ------------------------------------------------------------------ life
+
+    def start_link(self) -> None:
+        """Read the connection state now (blocking: call it off the event loop)."""
+        self._started_at = time.monotonic()
+        self._read_link()
+
+    def resync_at(self, mono: float, why: str) -> None:
+        self._resync = (mono, why)
+
+    async def run(self) -> None:
+        self._link_thread.start()
+        next_periodic = 0.0
+        while True:
+            try:
+                self._cycle(time.time())
+                if time.monotonic() >= next_periodic:
+                    next_periodic = time.monotonic() + self.settings.announce_period_s
+                    rec = self._missions.current or self._missions.latest
+                    if rec is not None:
+                        self._missions.announce(rec)
+            except Exception:
+                log.exception("observer cycle failed; continuing")
+            await asyncio.sleep(self.settings.observe_period_s)
+
+    async def stop(self) -> None:
+        self._link_stop.set()
+        if self._link_thread.is_alive():
+            await asyncio.to_thread(self._link_thread.join, 5.0)
+
+    def _reset(self, rec: MissionRecord) -> None:
+        """A mission was submitted or ended: its staffing and stall verdicts start over."""
+        self._unstaffable_since = None
+        self._views.stalled.pop(rec.id, None)
+        if rec.id == self._watch_id:
+            self._watch, self._watch_id = None, ""
+
+    # ------------------------------------------------------------------ link
+
+    def _watch_link(self) -> None:
+        """The link thread: read the session's connection state every LINK_POLL_S."""
+        while not self._link_stop.wait(LINK_POLL_S):
+            self._read_link()
+
+    def _read_link(self) -> None:
+        ok = connected(self.session)
+        self._link_ok, self._link_at = ok, time.monotonic()
+        self.zenoh_ok = ok
+
+    def _link_up(self, mono: float) -> bool:
+        return self._link_ok and mono - self._link_at < LINK_STALE_S
+
+    # ------------------------------------------------------------------ cycle
+
+    def _cycle(self, now: float) -> None:
+        missions = self._missions
+        cur = missions.current
+        changed = False
+        mono = time.monotonic()
+        link = self._link_up(mono)
+        if link and not self._link_was_up:
+            log.info("the fabric is back; trace sync in %.0f s", RESYNC_AFTER_S)
+            self._resync = (mono + RESYNC_AFTER_S, "the fabric was down")
+        elif not link and self._link_was_up:
+            log.warning("the commander's session lost the fabric")
+        self._link_was_up = link
+        self._stream.expire_synced(mono)
+        budget = mono + DRAIN_BUDGET_S
+        for i, rx in enumerate(self._inbox.drain(limit=DRAIN_LIMIT)):
+            update = self.fleet.apply(rx, now)
+            if update is not None:
+                changed = True
+                self._on_update(update, cur, now)
+            if i % 256 == 255 and time.monotonic() > budget:
+                break
+        now = time.time()
+        for update in self.fleet.poll(now, link):
+            changed = True
+            self._on_update(update, cur, now)
+        if self._resync is not None and mono >= self._resync[0] and link:
+            why, self._resync = self._resync[1], None
+            for rec in {id(r): r for r in (cur, missions.latest) if r is not None}.values():
+                self._stream.sync_traces(rec, why)
+        if cur is not None and cur.state == "running":
+            self._evaluate(cur, now, link)
+            due = now - missions.summary_saved_at >= SUMMARY_SAVE_PERIOD_S
+            if due and cur.state == "running":
+                missions.save_summary(cur, now)
+        if changed or self._dirty_robots:
+            self._emit_views(now)
+        self._stream.flush()
+
+    def _on_update(self, u: Update, cur: MissionRecord | None, now: float) -> None:
+        stream = self._stream
+        if u.kind in ("alive", "lost", "back") and u.robot is not None:
+            self._robot_sent.pop(u.robot, None)  # goes out right away
+            self._dirty_robots.add(u.robot)
+            if cur is not None and u.robot in cur.team:
+                stream.log(cur.id, "robot_" + u.kind, {"robot": u.robot})
+                if u.kind == "lost":
+                    why = f"robot {u.robot!r} lost its liveliness token"
+                    stream.warn(cur.id, "robot_lost", why)
+                elif u.kind == "back":
+                    log.info("robot %s is back (its liveliness token returned)", u.robot)
+                    stream.publish(
+                        "event",
+                        {"source": "commander", "mission": cur.id, "ev": "robot_back"}
+                        | {"robot": u.robot},
+                    )
+        elif u.kind in ("announce", "state") and u.robot is not None:
+            self._dirty_robots.add(u.robot)
+            if u.kind == "state" and u.mission is not None:
+                tally = self._views.tallies.get(u.mission)
+                state = self.fleet.robots[u.robot].state
+                if tally is not None and state is not None:
+                    tally.observe(state)
+                if _running(cur, u.mission) and cur is not None and u.robot in cur.team:
+                    self._watch_of(cur, now).robot(now)
+                    self._missions.not_holding.get(cur.id, set()).discard(u.robot)
+        elif u.kind == "world" and u.mission is not None:
+            world = self.fleet.worlds.get(u.mission)
+            if _running(cur, u.mission) and cur is not None and world is not None:
+                self._watch_of(cur, now).world(world.step, now)
+        elif u.kind in ("agent_events", "world_events"):
+            source = u.robot if u.kind == "agent_events" else "world"
+            for ev in u.events:
+                data = {"source": source, "mission": u.mission} | ev
+                kind = str(ev.get("ev", "event"))
+                stream.publish("warning" if kind == "warning" else "event", data)
+                if u.mission in self._missions.records and not stream.already_synced(kind, data):
+                    stream.log(u.mission, kind, data)
+        elif u.kind == "malformed" and now - self._malformed_warned_at >= 1.0:
+            self._malformed_warned_at = now
+            stream.warn(None, "malformed", u.detail)
+            log.warning("dropped a malformed sample: %s", u.detail)
+
+    # ------------------------------------------------------------------ verdicts
+
+    def _watch_of(self, rec: MissionRecord, now: float) -> StallWatch:
+        """The stall watch of the running mission `rec` (its clocks start at step 0, or
+        now if that is later: a commander that just started knows nothing older)."""
+        if self._watch is None or self._watch_id != rec.id:
+            s = self.settings
+            origin = max(now, rec.start_at) if rec.start_at is not None else now
+            self._watch = StallWatch(s.stall_warn_s, s.stall_fail_s, origin)
+            self._views.stalled.pop(self._watch_id, None)
+            self._watch_id = rec.id
+            self._views.stalled[rec.id] = ""
+        return self._watch
+
+    def _check_stall(self, rec: MissionRecord, now: float, link: bool) -> bool:
+        """Update the mission's stall state; True when it failed for it."""
+        watch = self._watch_of(rec, now)
+        watch.link(link, now)
+        check = watch.check(now)
+        self._views.stalled[rec.id] = check.reason
+        if check.began:
+            log.warning("mission %s stalled: %s", rec.id, check.reason)
+            self._stream.warn(rec.id, "stalled", check.reason)
+            self._missions.changed(rec)
+        if check.cleared_after is not None:
+            log.info("mission %s goes on again", rec.id)
+            data: dict[str, Any] = {"source": "commander", "mission": rec.id}
+            data |= {"ev": "stall_cleared", "after_s": round(check.cleared_after, 3)}
+            self._stream.log(rec.id, "stall_cleared", data)
+            self._stream.publish("event", data)
+            self._missions.changed(rec)
+        if check.fail:
+            reason = f"stalled for more than {self.settings.stall_fail_s:g} s: {check.reason}"
+            self._missions.fail(rec, reason)
+            return True
+        return False
+
+    def _evaluate(self, rec: MissionRecord, now: float, link: bool = True) -> None:
+        world = self.fleet.worlds.get(rec.id)
+        if world is not None and (world.completed or set(rec.task_ids) <= set(world.achieved)):
+            self._missions.transition(rec, "completed")
+            return
+        if self._check_stall(rec, now, link):
+            return
+        if time.monotonic() - self._started_at < self.settings.startup_settle_s:
+            return  # the fleet view is still filling in (commander just started)
+        achieved = achieved_tasks(world, self.fleet.mission_states(rec.id))
+        gone = set(world.dead) | set(world.malfunctioning) if world is not None else set()
+        gone |= self._missions.not_holding.get(rec.id, set())
+        able: list[RosterEntry] = []
+        for r in rec.roster:
+            view = self.fleet.robots.get(r.id)
+            if view is None or not view.alive or r.id in gone:
+                continue
+            if view.state is not None and view.state.mission == rec.id and not view.state.healthy:
+                continue
+            able.append(r)
+        problems = unstaffable(rec.mission, achieved, able)
+        grace = self.settings.unstaffable_grace_s
+        if not problems:
+            if self._unstaffable_since is not None:
+                self._stream.log(rec.id, "staffable", {"able": [r.id for r in able]})
+            self._unstaffable_since = None
+            return
+        if self._unstaffable_since is None:
+            self._unstaffable_since = now
+            self._stream.warn(rec.id, "unstaffable", "; ".join(problems))
+        elif now - self._unstaffable_since > grace:
+            reason = (
+                f"the live team ({', '.join(r.id for r in able) or 'nobody'}) can no longer"
+                f" staff the mission for {grace:g} s: " + "; ".join(problems)
+            )
+            self._missions.fail(rec, reason)
+
+    # ------------------------------------------------------------------ stream
+
+    def _emit_views(self, now: float) -> None:
+        mono = time.monotonic()
+        for rid in sorted(self._dirty_robots):
+            view = self.fleet.robots.get(rid)
+            if view is None:
+                self._dirty_robots.discard(rid)
+                continue
+            row = view.row(now)
+            sig = tuple(getattr(row, k) for k in ROBOT_SIG)
+            sent = self._robot_sent.get(rid)
+            if sent is None or sent[1] != sig or mono - sent[0] >= ROBOT_EVENT_PERIOD_S:
+                self._stream.publish("robot", row)
+                self._robot_sent[rid] = (mono, sig)
+                self._dirty_robots.discard(rid)
+        cur = self._missions.current
+        rows = self._views.coalitions(cur.id if cur else None)
+        shape = tuple((c.task, c.leader, tuple(c.members)) for c in rows)
+        if shape != self._coalition_shape:
+            self._coalition_shape = shape
+            self._stream.publish("coalition", Coalitions(coalitions=rows))
+            if cur is not None:
+                rows_data = [c.model_dump(mode="json") for c in rows]
+                self._stream.log(cur.id, "coalitions", {"coalitions": rows_data})
+        rec = cur or self._missions.latest
+        if rec is not None and rec.state in ACTIVE_MISSION_STATES:
+            self._stream.mission_progress(partial(self._views.status, rec, now))
+
+
+def _running(rec: MissionRecord | None, mission_id: str | None) -> bool:
+    return rec is not None and rec.state == "running" and rec.id == mission_id
