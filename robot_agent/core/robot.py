@@ -1,4 +1,4 @@
-"""One robot's coordination core: `step(now, inbox) -> Outbox` and `next_deadline()`.
+"""One robot's coordination core: `step(now, inbox) -> Outbox`, once every step.
 
 Rules (the paper's framework, `docs/design.md` "Core"; mrcf's decisions are marked *):
 - Every step the robot (1) takes in its executor's Observation and the messages heard,
@@ -252,10 +252,6 @@ class RobotCore:
         if self.task is not None:
             out.add(self.task)
         return out
-
-    def next_deadline(self) -> int:
-        """The step at which the core must run again even if nothing arrives."""
-        return self.now + 1
 
     def task_state(self, task_id: str) -> TaskState:
         return knowledge.task_state(self, task_id)
