@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
+from typing import TypeVar
+
+T = TypeVar("T")
 
 
 def floats(text: str) -> list[float]:
@@ -30,21 +34,20 @@ def names(text: str) -> list[str]:
     return out
 
 
-def positive_seconds(text: str) -> float:
+def _checked(text: str, convert: Callable[[str], T], ok: Callable[[T], bool], expected: str) -> T:
+    error = argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
     try:
-        value = float(text)
+        value = convert(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected seconds > 0, got {text!r}")
-    return value
+        raise error from None
+    if ok(value):
+        return value
+    raise error
+
+
+def positive_seconds(text: str) -> float:
+    return _checked(text, float, lambda v: v > 0, "seconds > 0")
 
 
 def rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a rate in [0, 1], got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a rate in [0, 1], got {text!r}")
-    return value
+    return _checked(text, float, lambda v: 0.0 <= v <= 1.0, "a rate in [0, 1]")

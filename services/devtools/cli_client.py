@@ -17,7 +17,7 @@ import argparse
 import json
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -351,22 +351,30 @@ def _client_options() -> argparse.ArgumentParser:
     return c
 
 
+def _command(
+    sub: Any,
+    name: str,
+    func: Callable[[argparse.Namespace], int],
+    help: str,
+    parents: Sequence[argparse.ArgumentParser],
+    *positional: tuple[str, dict[str, Any]],
+) -> None:
+    p = sub.add_parser(name, parents=list(parents), help=help)
+    for arg, options in positional:
+        p.add_argument(arg, **options)
+    p.set_defaults(func=func)
+
+
 def add_client_parsers(sub: Any) -> None:
     """The `mission`, `status` and `faults` subcommands."""
-    client = _client_options()
+    client = [_client_options()]
     m = sub.add_parser("mission", help="upload, list and abort missions")
     msub = m.add_subparsers(dest="mission_command", required=True)
-    mu = msub.add_parser("upload", parents=[client], help="upload a mission file")
-    mu.add_argument("file")
-    mu.set_defaults(func=cmd_mission_upload)
-    ml = msub.add_parser("list", parents=[client], help="list missions")
-    ml.set_defaults(func=cmd_mission_list)
-    ma = msub.add_parser("abort", parents=[client], help="abort a mission")
-    ma.add_argument("id")
-    ma.set_defaults(func=cmd_mission_abort)
+    _command(msub, "upload", cmd_mission_upload, "upload a mission file", client, ("file", {}))
+    _command(msub, "list", cmd_mission_list, "list missions", client)
+    _command(msub, "abort", cmd_mission_abort, "abort a mission", client, ("id", {}))
 
-    st = sub.add_parser("status", parents=[client], help="services, mission, tasks and robots")
-    st.set_defaults(func=cmd_status)
+    _command(sub, "status", cmd_status, "services, mission, tasks and robots", client)
 
     f = sub.add_parser("faults", help="inject and clear faults")
     fsub = f.add_subparsers(dest="faults_command", required=True)
@@ -377,22 +385,18 @@ def add_client_parsers(sub: Any) -> None:
     scope.add_argument("--kinds", type=names, help="message kinds, e.g. status,bid (default all)")
     timed = argparse.ArgumentParser(add_help=False)
     timed.add_argument("--duration", type=positive_seconds, help="seconds until the fault expires")
-    fd = fsub.add_parser("drop", parents=[client, scope, timed], help="drop messages at RATE")
-    fd.add_argument("rate", type=rate)
-    fd.set_defaults(func=cmd_faults_drop)
-    fl = fsub.add_parser("delay", parents=[client, scope, timed], help="delay sent messages by MS")
-    fl.add_argument("ms", type=int)
-    fl.set_defaults(func=cmd_faults_delay)
-    fk = fsub.add_parser("kill", parents=[client], help="kill robot agents")
-    fk.add_argument("robots", nargs="+")
-    fk.set_defaults(func=cmd_faults_kill)
-    fp = fsub.add_parser("partition", parents=[client, timed], help="cut robots off the rest")
-    fp.add_argument("robots", nargs="+")
-    fp.set_defaults(func=cmd_faults_partition)
-    fls = fsub.add_parser("list", parents=[client], help="list active faults")
-    fls.set_defaults(func=cmd_faults_list)
-    fr = fsub.add_parser("remove", parents=[client], help="remove one fault")
-    fr.add_argument("id")
-    fr.set_defaults(func=cmd_faults_remove)
-    fz = fsub.add_parser("reset", parents=[client], help="remove every fault")
-    fz.set_defaults(func=cmd_faults_reset)
+    scoped = [*client, scope, timed]
+    robots = ("robots", {"nargs": "+"})
+    _command(
+        fsub, "drop", cmd_faults_drop, "drop messages at RATE", scoped, ("rate", {"type": rate})
+    )
+    _command(
+        fsub, "delay", cmd_faults_delay, "delay sent messages by MS", scoped, ("ms", {"type": int})
+    )
+    _command(fsub, "kill", cmd_faults_kill, "kill robot agents", client, robots)
+    _command(
+        fsub, "partition", cmd_faults_partition, "cut robots off the rest", [*client, timed], robots
+    )
+    _command(fsub, "list", cmd_faults_list, "list active faults", client)
+    _command(fsub, "remove", cmd_faults_remove, "remove one fault", client, ("id", {}))
+    _command(fsub, "reset", cmd_faults_reset, "remove every fault", client)

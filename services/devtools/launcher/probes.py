@@ -13,24 +13,28 @@ from dataclasses import dataclass
 
 import httpx
 
-PROCESS_SETTLE_S = 1.0
-PROBE_TIMEOUT_S = 1.0
+PROCESS_SETTLE_S = 1.0  # how long a process must have run to count as up
+PROBE_TIMEOUT_S = 1.0  # per connect or GET
 
 
 @dataclass(frozen=True, slots=True)
 class TcpProbe:
+    """Healthy once host:port accepts a TCP connection."""
+
     host: str
     port: int
 
 
 @dataclass(frozen=True, slots=True)
 class HttpProbe:
+    """Healthy once a GET of the URL answers 2xx."""
+
     url: str
 
 
 @dataclass(frozen=True, slots=True)
 class ProcessProbe:
-    pass
+    """Healthy once the process has run PROCESS_SETTLE_S."""
 
 
 Probe = TcpProbe | HttpProbe | ProcessProbe

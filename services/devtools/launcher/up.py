@@ -356,6 +356,15 @@ class Launcher:
             self.write_state()
 
 
+def _mission_problem(path: Path) -> str | None:
+    """Why the mission file is invalid (one line, then one `  - error` line each), or None."""
+    try:
+        load_mission(path)
+    except MissionError as exc:
+        return "\n".join([f"{path}: invalid mission", *(f"  - {err}" for err in exc.errors)])
+    return None
+
+
 def up(config: UpConfig) -> int:
     """`mrcf up`: plan compose.yaml and run it until SIGTERM/SIGINT. Returns the exit code."""
     token, generated = resolve_token(config.options)
@@ -365,13 +374,9 @@ def up(config: UpConfig) -> int:
     except ComposeError as exc:
         print(f"mrcf up: {exc}", file=sys.stderr)
         return 1
-    if config.mission is not None:
-        try:
-            load_mission(config.mission)
-        except MissionError as exc:
-            print(f"mrcf up: {config.mission}: invalid mission", file=sys.stderr)
-            for err in exc.errors:
-                print(f"  - {err}", file=sys.stderr)
-            return 1
+    problem = None if config.mission is None else _mission_problem(config.mission)
+    if problem:
+        print(f"mrcf up: {problem}", file=sys.stderr)
+        return 1
     config.options.data_path().mkdir(parents=True, exist_ok=True)
     return Launcher(plans, config, token=token, token_generated=generated).run()
