@@ -165,10 +165,11 @@ def test_a_completion_is_taken_where_it_unblocks_a_near_task() -> None:
 def test_the_routing_index_reaches_every_robot_that_wants_a_broadcast() -> None:
     spec = parse_mission(generated_mission(40, 200, seed=4)).to_spec()
     sim = Simulation(spec, SimConfig(seed=4, loss=0.1, record_trace=False))
-    assert sim._interest is not None
+    assert sim.routing is not None
     for _ in range(40):
         sim.step()  # the index is rebuilt after each step, from the state it leaves
-    index = sim._interest
+    index = sim.routing
+    assert index is not None
     for t in sorted(sim.tasks):
         msgs: list[Message] = [
             Offer("r1", t, 99),

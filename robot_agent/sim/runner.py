@@ -143,6 +143,11 @@ class Simulation:
                     x, y = self.position[rid]
                     self.trace.append({"ev": "pose", "step": 0, "robot": rid, "x": x, "y": y})
 
+    @property
+    def routing(self) -> InterestIndex | None:
+        """The index that routes a large team's scoped broadcasts (None for a small team)."""
+        return self._interest
+
     def kill_now(self, robot: str) -> None:
         """Schedule a crash-stop of `robot` at the coming step (scenario tests)."""
         self.kills.setdefault(self.now, []).append(robot)
