@@ -22,12 +22,13 @@ Remapping rules, the only differences between a compose service and its local pr
       default ./data); MRCF_API_TOKEN the launcher's token; MRCF_TICK_S --tick if given.
    b. A `*_PORT` variable whose value is a container port takes its local port.
    c. Any other value: an address `host:port` (bare, in a URL, or in a Zenoh endpoint such
-      as `tcp/router:7447`) whose host is a compose service, 0.0.0.0, [::], localhost or
+      as `tcp/router:PORT`) whose host is a compose service, 0.0.0.0, [::], localhost or
       127.0.0.1 becomes `127.0.0.1:<local port>` (so the commander's MRCF_FAULTS_URL,
-      `http://faults:8001` in compose.yaml, is the fault injector's local URL).
-   Local ports: container port 7447 -> --zenoh-port, 8000 -> --api-port, 8001 ->
-   --faults-port (by default the same numbers); any other port stays as it is (there is no
-   NAT: a service listens on its port directly).
+      `http://faults:PORT` in compose.yaml, is the fault injector's local URL).
+   Local ports: the well-known container ports of services/protocol/ports.py, ZENOH_PORT
+   -> --zenoh-port, API_PORT -> --api-port, FAULTS_PORT -> --faults-port (by default the
+   same numbers); any other port stays as it is (there is no NAT: a service listens on its
+   port directly).
 3. Health is the service's `x-mrcf-probe`, a compose extension field beside its
    healthcheck: `{tcp: "HOST:PORT"}` is a TCP connect, `{http: "URL"}` an HTTP GET that
    must answer 2xx, and `{process: true}` (or no probe and no healthcheck) means "the
