@@ -51,6 +51,7 @@ tick_s = MRCF_TICK_S, seed) to the world, then to every roster robot in parallel
 Control(start, start_at = now + 1 s) to the world and every robot in parallel. Every
 delivery is retried until acknowledged (back-off 0.2 s doubling to 2 s, seeded jitter)
 or the 60 s deadline of its phase, when the mission fails and everyone gets an abort.
-See mission_commander/distribution.py and mission_commander/commander.py for the rules,
-mission_commander/config.py for the MRCF_* knobs.
+See mission_commander/commander.py for how the pieces fit (missions.py, observer.py,
+stream.py, views.py, distribution.py each hold their own rules), schemas.py for the rows
+the REST API, the event stream and the replay share, config.py for the MRCF_* knobs.
 """

@@ -299,20 +299,7 @@ def task_views(
             leader = named[0] if named else None
             members = sorted(workers)
         progress = world.progress.get(t.id, 0) if world is not None else 0
-        if state == "achieved":
-            progress = t.work
-        views.append(
-            TaskOut(
-                id=t.id,
-                kind=t.kind,
-                reqno=t.reqno,
-                state=state,
-                leader=leader if state != "achieved" else None,
-                members=members if state != "achieved" else [],
-                progress=max(0, min(t.work, progress)),
-                work=t.work,
-            )
-        )
+        views.append(TaskOut.of(t, state, leader, members, progress))
     return views
 
 

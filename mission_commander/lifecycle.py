@@ -37,6 +37,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from mission_commander.errors import UploadRejected
+from mission_commander.store import MissionRow
 from services.protocol import keys
 from services.protocol.mission import Mission, MissionError, format_validation_error
 from services.protocol.states import MISSION_STATES, MissionState
@@ -88,6 +89,27 @@ class MissionRecord:
     finished_at: float | None = None
     reason: str = ""
     summary: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def of_row(cls, row: MissionRow) -> MissionRecord:
+        """The mission as the store holds it (ValidationError, KeyError or TypeError when
+        the row is unreadable)."""
+        pkg = row.package
+        return cls(
+            id=row.id,
+            name=row.name,
+            body=row.body,
+            mission=Mission.model_validate(row.body),
+            roster=[RosterEntry.model_validate(r) for r in pkg["roster"]],
+            seed=int(pkg["seed"]),
+            tick_s=float(pkg["tick_s"]),
+            state=parse_state(row.state),
+            created_at=row.created_at,
+            start_at=row.start_at,
+            finished_at=row.finished_at,
+            reason=row.reason,
+            summary=row.summary,
+        )
 
     @property
     def team(self) -> list[str]:

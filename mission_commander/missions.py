@@ -10,9 +10,7 @@ Rules:
   Control(start) to the world and every robot. A phase that misses its deadline fails the
   mission, and everyone is sent an abort. A reloaded mission that was distributing is
   distributed again (targets ack repeated queries; a start_at already chosen is kept).
-- A running mission reloaded at start is checked with its robots (`check_holders`): each
-  is sent its Control(start) again (idempotent for a holder; an agent that does not hold
-  it answers "mission not received"), retried until it answers or HOLDERS_WAIT_S. Robots
+- A running mission reloaded at start is checked with its robots (holders.py). Robots
   that do not hold it are in `not_holding` and cannot staff it; when none of the team
   does (the deployment was restarted under the mission), it fails at once, and the next
   upload is accepted.
@@ -26,49 +24,35 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import random
 import secrets
 import time
-from collections.abc import Awaitable, Callable, Coroutine, Sequence
+from collections.abc import Callable, Coroutine
 from typing import Any
 
 from pydantic import ValidationError
 
 from mission_commander.config import CommanderSettings
-from mission_commander.distribution import Backoff, Delivery, Distributor, Op, Reply, Target
+from mission_commander.distribution import Delivery, Distributor, Op, Target
 from mission_commander.errors import MissionConflict, UnknownMission
 from mission_commander.fleet import Tally
+from mission_commander.holders import Ask, ask_holders
 from mission_commander.lifecycle import (
     LiveRobot,
     MissionRecord,
     check_transition,
     new_mission_id,
-    parse_state,
     validate_upload,
 )
 from mission_commander.store import MissionRow, Store
 from mission_commander.stream import EventStream
 from mission_commander.views import Views
 from services.protocol import keys
-from services.protocol.mission import Mission
 from services.protocol.states import ACTIVE_MISSION_STATES, ENDED_MISSION_STATES, MissionState
-from services.protocol.wire import (
-    Ack,
-    Control,
-    MissionAnnounce,
-    MissionPackage,
-    RosterEntry,
-    WireError,
-    decode,
-    encode,
-)
+from services.protocol.wire import Control, MissionAnnounce, MissionPackage, encode
 
 log = logging.getLogger("mrcf.commander")
 
-HOLDERS_WAIT_S = 10.0  # a reloaded running mission's robots are asked this long if they hold it
-
 Spawn = Callable[[Coroutine[Any, Any, None], str], "asyncio.Task[None]"]
-Ask = Callable[[str, bytes, float], Awaitable[list[Reply]]]  # one query, off the event loop
 Publish = Callable[[str, bytes], None]  # one publication, off the event loop
 
 
@@ -125,7 +109,7 @@ class Missions:
         """Every mission of the store (see the module rules)."""
         for row in self.store.list_missions():
             try:
-                rec = _record(row)
+                rec = MissionRecord.of_row(row)
             except (ValidationError, KeyError, TypeError) as exc:
                 log.error(
                     "mission %s in %s is unreadable, skipped: %s", row.id, self.store.path, exc
@@ -232,28 +216,7 @@ class Missions:
     async def _check_holders(self, rec: MissionRecord) -> None:
         """Ask the team of a running mission reloaded at start whether they still hold it
         (see the module rules)."""
-        control = encode(Control(op="start", mission_id=rec.id, start_at=rec.start_at or 0.0))
-        backoff = Backoff(self.settings.retry_initial_s, self.settings.retry_max_s)
-        rng = random.Random(f"{rec.seed}:holders")
-        answers: dict[str, bool] = {}
-        deadline = time.monotonic() + HOLDERS_WAIT_S
-        attempt = 0
-        while rec.state == "running" and time.monotonic() < deadline:
-            todo = [r for r in rec.team if r not in answers]
-            if not todo:
-                break
-            attempt += 1
-            timeout = self.settings.query_timeout_s
-            results = await asyncio.gather(
-                *(self._ask(keys.control_query(r), control, timeout) for r in todo),
-                return_exceptions=True,
-            )
-            for rid, res in zip(todo, results, strict=True):
-                held = None if isinstance(res, BaseException) else holds(res, rid, rec.id)
-                if held is not None:
-                    answers[rid] = held
-            if len(answers) < len(rec.team):
-                await asyncio.sleep(backoff.delay(attempt, rng))
+        answers = await ask_holders(rec, self._ask, self.settings)
         if rec.state != "running":
             return
         without = sorted(r for r, held in answers.items() if not held)
@@ -404,37 +367,3 @@ def _targets(rec: MissionRecord, control: bool) -> list[Target]:
     world = keys.WORLD_CONTROL if control else keys.WORLD_MISSION
     robot_key = keys.control_query if control else keys.mission_query
     return [Target("world", world)] + [Target(r, robot_key(r)) for r in rec.team]
-
-
-def holds(replies: Sequence[Reply], robot: str, mission_id: str) -> bool | None:
-    """What a robot's replies to Control(start) say: it holds the mission (True), it does
-    not (False: it refused, "mission not received"), or nothing usable (None)."""
-    for r in replies:
-        if not r.ok:
-            continue
-        try:
-            ack = decode(Ack, r.payload)
-        except WireError:
-            continue
-        if ack.robot == robot and ack.mission_id == mission_id and ack.op == "start":
-            return ack.ok
-    return None
-
-
-def _record(row: MissionRow) -> MissionRecord:
-    pkg = row.package
-    return MissionRecord(
-        id=row.id,
-        name=row.name,
-        body=row.body,
-        mission=Mission.model_validate(row.body),
-        roster=[RosterEntry.model_validate(r) for r in pkg["roster"]],
-        seed=int(pkg["seed"]),
-        tick_s=float(pkg["tick_s"]),
-        state=parse_state(row.state),
-        created_at=row.created_at,
-        start_at=row.start_at,
-        finished_at=row.finished_at,
-        reason=row.reason,
-        summary=row.summary,
-    )

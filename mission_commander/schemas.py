@@ -15,7 +15,7 @@ live commander always knows it. State names come from services/protocol/states.p
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 from pydantic import BaseModel
 
@@ -41,6 +41,17 @@ class Submitted(BaseModel):
     seed: int = 0
 
 
+class _Task(Protocol):
+    @property
+    def id(self) -> str: ...
+    @property
+    def kind(self) -> str: ...
+    @property
+    def reqno(self) -> int: ...
+    @property
+    def work(self) -> int: ...
+
+
 class TaskOut(BaseModel):
     """A task as the fleet sees it (mission_commander/fleet.py's rules)."""
 
@@ -52,6 +63,29 @@ class TaskOut(BaseModel):
     members: list[str]
     progress: int
     work: int
+
+    @classmethod
+    def of(
+        cls,
+        task: _Task,
+        state: FleetTaskState,
+        leader: str | None,
+        members: list[str],
+        progress: int,
+    ) -> TaskOut:
+        """The row of `task` (a mission's or the core's): an achieved task has all its
+        work done and no coalition; progress is bounded by the work."""
+        done = state == "achieved"
+        return cls(
+            id=task.id,
+            kind=task.kind,
+            reqno=task.reqno,
+            state=state,
+            leader=None if done else leader,
+            members=[] if done else members,
+            progress=task.work if done else max(0, min(task.work, progress)),
+            work=task.work,
+        )
 
 
 class MissionOut(BaseModel):

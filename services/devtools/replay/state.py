@@ -145,18 +145,9 @@ class ReplayState:
                 state = "auctioned"
             else:
                 state = "free"
-            rows.append(
-                TaskOut(
-                    id=t.id,
-                    kind=t.kind,
-                    reqno=t.reqno,
-                    state=state,
-                    leader=None if done or not leaders else leaders[0],
-                    members=[] if done else sorted(set(leaders) | set(members)),
-                    progress=max(0, min(t.work, self.progress[t.id])),
-                    work=t.work,
-                )
-            )
+            leader = leaders[0] if leaders else None
+            members = sorted(set(leaders) | set(members))
+            rows.append(TaskOut.of(t, state, leader, members, self.progress[t.id]))
         return rows
 
     def coalitions(self) -> list[CoalitionOut]:
