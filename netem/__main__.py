@@ -1,7 +1,7 @@
 """`python -m netem [--schedule FILE]`: the fault injector's REST service.
 
-It serves /api/v1 on MRCF_BIND:MRCF_FAULTS_PORT (default 127.0.0.1:8001), joins the Zenoh
-fabric at MRCF_ZENOH_ENDPOINT, and needs `Authorization: Bearer $MRCF_API_TOKEN` on
+It serves /api/v1 on MRCF_BIND:MRCF_FAULTS_PORT (defaults: `services.protocol.ports`), joins
+the Zenoh fabric at MRCF_ZENOH_ENDPOINT, and needs `Authorization: Bearer $MRCF_API_TOKEN` on
 mutating requests when that variable is set (services/protocol/config.py). A bad setting or
 schedule file stops it at start with exit status 2 and a message saying what is wrong.
 """

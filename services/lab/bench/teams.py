@@ -20,7 +20,7 @@ from services.protocol.mission import parse_mission
 
 MISSION_SEED = 7
 KILL_STEP = 80
-MAX_STEPS = 8000
+MAX_STEPS = 8_000
 
 
 def cell(robots: int, loss: float, seeds: int) -> dict[str, Any]:
