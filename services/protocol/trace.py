@@ -35,8 +35,6 @@ from robot_agent.core.messages import CoreEvent
 
 Event = dict[str, Any]
 
-ROLES = ("auctioneer", "leader", "member")
-
 
 def core_event_record(robot: str, step: int, e: CoreEvent) -> Event:
     """A robot core's `CoreEvent` as its trace event: a warning (the precaution that
