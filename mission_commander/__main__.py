@@ -1,7 +1,7 @@
 """`python -m mission_commander`: serve the commander with uvicorn.
 
-It listens on MRCF_BIND:MRCF_API_PORT (default 127.0.0.1:8000) and joins the Zenoh fabric
-at MRCF_ZENOH_ENDPOINT. A bad MRCF_* value stops it at once with a message naming it.
+It listens on MRCF_BIND:MRCF_API_PORT (defaults: `services.protocol.ports`) and joins the
+Zenoh fabric at MRCF_ZENOH_ENDPOINT. A bad MRCF_* value stops it at once with a message naming it.
 SIGTERM / SIGINT shut it down cleanly (SSE streams end, the session is closed).
 """
 

@@ -12,7 +12,7 @@ Rules:
   or whoever calls `create_app`), and passed down; nothing reads os.environ later.
 - `faults_url` is where the fault injector answers, seen from the commander (the
   dashboard's fault controls go there): MRCF_FAULTS_URL (compose gives
-  `http://faults:8001`, `mrcf up` remaps it to its --faults-port), else
+  the `faults` service's URL, `mrcf up` remaps it to its --faults-port), else
   http://MRCF_BIND:MRCF_FAULTS_PORT (127.0.0.1 for a wildcard bind): by default
   services.protocol.ports.DEFAULT_FAULTS_URL.
 """

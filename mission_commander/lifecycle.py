@@ -226,10 +226,7 @@ def _mission_and_roster(
                     )
         if errors:
             raise UploadRejected(errors)
-        roster = [
-            RosterEntry(id=r.id, capabilities=list(r.capabilities), speed=r.speed, start=r.start)
-            for r in mission.team
-        ]
+        roster = [RosterEntry.of(r) for r in mission.team]
         return mission, roster
     if not live:
         raise UploadRejected(
@@ -247,11 +244,7 @@ def _mission_and_roster(
     for rid in live:
         ann = robots[rid].announce
         assert ann is not None
-        roster.append(
-            RosterEntry(
-                id=ann.id, capabilities=list(ann.capabilities), speed=ann.speed, start=ann.start
-            )
-        )
+        roster.append(RosterEntry.of(ann))
     with_team = dict(data)
     with_team["team"] = [r.model_dump(exclude={"v"}) for r in roster]
     try:

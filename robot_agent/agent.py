@@ -29,6 +29,7 @@ a new team member whose work counts.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -272,7 +273,7 @@ class Agent:
         me = next((r for r in package.roster if r.id == self.spec.id), None)
         spec = self.spec
         if me is not None:
-            spec = RobotSpec(spec.id, spec.capabilities, spec.speed, tuple(me.start))  # type: ignore[arg-type]
+            spec = dataclasses.replace(spec, start=me.to_core().start)  # the roster's start
         # The team's skills: joint-skill auctions and coalitions must know who holds what.
         roster = {r.id: frozenset(r.capabilities) for r in package.roster}
         tables = MissionTables(tasks)

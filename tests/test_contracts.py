@@ -68,7 +68,7 @@ def test_the_roster_conversion_is_written_once() -> None:
     # RosterEntry.of / to_core in services/protocol/wire.py; the mission model's own
     # RobotSpec.to_core in services/protocol/mission.py validates a mission file's team.
     assert _defined_in(r"RosterEntry\(\s*id=") == []
-    assert _defined_in(r"core\.RobotSpec\(") == [
+    assert _defined_in(r"\bcore(_model)?\.RobotSpec\(") == [
         "services/protocol/mission.py",
         "services/protocol/wire.py",
     ]

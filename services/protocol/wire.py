@@ -23,8 +23,9 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Iterable, Sequence
 from dataclasses import fields
-from typing import Annotated, Any, ClassVar, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, Protocol, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
@@ -430,6 +431,19 @@ class AgentEvents(WireModel):
     events: Annotated[list[dict[str, Any]], Field(max_length=1024)]
 
 
+class RobotLike(Protocol):
+    """What describes one robot of a team, wherever it comes from."""
+
+    @property
+    def id(self) -> str: ...
+    @property
+    def capabilities(self) -> Iterable[str]: ...
+    @property
+    def speed(self) -> float: ...
+    @property
+    def start(self) -> Sequence[float]: ...
+
+
 class RosterEntry(WireModel):
     """One robot of a mission's team as the package carries it; the one conversion between
     the roster and the core's RobotSpec, both ways."""
@@ -440,9 +454,14 @@ class RosterEntry(WireModel):
     start: Point
 
     @classmethod
-    def of(cls, spec: core_model.RobotSpec) -> RosterEntry:
+    def of(cls, spec: RobotLike) -> RosterEntry:
+        """The entry of a robot described by the core's RobotSpec, a mission file's team
+        member or an agent's announcement (capabilities sorted)."""
         return cls(
-            id=spec.id, capabilities=sorted(spec.capabilities), speed=spec.speed, start=spec.start
+            id=spec.id,
+            capabilities=sorted(spec.capabilities),
+            speed=spec.speed,
+            start=(float(spec.start[0]), float(spec.start[1])),
         )
 
     def to_core(self) -> core_model.RobotSpec:
