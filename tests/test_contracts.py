@@ -65,10 +65,7 @@ def test_compose_publishes_the_well_known_ports() -> None:
 
 
 def test_the_roster_conversion_is_written_once() -> None:
-    # RosterEntry.of / to_core in services/protocol/wire.py; the mission model's own
-    # RobotSpec.to_core in services/protocol/mission.py validates a mission file's team.
+    # RosterEntry.of / to_core (services/protocol/wire.py) and the mission model's
+    # RobotSpec.to_core both end in the core's RobotSpec.of, which normalises.
     assert _defined_in(r"RosterEntry\(\s*id=") == []
-    assert _defined_in(r"\bcore(_model)?\.RobotSpec\(") == [
-        "services/protocol/mission.py",
-        "services/protocol/wire.py",
-    ]
+    assert _defined_in(r"\bcore(_model)?\.RobotSpec\(") == []

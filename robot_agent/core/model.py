@@ -11,6 +11,7 @@ Rules:
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 
@@ -45,6 +46,14 @@ class RobotSpec:
     capabilities: frozenset[str]
     speed: float
     start: tuple[float, float]
+
+    @classmethod
+    def of(
+        cls, id: str, capabilities: Iterable[str], speed: float, start: Sequence[float]
+    ) -> RobotSpec:
+        """A spec from any description of a robot (a mission file's team member, a roster
+        entry): capabilities as a set, numbers as floats."""
+        return cls(id, frozenset(capabilities), float(speed), (float(start[0]), float(start[1])))
 
     def can_do(self, task: Task) -> bool:
         if not task.reqcap <= self.capabilities:

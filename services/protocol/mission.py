@@ -172,12 +172,7 @@ class RobotSpec(BaseModel):
     start: Point
 
     def to_core(self) -> core.RobotSpec:
-        return core.RobotSpec(
-            id=self.id,
-            capabilities=frozenset(self.capabilities),
-            speed=float(self.speed),
-            start=(float(self.start[0]), float(self.start[1])),
-        )
+        return core.RobotSpec.of(self.id, self.capabilities, self.speed, self.start)
 
 
 class Mission(BaseModel):

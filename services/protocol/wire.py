@@ -465,12 +465,7 @@ class RosterEntry(WireModel):
         )
 
     def to_core(self) -> core_model.RobotSpec:
-        return core_model.RobotSpec(
-            id=self.id,
-            capabilities=frozenset(self.capabilities),
-            speed=float(self.speed),
-            start=(float(self.start[0]), float(self.start[1])),
-        )
+        return core_model.RobotSpec.of(self.id, self.capabilities, self.speed, self.start)
 
 
 class MissionPackage(WireModel):
