@@ -3,12 +3,19 @@ PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Debian packages: the virtual environment needs venv; the tests need the packet-level
+# fault backend's tools (network namespaces, nftables, ping), Debian's chromium and a font
+# for the browser tests (driven by Playwright, never a downloaded browser), valgrind for
+# `mrcf bench counts`, and the Docker engine and mmdebstrap for the compose test.
+BASE_PACKAGES := python3.11-venv
+TEST_PACKAGES := nftables iproute2 iputils-ping chromium fonts-dejavu-core valgrind docker.io mmdebstrap
 
-.PHONY: install run test lint bench clean
+.PHONY: install run test test-packages lint bench clean
 
 install: $(STAMP)
 
 $(STAMP): pyproject.toml
+	scripts/system-packages.sh $(BASE_PACKAGES)
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
 	$(BIN)/pip install -e '.[dev,bench]'
@@ -18,8 +25,11 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/mrcf up
 
-test: $(STAMP)
+test: $(STAMP) test-packages
 	$(BIN)/pytest
+
+test-packages:
+	scripts/system-packages.sh $(TEST_PACKAGES)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
