@@ -1,8 +1,11 @@
 """`python -m services.router`: a Zenoh router as a Python session in router mode.
 
 It listens on MRCF_ZENOH_ENDPOINT (default `ports.DEFAULT_ZENOH_ENDPOINT`) and runs until SIGTERM or
-SIGINT, then closes its session. compose.yaml may use the eclipse/zenoh image instead,
-with the same endpoint.
+SIGINT, then closes its session. With MRCF_ZENOH_AUTH_DIR (the `router` directory of
+services/credentials.py) it admits only the users of its users.txt and enforces the access
+control of its acl.json (docs/design.md § *Who may talk on the fabric*); unset, anyone may
+connect. compose.yaml may use the eclipse/zenoh image instead, with the same endpoint and
+the same two files.
 """
 
 from __future__ import annotations
@@ -27,9 +30,18 @@ def main() -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    session = zenoh.open(session_config("router", settings.zenoh_endpoint, settings.zenoh_lease_ms))
+    auth = settings.zenoh_auth_dir
     try:
-        print(f"mrcf router listening on {settings.zenoh_endpoint}", flush=True)
+        conf = session_config(
+            "router", settings.zenoh_endpoint, settings.zenoh_lease_ms, auth_dir=auth
+        )
+    except ValueError as exc:
+        print(f"mrcf router: MRCF_ZENOH_AUTH_DIR: {exc}", file=sys.stderr)
+        return 1
+    session = zenoh.open(conf)
+    try:
+        how = f"users and access control of {auth}" if auth else "no authentication"
+        print(f"mrcf router listening on {settings.zenoh_endpoint} ({how})", flush=True)
         while not stop.wait(0.5):
             pass
     finally:

@@ -7,7 +7,10 @@ surrogates, oversized strings, wrong versions, ...) on every key family: the run
 mission's coordination keys (broadcast and directed), every robot's state, spec, events,
 effort and kill keys, the world's state and events, the fault rules and the mission
 announcement; and sends it as the payload of mission and control queries to every robot
-and to the world.
+and to the world. The fabric admits only its own principals (docs/design.md § Who may talk
+on the fabric), so each key's payloads come with the credentials of the principal entitled
+to it (the robot, the world, the fault injector, the commander; the queries as the
+commander): an authenticated peer with a bug, which must not crash anyone either.
 
 Then: no process exited (the pids of launcher.json unchanged and alive), every query
 was answered with a refusal, the mission completes, its merged trace passes the
@@ -22,14 +25,12 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-import psutil
 
 from services.devtools.testbed import ROOT, wait_for
 from services.lab.validator import format_violations, validate
 from services.protocol import keys
-from services.protocol.config import FabricSettings
 from services.protocol.deploy_trace import merge
-from services.protocol.fabric import Publishers, open_session
+from services.protocol.fabric import Publishers
 from services.protocol.faults import FaultRules
 from services.protocol.mission import load_mission
 from services.protocol.wire import (
@@ -95,14 +96,26 @@ def key_families(mission_id: str) -> list[tuple[str, type[WireModel] | None]]:
     return out
 
 
-def _endpoint(dep: Deployment) -> str:
-    """The router endpoint the deployment's services were given."""
-    env = psutil.Process(dep.pid("world")).environ()
-    return env["MRCF_ZENOH_ENDPOINT"]
+def publisher(key: str) -> str:
+    """The principal entitled to put on `key` (services/protocol/keys.py's table): the
+    router lets no one else (docs/design.md § Who may talk on the fabric), so a hostile
+    payload comes from an authenticated but buggy peer."""
+    parts = key.split("/")
+    if parts[1] == "coord":
+        return parts[3]
+    if key in (keys.WORLD_STATE, keys.WORLD_EVENTS):
+        return "world"
+    if key == keys.FAULT_RULES or (parts[1] == "robot" and parts[3] == "kill"):
+        return "faults"
+    if key == keys.MISSION_CURRENT:
+        return "commander"
+    return keys.robot_of(key)
 
 
 def _pids(dep: Deployment) -> dict[str, int]:
-    return {name: dep.pid(name) for name in dep.plan()["services"]}
+    """The pids of the long-running services (not the one-shot credentials service)."""
+    services = dep.plan()["services"]
+    return {name: dep.pid(name) for name in services if services[name]["state"] != "exited"}
 
 
 def _robots(dep: Deployment) -> dict[str, dict[str, Any]]:
@@ -136,19 +149,29 @@ def test_hostile_payloads_on_every_key_leave_every_process_running(tmp_path: Pat
             for name, data in SMALL:
                 assert refuses(model, data), (key, name)
         sent = 0
-        with open_session(FabricSettings(zenoh_endpoint=_endpoint(dep))) as session:
-            pubs = Publishers(session)
-            try:
-                for _, data in SMALL:
-                    for key, _model in families:
-                        pubs.put(key, data)
+        by_principal: dict[str, list[str]] = {}
+        for key, _model in families:
+            by_principal.setdefault(publisher(key), []).append(key)
+        sessions = {p: dep.fabric(p) for p in by_principal}
+        try:
+            pubs = {p: Publishers(s) for p, s in sessions.items()}
+            for _, data in SMALL:
+                for p, family in by_principal.items():
+                    for key in family:
+                        pubs[p].put(key, data)
                         sent += 1
-                    time.sleep(0.02)  # spread over a second or two of the mission
-                for _, data in LARGE:
-                    pubs.put(families[0][0], data)
-                    sent += 1
-            finally:
-                pubs.close()
+                time.sleep(0.02)  # spread over a second or two of the mission
+            first = families[0][0]
+            for _, data in LARGE:
+                pubs[publisher(first)].put(first, data)
+                sent += 1
+            for publishers in pubs.values():
+                publishers.close()
+        finally:
+            for session in sessions.values():
+                session.close()
+        # Only the commander may query the robots and the world.
+        with dep.fabric("commander") as session:
             answered = 0
             everyone = [(keys.mission_query(r), keys.control_query(r)) for r in ROBOTS]
             everyone.append((keys.WORLD_MISSION, keys.WORLD_CONTROL))

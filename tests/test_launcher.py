@@ -97,13 +97,25 @@ def test_plan_is_compose_but_for_the_documented_remappings(
         if key == "MRCF_FAULTS_URL":
             assert value == "http://faults:8001"
             return f"http://127.0.0.1:{faults}"
+        return mounted(value)
+
+    def mounted(value: str) -> str:
+        # A path under a ./data bind mount: the same path under the local data directory.
+        for target, source in mounts.items():
+            if value == target or value.startswith(target + "/"):
+                return str(data / source.removeprefix("./data").strip("/")) + value[len(target) :]
         return value
 
     for p in plans:
         svc = services[p.name]
+        mounts = {
+            str(v).split(":")[1]: str(v).split(":")[0]
+            for v in svc.get("volumes", [])
+            if str(v).startswith("./data")
+        }
         want_argv = shlex.split(svc["command"])
         assert want_argv[0] == "python"
-        assert p.argv == (sys.executable, *want_argv[1:]), p.name
+        assert p.argv == (sys.executable, *map(mounted, want_argv[1:])), p.name
         compose_env = {k: str(v) for k, v in svc["environment"].items()}
         want_env = {k: expected(k, v) for k, v in compose_env.items()}
         assert dict(p.environment) == want_env, p.name
@@ -121,12 +133,22 @@ def test_plan_is_compose_but_for_the_documented_remappings(
     assert by["faults"].probe == HttpProbe(f"http://127.0.0.1:{faults}/api/v1/health")
     for name in set(by) - {"router", "commander", "faults"}:
         assert by[name].probe == ProcessProbe(), name
-    assert by["router"].ports == ((zenoh, 7447),)
-    assert by["commander"].ports == ((api, 8000),)
-    assert by["faults"].ports == ((faults, 8001),)
-    # Start order: every service after its dependencies; the router first.
+    local_of = {7447: zenoh, 8000: api, 8001: faults}
+    for name in ("router", "commander", "faults"):
+        published = [int(str(x).rsplit(":", 1)[-1]) for x in services[name].get("ports", [])]
+        assert by[name].ports == tuple((local_of[c], c) for c in published), name
+    # Every service gets only its own credentials (docs/design.md § Who may talk on the
+    # fabric), generated in the data directory by the one-shot credentials service.
+    creds = data / "credentials"
+    assert by["router"].environment["MRCF_ZENOH_AUTH_DIR"] == str(creds / "router")
+    for name in set(by) - {"router", "credentials"}:
+        want = str(creds / name / "zenoh.json")
+        assert by[name].environment["MRCF_ZENOH_CREDENTIALS"] == want, name
+        assert Dependency("credentials", "service_completed_successfully") in by[name].depends_on
+    assert by["credentials"].argv[3] == str(creds)
+    # Start order: every service after its dependencies; the credentials, then the router.
     order = [p.name for p in plans]
-    assert order[0] == "router"
+    assert order[:2] == ["credentials", "router"]
     for p in plans:
         for d in p.depends_on:
             assert order.index(d.service) < order.index(p.name)
@@ -137,6 +159,9 @@ def test_each_probe_names_what_its_healthcheck_tests() -> None:
     runs) say the same thing, so the two cannot drift apart."""
     services = _compose()["services"]
     for name, svc in services.items():
+        if name == "credentials":  # a one-shot: depended on to complete, no healthcheck
+            assert "healthcheck" not in svc and PROBE not in svc
+            continue
         test = " ".join(svc["healthcheck"]["test"][3:])
         probe = svc[PROBE]
         assert len(probe) == 1, name
@@ -176,8 +201,19 @@ def test_compose_services_and_shared_settings() -> None:
     assert shared["MRCF_API_TOKEN"] == "${MRCF_API_TOKEN:-}"
     services = doc["services"]
     team = [r["id"] for r in json.loads(MISSION.read_text())["team"]]
-    assert list(services) == ["router", "world", "commander", "faults", *team]
+    assert list(services) == ["credentials", "router", "world", "commander", "faults", *team]
+    assert services["credentials"]["command"].split()[:3] == [
+        "python",
+        "-m",
+        "services.credentials",
+    ]
+    assert services["credentials"]["command"].split()[4:] == [
+        "router", "world", "commander", "faults", *team
+    ]  # fmt: skip
+    assert services["credentials"]["restart"] == "no"
     for name, svc in services.items():
+        if name == "credentials":
+            continue
         assert svc["healthcheck"]["test"][:3] == ["CMD", "python", "-c"], name
         env = svc["environment"]
         for key in shared:
@@ -187,21 +223,20 @@ def test_compose_services_and_shared_settings() -> None:
     router = services["router"]
     assert router["command"] == "python -m services.router"
     assert router["environment"]["MRCF_ZENOH_ENDPOINT"] == "tcp/0.0.0.0:7447"
-    assert router["ports"] == ["7447:7447"]
     assert services["world"]["command"] == "python -m services.world"
     commander = services["commander"]
     assert commander["command"] == "python -m mission_commander"
-    assert commander["ports"] == ["8000:8000"]
+    assert [str(p).rsplit(":", 1)[-1] for p in commander["ports"]] == ["8000"]
     assert commander["environment"]["MRCF_BIND"] == "0.0.0.0"
     assert commander["restart"] == "unless-stopped"
     assert any(str(v).endswith(":/data") for v in commander["volumes"])
     faults = services["faults"]
     assert faults["command"] == "python -m netem"
-    assert faults["ports"] == ["8001:8001"]
+    assert [str(p).rsplit(":", 1)[-1] for p in faults["ports"]] == ["8001"]
     for rid in team:
         assert services[rid]["restart"] == "no", rid
     dockerfile = (ROOT / "Dockerfile").read_text()
-    assert "FROM python:3.11-slim" in dockerfile
+    assert "python:3.11-slim" in dockerfile and "\nFROM " in dockerfile
     assert 'CMD ["python", "-m", "mission_commander"]' in dockerfile
     assert "\nUSER " in dockerfile and "WORKDIR /app" in dockerfile
 
@@ -227,7 +262,7 @@ def test_robot_flags_are_the_mission_team() -> None:
         assert float(flags["--speed"]) == robot["speed"]
         assert tuple(float(x) for x in flags["--start"].split(",")) == tuple(robot["start"])
         assert p.restart == RestartPolicy("no")
-        assert {d.service for d in p.depends_on} == {"router", "world"}
+        assert {d.service for d in p.depends_on} == {"credentials", "router", "world"}
 
 
 def test_interpolation() -> None:

@@ -7,8 +7,9 @@ and one agent process per robot, `distribute_and_start` does what the commander 
 follows WorldState and RobotState.
 
 `start_deployment` runs the whole deployment instead (`mrcf up --no-mission` on free
-ports, the launcher and its 13 services, a data directory of its own) for harnesses such
-as `mrcf chaos` (services/devtools/chaos/); `stop_deployment` stops it and reports leftovers.
+ports, the launcher and its services, a data directory of its own with the fabric's
+credentials: `LocalDeployment.fabric(principal)` joins as one) for harnesses such as
+`mrcf chaos` (services/devtools/chaos/); `stop_deployment` stops it and reports leftovers.
 
 Rules: wait by polling against a deadline (never a fixed sleep); every process started
 here is killed, with its whole process group, in `ProcessSet.close()` (call it from a
@@ -39,6 +40,7 @@ import zenoh
 
 from robot_agent.core.model import MissionSpec
 from services.protocol import keys
+from services.protocol.acl import OBSERVER
 from services.protocol.fabric import session_config
 from services.protocol.wire import (
     Ack,
@@ -338,6 +340,17 @@ class LocalDeployment:
     def pid(self, name: str) -> int | None:
         pid = self.service(name).get("pid")
         return int(pid) if isinstance(pid, int) and pid > 0 else None
+
+    def credentials(self, principal: str) -> Path:
+        """The principal's `zenoh.json` (services/credentials.py) in the data directory."""
+        return self.data / "credentials" / principal / "zenoh.json"
+
+    def fabric(self, principal: str | None = OBSERVER) -> zenoh.Session:
+        """A client session on the deployment's router as `principal` (by default the
+        read-only observer; None: anonymous, which the router refuses). Close it."""
+        creds = None if principal is None else self.credentials(principal)
+        endpoint = f"tcp/127.0.0.1:{self.zenoh_port}"
+        return zenoh.open(session_config("client", endpoint, credentials=creds))
 
     def get(self, path: str, timeout: float = 5.0) -> Any:
         r = httpx.get(f"{self.api}{path}", timeout=timeout)

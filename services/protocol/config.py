@@ -26,6 +26,12 @@ class FabricSettings(BaseSettings):
     zenoh_mode: Literal["client", "peer"] = "client"
     # Zenoh transport lease in milliseconds: how long a hung process stays "alive". >= 500.
     zenoh_lease_ms: int = Field(default=3000, ge=500, le=60_000)
+    # This process's Zenoh credentials, a `zenoh.json` of services/credentials.py
+    # ({"user", "password"}); unset: no authentication (an open router, as in tests).
+    zenoh_credentials: Path | None = None
+    # The router's: the directory with users.txt and acl.json (services/credentials.py);
+    # unset: the router lets anyone in (docs/design.md § Who may talk on the fabric).
+    zenoh_auth_dir: Path | None = None
 
 
 class DeploymentSettings(FabricSettings):

@@ -10,6 +10,10 @@ Rules:
 - Publishers declare `reliability=RELIABLE` explicitly (the Python default is best effort)
   and block on congestion rather than drop: message loss is injected by netem, on purpose,
   never by the fabric.
+- Every client session carries its process's own credentials (MRCF_ZENOH_CREDENTIALS, a
+  `zenoh.json` of services/credentials.py) unless its caller passes others; a router given
+  an auth directory (MRCF_ZENOH_AUTH_DIR) admits only the users of its dictionary and
+  enforces its access control (docs/design.md § *Who may talk on the fabric*).
 - Every session is closed by its owner (`with open_session(...)` or `close()`): a Python
   process holding an unclosed session with callback subscribers hangs at exit.
 """
@@ -21,17 +25,74 @@ import json
 import queue
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, Final
 
 import zenoh
 
 from services.protocol.config import FabricSettings
 
 
+class _FromEnvironment:
+    """The default credentials: this process's MRCF_ZENOH_CREDENTIALS, if set."""
+
+
+FROM_ENVIRONMENT: Final = _FromEnvironment()
+USERS_FILE = "users.txt"
+ACL_FILE = "acl.json"
+
+
+def read_credentials(path: Path) -> tuple[str, str]:
+    """(user, password) of a `zenoh.json`; ValueError naming the file if it is not one."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        user, password = data["user"], data["password"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a credentials file ({exc})") from None
+    if not (isinstance(user, str) and isinstance(password, str) and user and password):
+        raise ValueError(f"{path}: user and password must be non-empty strings")
+    if ":" in user or ":" in password or "\n" in user + password:
+        raise ValueError(f"{path}: user and password may contain no ':' and no newline")
+    return user, password
+
+
+def router_auth(auth_dir: Path) -> dict[str, Any]:
+    """The router's config entries for `auth_dir`: its user-password dictionary and access
+    control (users.txt and acl.json, as services/credentials.py writes them)."""
+    users, acl = auth_dir / USERS_FILE, auth_dir / ACL_FILE
+    try:
+        access_control = json.loads(acl.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{acl}: cannot read the access control ({exc})") from None
+    if not users.is_file():
+        raise ValueError(f"{users}: no user-password dictionary")
+    if not isinstance(access_control, dict) or access_control.get("enabled") is not True:
+        raise ValueError(f"{acl}: access control must be an object with enabled: true")
+    return {
+        "transport": {"auth": {"usrpwd": {"dictionary_file": str(users.resolve())}}},
+        "access_control": access_control,
+    }
+
+
+def _credentials(given: Path | _FromEnvironment | None) -> Path | None:
+    if isinstance(given, _FromEnvironment):
+        return FabricSettings().zenoh_credentials
+    return given
+
+
 def session_config(
-    mode: str, endpoint: str, lease_ms: int = 3000, listen: bool | None = None
+    mode: str,
+    endpoint: str,
+    lease_ms: int = 3000,
+    listen: bool | None = None,
+    credentials: Path | _FromEnvironment | None = FROM_ENVIRONMENT,
+    auth_dir: Path | None = None,
 ) -> zenoh.Config:
-    """A Zenoh config: `router` listens on `endpoint`, `client`/`peer` connect to it."""
+    """A Zenoh config: `router` listens on `endpoint`, `client`/`peer` connect to it.
+
+    A client or peer authenticates with `credentials` (a `zenoh.json`; by default this
+    process's MRCF_ZENOH_CREDENTIALS, none if unset); a router with `auth_dir` admits
+    only the users of its dictionary and enforces its access control."""
     if mode not in ("router", "client", "peer"):
         raise ValueError(f"unknown zenoh mode {mode!r}")
     conf: dict[str, Any] = {
@@ -50,12 +111,26 @@ def session_config(
         }
         # Without a listener of its own, a peer or client only talks through the router.
         conf["listen"] = {"endpoints": []}
+    if mode == "router":
+        if auth_dir is not None:
+            auth = router_auth(auth_dir)
+            conf["transport"]["auth"] = auth["transport"]["auth"]
+            conf["access_control"] = auth["access_control"]
+    else:
+        path = _credentials(credentials)
+        if path is not None:
+            user, password = read_credentials(path)
+            conf["transport"]["auth"] = {"usrpwd": {"user": user, "password": password}}
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
 def open_session(settings: FabricSettings | None = None) -> zenoh.Session:
     s = settings or FabricSettings()
-    return zenoh.open(session_config(s.zenoh_mode, s.zenoh_endpoint, s.zenoh_lease_ms))
+    return zenoh.open(
+        session_config(
+            s.zenoh_mode, s.zenoh_endpoint, s.zenoh_lease_ms, credentials=s.zenoh_credentials
+        )
+    )
 
 
 def connected(session: zenoh.Session) -> bool:

@@ -38,7 +38,13 @@ Remapping rules, the only differences between a compose service and its local pr
    each probe names the address its healthcheck tests, so the two cannot drift apart.
 4. `ports` are not published (each service listens on its local port itself), `volumes`
    are not mounted (every service shares the local data directory), and image, build and
-   other container settings do not apply.
+   other container settings do not apply. A bind mount from under `./data` (such as
+   `./data/credentials/r1:/run/mrcf/credentials:ro`) is a path map instead: an argv
+   element or environment value that is its container path, or below it, becomes the same
+   path under the local data directory (DATA_DIR/credentials/r1/...). So the one-shot
+   `credentials` service writes DATA_DIR/credentials at the first start, and each service's
+   MRCF_ZENOH_CREDENTIALS names its own file there, the router's MRCF_ZENOH_AUTH_DIR its
+   directory (docs/design.md § *Who may talk on the fabric*).
 
 Lifecycle:
 - Services start in depends_on order (compose file order among equals). A service starts

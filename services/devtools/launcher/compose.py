@@ -266,6 +266,43 @@ def _ports(name: str, raw: object, ports: Mapping[int, int]) -> tuple[tuple[int,
     return tuple(out)
 
 
+# The host directory of compose.yaml's bind mounts that `mrcf up` maps onto its data
+# directory (rule 4 of services/devtools/launcher/__init__.py).
+DATA_SOURCE = "./data"
+
+
+def _data_mounts(name: str, raw: object, data: Path) -> dict[str, Path]:
+    """Container path -> local path of each bind mount from under ./data (rule 4)."""
+    out: dict[str, Path] = {}
+    if raw is None:
+        return out
+    if not isinstance(raw, list):
+        raise ComposeError(f"service {name}: volumes must be a list")
+    for entry in raw:
+        if isinstance(entry, dict):
+            source, target = str(entry.get("source", "")), str(entry.get("target", ""))
+        else:
+            source, _, rest = str(entry).partition(":")
+            target = rest.split(":")[0]
+        source = source.rstrip("/")
+        if source != DATA_SOURCE and not source.startswith(DATA_SOURCE + "/"):
+            continue
+        if not target.startswith("/"):
+            raise ComposeError(f"service {name}: cannot read volume {entry!r}")
+        out[target.rstrip("/")] = data / source[len(DATA_SOURCE) :].lstrip("/")
+    return out
+
+
+def remap_mounted(value: str, mounts: Mapping[str, Path]) -> str:
+    """A container path under one of `mounts` as its local path; anything else as it is."""
+    for target, local in mounts.items():
+        if value == target:
+            return str(local)
+        if value.startswith(target + "/"):
+            return str(local / value[len(target) + 1 :])
+    return value
+
+
 def start_order(services: Mapping[str, ServicePlan]) -> list[str]:
     """Dependencies first; compose file order among services that are ready together."""
     order: list[str] = []
@@ -305,10 +342,15 @@ def plan(compose_path: str | os.PathLike[str], options: Options) -> list[Service
             if unsupported in svc:
                 raise ComposeError(f"service {name}: the launcher does not support {unsupported}")
         compose_env = _environment(name, svc.get("environment"), variables)
-        environment = {k: remap_env(k, v, hosts, ports, options) for k, v in compose_env.items()}
+        mounts = _data_mounts(name, svc.get("volumes"), data)
+        environment = {
+            k: remap_mounted(remap_env(k, v, hosts, ports, options), mounts)
+            for k, v in compose_env.items()
+        }
+        argv = _argv(name, svc.get("command"), options.python)
         plans[name] = ServicePlan(
             name=name,
-            argv=_argv(name, svc.get("command"), options.python),
+            argv=tuple(remap_mounted(a, mounts) for a in argv),
             environment=environment,
             env={**options.environ, **environment},
             depends_on=_depends_on(name, svc.get("depends_on"), names),

@@ -1,0 +1,205 @@
+"""Who may talk on the fabric: the router's Zenoh access-control section, as a pure function.
+
+`access_control(principals)` is the contract of the table at the top of
+services/protocol/keys.py, built from that module's own functions so the keys and the
+rules cannot drift apart (docs/design.md § *Who may talk on the fabric*).
+
+Rules:
+- A principal is a Zenoh user name (user/password authentication): `world`, `commander`,
+  `faults` (the fault injector), `observer` (read-only taps and tools), `router`, or a
+  robot id. Each has exactly one subject, matched on its user name, and its own rules.
+- `default_permission` is deny: whatever a rule does not allow is refused, a client
+  without credentials cannot even open a session (the router's dictionary refuses it).
+- Zenoh checks every message at the router, per face and per flow: *ingress* is what a
+  principal sends into the router (its puts, queries, replies, declarations), *egress*
+  what the router hands to it (the puts it subscribed to, the queries its queryables
+  answer, the replies to its queries, the tokens it watches). A rule's key expression
+  must include the message's key expression.
+- Mission ids are only known at run time, and the router's rules are fixed when it
+  starts, so a robot may subscribe to the coordination keys of any mission; what it may
+  receive there is what is broadcast or addressed to it, and what it may publish there is
+  under its own id only.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+from services.protocol import keys
+
+WORLD, COMMANDER, FAULTS, OBSERVER, ROUTER = "world", "commander", "faults", "observer", "router"
+SERVICES = (ROUTER, WORLD, COMMANDER, FAULTS, OBSERVER)
+# A robot id as the mission model allows it: one wildcard-free key chunk.
+ROBOT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+# The message kinds of Zenoh's access control, grouped by what a principal does.
+PUBLISH = ("put",)
+SUBSCRIBE_IN = ("declare_subscriber",)
+SUBSCRIBE_OUT = ("put", "delete")
+QUERY_IN = ("query",)
+QUERY_OUT = ("reply", "declare_queryable")
+ANSWER_IN = ("declare_queryable", "reply")
+ANSWER_OUT = ("query",)
+TOKEN_IN = ("liveliness_token",)
+WATCH_IN = ("declare_liveliness_subscriber", "liveliness_query")
+WATCH_OUT = ("liveliness_token", "reply")
+
+
+class Grants:
+    """One principal's rules: (flow, messages, key expressions) triples."""
+
+    def __init__(self) -> None:
+        self.rules: list[tuple[str, tuple[str, ...], tuple[str, ...]]] = []
+
+    def add(self, flow: str, messages: Sequence[str], key_exprs: Iterable[str]) -> Grants:
+        exprs = tuple(key_exprs)
+        if exprs:
+            self.rules.append((flow, tuple(messages), exprs))
+        return self
+
+    def publish(self, *key_exprs: str) -> Grants:
+        """Put on these keys, and learn who subscribes to them (write-side filtering)."""
+        self.add("ingress", PUBLISH, key_exprs)
+        return self.add("egress", ("declare_subscriber",), key_exprs)
+
+    def subscribe(self, *key_exprs: str) -> Grants:
+        self.add("ingress", SUBSCRIBE_IN, key_exprs)
+        return self.add("egress", SUBSCRIBE_OUT, key_exprs)
+
+    def query(self, *key_exprs: str) -> Grants:
+        self.add("ingress", QUERY_IN, key_exprs)
+        return self.add("egress", QUERY_OUT, key_exprs)
+
+    def answer(self, *key_exprs: str) -> Grants:
+        self.add("ingress", ANSWER_IN, key_exprs)
+        return self.add("egress", ANSWER_OUT, key_exprs)
+
+    def token(self, *key_exprs: str) -> Grants:
+        return self.add("ingress", TOKEN_IN, key_exprs)
+
+    def watch(self, *key_exprs: str) -> Grants:
+        self.add("ingress", WATCH_IN, key_exprs)
+        return self.add("egress", WATCH_OUT, key_exprs)
+
+
+def robot_grants(robot: str) -> Grants:
+    """A robot: its own keys only; it hears broadcasts, what is addressed to it, the world's
+    state, the fault rules, its own kill order, and who is alive."""
+    broadcast, directed = keys.coord_inbox("*", robot)
+    return (
+        Grants()
+        .token(keys.alive(robot))
+        .publish(
+            keys.spec(robot),
+            keys.state(robot),
+            keys.events(robot),
+            keys.effort(robot),
+            keys.coord("*", robot, "*"),
+            keys.coord_region("*", robot, None),
+        )
+        .answer(keys.mission_query(robot), keys.control_query(robot))
+        .subscribe(
+            broadcast,
+            directed,
+            keys.coord_region("*", "*", None),
+            keys.WORLD_STATE,
+            keys.FAULT_RULES,
+            keys.kill(robot),
+        )
+        .watch(keys.ALIVE_ALL)
+    )
+
+
+def world_grants() -> Grants:
+    return (
+        Grants()
+        .publish(keys.WORLD_STATE, keys.WORLD_EVENTS)
+        .answer(keys.WORLD_MISSION, keys.WORLD_CONTROL)
+        .subscribe(keys.EFFORT_ALL)
+        .watch(keys.ALIVE_ALL)
+    )
+
+
+def commander_grants() -> Grants:
+    """The commander alone distributes, starts and aborts (queries), and announces the
+    current mission."""
+    return (
+        Grants()
+        .publish(keys.MISSION_CURRENT)
+        .query(
+            keys.mission_query("*"),
+            keys.control_query("*"),
+            keys.WORLD_MISSION,
+            keys.WORLD_CONTROL,
+        )
+        .subscribe(
+            keys.SPEC_ALL, keys.STATE_ALL, keys.EVENTS_ALL, keys.WORLD_STATE, keys.WORLD_EVENTS
+        )
+        .watch(keys.ALIVE_ALL)
+    )
+
+
+def faults_grants() -> Grants:
+    """The fault injector alone publishes fault rules and kill orders."""
+    return (
+        Grants()
+        .publish(keys.FAULT_RULES, keys.kill("*"))
+        .subscribe(keys.FAULT_RULES, keys.SPEC_ALL, keys.MISSION_CURRENT)
+        .watch(keys.ALIVE_ALL)
+    )
+
+
+def observer_grants() -> Grants:
+    """Read-only: hear everything, watch liveliness, publish and query nothing."""
+    everything = f"{keys.ROOT}/**"
+    return Grants().subscribe(everything).watch(everything)
+
+
+def grants(principal: str) -> Grants:
+    """The rules of one principal (the router itself needs none: it is not a client)."""
+    fixed = {
+        WORLD: world_grants,
+        COMMANDER: commander_grants,
+        FAULTS: faults_grants,
+        OBSERVER: observer_grants,
+        ROUTER: Grants,
+    }
+    if principal in fixed:
+        return fixed[principal]()
+    if not ROBOT_ID.fullmatch(principal):
+        raise ValueError(f"not a principal: {principal!r} (a service name or a robot id)")
+    return robot_grants(principal)
+
+
+def access_control(principals: Iterable[str]) -> dict[str, Any]:
+    """The router's `access_control` config section for exactly these principals."""
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    for principal in dict.fromkeys(principals):
+        ids = []
+        for n, (flow, messages, key_exprs) in enumerate(grants(principal).rules):
+            rule_id = f"{principal}-{n}"
+            ids.append(rule_id)
+            rules.append(
+                {
+                    "id": rule_id,
+                    "permission": "allow",
+                    "flows": [flow],
+                    "messages": list(messages),
+                    "key_exprs": list(key_exprs),
+                }
+            )
+        if not ids:
+            continue
+        subjects.append({"id": principal, "usernames": [principal]})
+        policies.append({"id": principal, "rules": ids, "subjects": [principal]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
