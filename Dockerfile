@@ -1,30 +1,41 @@
 # One image for every mrcf service; compose.yaml picks the command of each.
 #   docker compose up --build        (or: docker build -t mrcf:local .)
 # The default command runs the mission commander.
-FROM python:3.11-slim
+#
+# BASE_IMAGE is any Debian-like image with python3.11 and its venv module: the public
+# python:3.11-slim by default; where no image registry is reachable, mrcf-base:bookworm made
+# from Debian's packages by scripts/build-base-image.sh (`make images` does both steps).
+# Dependencies come from docker/wheels/ when scripts/build-wheels.sh filled it (an offline
+# install), else from pip's index.
+ARG BASE_IMAGE=python:3.11-slim
 
+FROM ${BASE_IMAGE} AS build
+ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PYTHONDONTWRITEBYTECODE=1
+RUN python3 -m venv /opt/mrcf
+COPY docker/wheels /tmp/wheels
+COPY pyproject.toml README.md /src/
+COPY services /src/services
+COPY robot_agent /src/robot_agent
+COPY mission_commander /src/mission_commander
+COPY netem /src/netem
+RUN if ls /tmp/wheels/*.whl >/dev/null 2>&1; then \
+        set -- --no-index --find-links /tmp/wheels; \
+    fi; \
+    /opt/mrcf/bin/pip install "$@" /src
+
+FROM ${BASE_IMAGE}
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
-    PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
-
-WORKDIR /app
-
-# The project (and its pinned dependencies) from the build context.
-COPY pyproject.toml README.md ./
-COPY services ./services
-COPY robot_agent ./robot_agent
-COPY mission_commander ./mission_commander
-COPY netem ./netem
-RUN pip install . \
-    && useradd --create-home --uid 10001 --user-group mrcf \
+    PATH=/opt/mrcf/bin:$PATH \
+    MRCF_DATA_DIR=/data
+COPY --from=build /opt/mrcf /opt/mrcf
+# A non-root user owns the data directory (compose mounts a named volume there, which
+# takes the owner of the image's directory when first created).
+RUN useradd --create-home --uid 10001 --user-group mrcf \
     && mkdir -p /data \
     && chown mrcf:mrcf /data
+WORKDIR /app
 COPY missions ./missions
-
-# Services keep their state in MRCF_DATA_DIR (compose mounts a named volume for the commander).
-ENV MRCF_DATA_DIR=/data
-
 USER mrcf
 EXPOSE 7447 8000 8001
 CMD ["python", "-m", "mission_commander"]

@@ -20,9 +20,18 @@ Rules:
   excepted), under a newer version.
 - Expired rules (`expires_at <= now`) are pruned by `tick()`; agents also stop applying
   them on their own at `expires_at`.
-- A kill is not a rule: it acts at once (netem/killer.py) and is kept in a bounded list of
-  recent kills. Kill targets must be known agents (announced on `mrcf/robot/*/spec` or
-  alive on `mrcf/alive/*`); if one is unknown, nobody is killed.
+- A kill is not a rule: it acts at once and is kept in a bounded list of recent kills.
+  Kill targets must be known agents (announced on `mrcf/robot/*/spec` or alive on
+  `mrcf/alive/*`); if one is unknown, nobody is killed. With a Docker backend
+  (`containers`, netem/docker.py) the robot's container is SIGKILLed through the engine
+  (`method: "docker"`); without one, or when the engine refuses, netem/killer.py's local
+  SIGKILL or fabric KillOrder applies.
+- With a Docker backend a partition rule also cuts each target's container off the
+  network for as long as the rule is active: cut when it is added (or restored), healed
+  when it is deleted, reset or expires and no other active partition names the robot.
+  The rule itself still goes to the agents (their message layer keeps the island apart
+  from the others in any case). An engine failure is logged and named in the answer's
+  `cuts`; the rule stays.
 - The injector does no I/O of its own but `publish(key, payload)` and the kill itself;
   a driver (netem/service.py) feeds it the fabric's samples and calls `tick()`.
 """
@@ -42,9 +51,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from netem import killer
+from netem.docker import Containers, DockerError
 from netem.schedule import Schedule, ScheduleEntry
 from netem.schemas import (
     AgentView,
+    CutOutcome,
     FaultBody,
     FaultCreated,
     FaultsView,
@@ -108,8 +119,11 @@ class FaultInjector:
         hostname: str | None = None,
         publish_every_s: float = PUBLISH_EVERY_S,
         state_path: Path | None = None,
+        containers: Containers | None = None,
     ) -> None:
         self._publish = publish
+        self._containers = containers
+        self._cut: set[str] = set()  # robots whose containers are off the network
         self._clock = clock
         self._hostname = hostname
         self._every = publish_every_s
@@ -128,6 +142,7 @@ class FaultInjector:
         self._items: list[ScheduleItem] = self._fresh_items()
         self._state_path = state_path
         self._restore()
+        self._sync_cuts()
 
     # ------------------------------------------------------------------ API
 
@@ -147,7 +162,8 @@ class FaultInjector:
             self._rules[rule.id] = rule
             self._changed(now)
             log.info("rule %s added: %s", rule.id, rule.model_dump_json(exclude={"v"}))
-            return FaultCreated(**rule.model_dump(), version=self._version)
+            cuts = self._sync_cuts() if rule.type == "partition" else None
+            return FaultCreated(**rule.model_dump(), version=self._version, cuts=cuts)
 
     def remove(self, rule_id: str) -> FaultRule:
         with self._lock:
@@ -156,6 +172,7 @@ class FaultInjector:
                 raise UnknownRule(rule_id)
             self._changed(self._clock())
             log.info("rule %s deleted", rule_id)
+            self._sync_cuts()
             return rule
 
     def reset(self) -> ResetDone:
@@ -165,6 +182,7 @@ class FaultInjector:
             self._rules.clear()
             self._changed(self._clock())
             log.info("reset: %d rules cleared", n)
+            self._sync_cuts()
             return ResetDone(version=self._version, cleared=n)
 
     def view(self) -> FaultsView:
@@ -232,6 +250,7 @@ class FaultInjector:
             changed |= self._run_schedule(now)
             if changed:
                 self._changed(now)
+                self._sync_cuts()
             elif now - self._last_publish >= self._every:
                 self._publish_rules(now)
             return self._next_deadline()
@@ -262,6 +281,36 @@ class FaultInjector:
                 raise WireError(f"RobotAnnounce for {ann.id!r} on {key}")
             agent.announce = ann
             agent.announced_at = self._clock()
+
+    def _sync_cuts(self) -> list[CutOutcome] | None:
+        """Cut the containers active partitions name and heal the others (Docker only)."""
+        if self._containers is None:
+            return None
+        want = {t for r in self._rules.values() if r.type == "partition" for t in r.targets}
+        outcomes: list[CutOutcome] = []
+        for robot in sorted(want - self._cut):
+            outcomes.append(self._docker_cut(robot, cut=True))
+        for robot in sorted(self._cut - want):
+            outcomes.append(self._docker_cut(robot, cut=False))
+        return outcomes
+
+    def _docker_cut(self, robot: str, cut: bool) -> CutOutcome:
+        assert self._containers is not None
+        try:
+            detail = self._containers.cut(robot) if cut else self._containers.heal(robot)
+        except DockerError as exc:
+            log.error("%s of %s failed: %s", "cut" if cut else "heal", robot, exc)
+            if not cut:  # gone or unreachable: nothing more to heal
+                self._cut.discard(robot)
+            return CutOutcome(
+                robot=robot, action="cut" if cut else "heal", ok=False, detail=str(exc)
+            )
+        if cut:
+            self._cut.add(robot)
+        else:
+            self._cut.discard(robot)
+        log.warning("%s %s: %s", "cut" if cut else "healed", robot, detail)
+        return CutOutcome(robot=robot, action="cut" if cut else "heal", ok=True, detail=detail)
 
     def _changed(self, now: float) -> None:
         self._version = max(self._version + 1, int(now * 1000))
@@ -343,6 +392,24 @@ class FaultInjector:
         outcomes = []
         for robot in req.targets:
             ann = self._agents[robot].announce
+            if self._containers is not None:
+                try:
+                    detail = self._containers.kill(robot)
+                except DockerError as exc:
+                    log.error("docker kill of %s failed, trying the others: %s", robot, exc)
+                else:
+                    outcome = KillOutcome(
+                        rule_id=rule.id,
+                        robot=robot,
+                        at=now,
+                        method="docker",
+                        pid=ann.pid if ann else None,
+                        host=ann.host if ann else None,
+                        detail=detail,
+                    )
+                    self._record_kill(outcome)
+                    outcomes.append(outcome)
+                    continue
             local = killer.check_local(ann, self._hostname)
             pid, host = (ann.pid, ann.host) if ann else (None, None)
             method: KillMethod

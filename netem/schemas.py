@@ -139,7 +139,7 @@ def to_rule(
 # --------------------------------------------------------------------- responses
 
 
-KillMethod = Literal["sigkill", "kill_order"]
+KillMethod = Literal["docker", "sigkill", "kill_order"]
 
 
 class KillOutcome(BaseModel):
@@ -148,9 +148,20 @@ class KillOutcome(BaseModel):
     rule_id: str
     robot: str
     at: float  # epoch seconds
-    method: KillMethod  # sigkill: os.kill on this host; kill_order: KillOrder published
+    # docker: the robot's container SIGKILLed through the Docker Engine API; sigkill: os.kill
+    # on this host; kill_order: KillOrder published
+    method: KillMethod
     pid: int | None = None
     host: str | None = None
+    detail: str
+
+
+class CutOutcome(BaseModel):
+    """What the Docker backend did to one partition target's container."""
+
+    robot: str
+    action: Literal["cut", "heal"]
+    ok: bool
     detail: str
 
 
@@ -159,6 +170,7 @@ class FaultCreated(FaultRule):
 
     version: int
     kills: list[KillOutcome] | None = None
+    cuts: list[CutOutcome] | None = None  # a partition with the Docker backend
 
 
 class ResetDone(BaseModel):
@@ -210,3 +222,10 @@ class Backends(BaseModel):
     message: bool = True  # the agents' message-level layer (robot_agent/drop.py), always there
     tc_netem: bool
     nftables: bool
+    # What a kill does: "docker" (the container, through the Engine API) or "local" (SIGKILL
+    # of an agent on this host, else a KillOrder on the fabric, netem/killer.py).
+    kill: Literal["docker", "local"] = "local"
+    # What a partition does beside the message rule: "docker" (the containers are
+    # disconnected from the network) or "message" (the agents' message layer only).
+    partition: Literal["docker", "message"] = "message"
+    docker: str = ""  # the Docker backend found, or why there is none

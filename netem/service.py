@@ -22,6 +22,7 @@ import time
 
 import zenoh
 
+from netem.docker import Containers
 from netem.injector import FaultInjector
 from netem.schedule import Schedule
 from services.protocol import keys
@@ -60,6 +61,7 @@ class InjectorService:
         settings: FabricSettings,
         schedule: Schedule | None = None,
         connect_timeout_s: float = 30.0,
+        containers: Containers | None = None,
     ) -> None:
         self.session = open_with_retry(settings, connect_timeout_s)
         self._inbox = Inbox(self.session)
@@ -71,7 +73,9 @@ class InjectorService:
             if isinstance(settings, DeploymentSettings)
             else None
         )
-        self.injector = FaultInjector(self._put, schedule=schedule, state_path=state)
+        self.injector = FaultInjector(
+            self._put, schedule=schedule, state_path=state, containers=containers
+        )
         try:
             self._inbox.subscribe(keys.FAULT_RULES)  # anyone else's set is superseded
             self._inbox.subscribe(keys.SPEC_ALL)

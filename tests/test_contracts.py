@@ -53,15 +53,23 @@ def test_ports_are_written_once() -> None:
 
 
 def test_compose_publishes_the_well_known_ports() -> None:
-    compose = yaml.safe_load((ROOT / "compose.yaml").read_text())
-    services = compose["services"]
-    published = {
-        name: {int(str(p).split(":")[-1]) for p in svc.get("ports", [])}
-        for name, svc in services.items()
-    }
-    assert published["router"] == {ports.ZENOH_PORT}
-    assert published["commander"] == {ports.API_PORT}
-    assert published["faults"] == {ports.FAULTS_PORT}
+    # The commander's and the injector's ports are published (on a host port that
+    # MRCF_API_PORT / MRCF_FAULTS_PORT may move); the router's only with the override
+    # compose.router-port.yaml, since every service reaches it on the compose network.
+    def published(compose: dict[str, object]) -> dict[str, set[int]]:
+        services: dict[str, dict[str, list[str]]] = compose["services"]  # type: ignore[assignment]
+        return {
+            name: {int(str(p).split(":")[-1]) for p in svc.get("ports", [])}
+            for name, svc in services.items()
+        }
+
+    base = published(yaml.safe_load((ROOT / "compose.yaml").read_text()))
+    assert base["router"] == set()
+    assert base["commander"] == {ports.API_PORT}
+    assert base["faults"] == {ports.FAULTS_PORT}
+    assert {name for name, p in base.items() if p} == {"commander", "faults"}
+    override = published(yaml.safe_load((ROOT / "compose.router-port.yaml").read_text()))
+    assert override == {"router": {ports.ZENOH_PORT}}
 
 
 def test_the_roster_conversion_is_written_once() -> None:

@@ -200,6 +200,9 @@ def test_health_and_backends(http: httpx.Client) -> None:
     assert backends["message"] is True
     assert backends["nftables"] is True  # CI installs nftables (and iproute2)
     assert isinstance(backends["tc_netem"], bool)
+    # Not in a compose project's container: kills and partitions take the local paths.
+    assert (backends["kill"], backends["partition"]) == ("local", "message")
+    assert backends["docker"]
 
 
 def test_rules_are_published_with_a_growing_version(

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import httpx
 import pytest
 
+from netem.docker import Containers, connect
 from netem.injector import FaultInjector, UnknownRobots, UnknownRule
 from netem.schedule import parse_schedule
-from netem.schemas import DelayRequest, DropRequest, KillRequest
+from netem.schemas import DelayRequest, DropRequest, KillRequest, PartitionRequest
 from services.protocol import keys
 from services.protocol.fabric import Received
 from services.protocol.faults import FaultRules
@@ -265,3 +268,119 @@ def test_scheduled_kill_of_an_unknown_robot_fails_and_the_schedule_goes_on() -> 
     assert view is not None and [i.state for i in view.items] == ["failed", "applied"]
     assert "ghost" in view.items[0].detail
     assert [r.targets for r in inj.view().rules] == [["r1", "r2"]]
+
+
+# --------------------------------------------------------------------- the Docker backend
+
+
+class Engine:
+    """A Docker Engine API of one compose project's robot containers (httpx.MockTransport)."""
+
+    def __init__(self, robots: tuple[str, ...] = ("r1", "r2", "r3")) -> None:
+        self.calls: list[str] = []
+        self.networks: dict[str, set[str]] = {r: {"p_default"} for r in robots}
+        self.running = dict.fromkeys(robots, True)
+        self.refuse = False
+
+    def info(self, robot: str) -> dict[str, object]:
+        return {
+            "Id": f"id-{robot}",
+            "Name": f"/p-{robot}-1",
+            "State": {"Running": self.running[robot], "Pid": 4242},
+            "Config": {"Labels": {"mrcf.robot": robot, "com.docker.compose.service": robot}},
+            "NetworkSettings": {"Networks": {n: {} for n in self.networks[robot]}},
+            "Labels": {"mrcf.robot": robot},
+        }
+
+    def __call__(self, request: httpx.Request) -> httpx.Response:
+        path, method = request.url.path, request.method
+        self.calls.append(
+            f"{method} {path}" + (f"?{request.url.query.decode()}" * (method == "POST"))
+        )
+        if self.refuse:
+            return httpx.Response(500, json={"message": "engine says no"})
+        if path == "/containers/json":
+            labels = json.loads(request.url.params["filters"])["label"]
+            want = next((lb.split("=")[1] for lb in labels if lb.startswith("mrcf.robot=")), None)
+            found = [self.info(r) for r in self.networks if want in (None, r)]
+            return httpx.Response(200, json=found)
+        robot = path.split("/")[2].removeprefix("id-")
+        if path.endswith("/json"):
+            return httpx.Response(200, json=self.info(robot))
+        if path.endswith("/kill"):
+            self.running[robot] = False
+            return httpx.Response(204)
+        body = json.loads(request.content)
+        robot = body["Container"].removeprefix("id-")
+        net = path.split("/")[2]
+        if path.endswith("/disconnect"):
+            self.networks[robot].discard(net)
+        else:
+            assert body["EndpointConfig"]["Aliases"] == [robot]
+            self.networks[robot].add(net)
+        return httpx.Response(200)
+
+
+def with_engine(engine: Engine) -> tuple[FaultInjector, Clock, Wire]:
+    clock, wire = Clock(), Wire()
+    client = httpx.Client(transport=httpx.MockTransport(engine), base_url="http://docker")
+    containers = Containers(client, "p", ("p_default",))
+    inj = FaultInjector(wire, clock=clock, hostname="here", containers=containers)
+    for robot in engine.networks:
+        inj.handle(Received(keys.alive(robot), b""))
+    return inj, clock, wire
+
+
+def test_with_docker_a_kill_sigkills_the_robots_container() -> None:
+    engine = Engine()
+    inj, _, wire = with_engine(engine)
+    made = inj.add(KillRequest(type="kill", targets=["r2"]))
+    assert made.kills is not None and made.kills[0].method == "docker"
+    assert "SIGKILL sent to container p-r2-1" in made.kills[0].detail
+    assert "POST /containers/id-r2/kill?signal=SIGKILL" in engine.calls
+    assert not engine.running["r2"] and engine.running["r1"]
+    assert all(k != keys.kill("r2") for k, _ in wire.sent)
+
+
+def test_with_docker_a_failed_kill_falls_back_to_a_kill_order() -> None:
+    engine = Engine()
+    inj, _, wire = with_engine(engine)
+    engine.refuse = True
+    made = inj.add(KillRequest(type="kill", targets=["r1"]))
+    assert made.kills is not None and made.kills[0].method == "kill_order"
+    assert (keys.kill("r1"), encode(KillOrder(robot="r1"))) in wire.sent
+
+
+def test_with_docker_a_partition_cuts_the_containers_until_it_ends() -> None:
+    engine = Engine()
+    inj, clock, _ = with_engine(engine)
+    made = inj.add(PartitionRequest(type="partition", targets=["r1", "r3"], duration_s=15))
+    assert made.cuts is not None and [(c.robot, c.action, c.ok) for c in made.cuts] == [
+        ("r1", "cut", True),
+        ("r3", "cut", True),
+    ]
+    assert engine.networks == {"r1": set(), "r2": {"p_default"}, "r3": set()}
+    assert [r.type for r in inj.view().rules] == ["partition"]  # the agents get it too
+    other = inj.add(PartitionRequest(type="partition", targets=["r3"]))
+    clock.now += 15.0
+    inj.tick()  # the first expires: r1 heals, r3 is still held by the second
+    assert engine.networks == {"r1": {"p_default"}, "r2": {"p_default"}, "r3": set()}
+    inj.remove(other.id)
+    assert all(nets == {"p_default"} for nets in engine.networks.values())
+
+
+def test_with_docker_reset_heals_and_an_engine_failure_is_reported() -> None:
+    engine = Engine()
+    inj, _, _ = with_engine(engine)
+    inj.add(PartitionRequest(type="partition", targets=["r2"]))
+    inj.reset()
+    assert engine.networks["r2"] == {"p_default"}
+    engine.refuse = True
+    made = inj.add(PartitionRequest(type="partition", targets=["r1"]))
+    assert made.cuts is not None and not made.cuts[0].ok
+    assert "engine says no" in made.cuts[0].detail
+
+
+def test_no_engine_no_docker_backend(tmp_path: Path) -> None:
+    found = connect(str(tmp_path / "docker.sock"))
+    assert found.containers is None and "no Docker engine at" in found.detail
