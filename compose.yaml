@@ -50,12 +50,17 @@ x-robot: &robot
   <<: *mrcf-service
   environment:
     <<: *mrcf-env
+    MRCF_ZENOH_CREDENTIALS: /run/mrcf/credentials/zenoh.json
   # A killed robot stays dead: losing robots is what the fault injector is for.
   restart: "no"
   # Each agent writes its half of the run's trace to /data/traces/<mission>/<robot>.jsonl.
+  # Plus its own credentials (each robot's volumes list names them):
+  # ./data/credentials/<robot>:/run/mrcf/credentials:ro.
   volumes:
     - mrcf-data:/data
   depends_on:
+    credentials:
+      condition: service_completed_successfully
     router:
       condition: service_healthy
     world:
@@ -66,6 +71,19 @@ x-robot: &robot
   x-mrcf-probe: {process: true}
 
 services:
+  # The fabric's credentials (services/credentials.py; docs/design.md § Who may talk on
+  # the fabric), made at the first start and kept in ./data/credentials: one zenoh.json
+  # per service and robot (mode 0600), and the router's users.txt and acl.json. A restart
+  # reuses them; a robot added here gets in the next time it runs.
+  credentials:
+    <<: *mrcf-service
+    command: python -m services.credentials /credentials router world commander faults r1 r2 r3 r4 r5 r6 r7 r8 r9
+    restart: "no"
+    environment:
+      <<: *mrcf-env
+    volumes:
+      - ./data/credentials:/credentials
+
   # The Zenoh router everyone connects to. The eclipse/zenoh image could be used instead,
   # listening on the same endpoint (tcp/0.0.0.0:7447).
   router:
@@ -75,6 +93,13 @@ services:
     environment:
       <<: *mrcf-env
       MRCF_ZENOH_ENDPOINT: tcp/0.0.0.0:7447
+      # Only the users of users.txt get in, and acl.json says what each may do.
+      MRCF_ZENOH_AUTH_DIR: /run/mrcf/auth
+    volumes:
+      - ./data/credentials/router:/run/mrcf/auth:ro
+    depends_on:
+      credentials:
+        condition: service_completed_successfully
     # Not published on the host: the services reach it on the compose network. To connect
     # from the host: docker compose -f compose.yaml -f compose.router-port.yaml up.
     healthcheck:
@@ -92,10 +117,14 @@ services:
     command: python -m services.world
     environment:
       <<: *mrcf-env
+      MRCF_ZENOH_CREDENTIALS: /run/mrcf/credentials/zenoh.json
     # The world's half of the trace: /data/traces/<mission>/world.jsonl.
     volumes:
       - mrcf-data:/data
+      - ./data/credentials/world:/run/mrcf/credentials:ro
     depends_on:
+      credentials:
+        condition: service_completed_successfully
       router:
         condition: service_healthy
     healthcheck:
@@ -109,6 +138,7 @@ services:
     command: python -m mission_commander
     environment:
       <<: *mrcf-env
+      MRCF_ZENOH_CREDENTIALS: /run/mrcf/credentials/zenoh.json
       MRCF_BIND: 0.0.0.0
       MRCF_API_PORT: "8000"
       # The dashboard's fault controls go through the commander to the fault injector.
@@ -117,7 +147,10 @@ services:
       - "${MRCF_API_PORT:-8000}:8000"
     volumes:
       - mrcf-data:/data
+      - ./data/credentials/commander:/run/mrcf/credentials:ro
     depends_on:
+      credentials:
+        condition: service_completed_successfully
       router:
         condition: service_healthy
       world:
@@ -137,6 +170,7 @@ services:
     command: python -m netem
     environment:
       <<: *mrcf-env
+      MRCF_ZENOH_CREDENTIALS: /run/mrcf/credentials/zenoh.json
       MRCF_BIND: 0.0.0.0
       MRCF_FAULTS_PORT: "8001"
     ports:
@@ -146,8 +180,11 @@ services:
     # compose network for the partition's duration. The socket is root's, hence the user.
     user: root
     volumes:
+      - ./data/credentials/faults:/run/mrcf/credentials:ro
       - ${MRCF_DOCKER_SOCKET:-/var/run/docker.sock}:/var/run/docker.sock
     depends_on:
+      credentials:
+        condition: service_completed_successfully
       router:
         condition: service_healthy
     healthcheck:
@@ -166,38 +203,65 @@ services:
     <<: *robot
     labels: {mrcf.robot: r1}
     command: python -m robot_agent --id r1 --capabilities sense,push --speed 1.5 --start 5,5
+    volumes:
+      - mrcf-data:/data
+      - ./data/credentials/r1:/run/mrcf/credentials:ro
   r2:
     <<: *robot
     labels: {mrcf.robot: r2}
     command: python -m robot_agent --id r2 --capabilities sense,push --speed 1.5 --start 95,5
+    volumes:
+      - mrcf-data:/data
+      - ./data/credentials/r2:/run/mrcf/credentials:ro
   r3:
     <<: *robot
     labels: {mrcf.robot: r3}
     command: python -m robot_agent --id r3 --capabilities sense,push --speed 1.5 --start 35,95
+    volumes:
+      - mrcf-data:/data
+      - ./data/credentials/r3:/run/mrcf/credentials:ro
   r4:
     <<: *robot
     labels: {mrcf.robot: r4}
     command: python -m robot_agent --id r4 --capabilities push --speed 1.0 --start 65,95
+    volumes:
+      - mrcf-data:/data
+      - ./data/credentials/r4:/run/mrcf/credentials:ro
   r5:
     <<: *robot
     labels: {mrcf.robot: r5}
     command: python -m robot_agent --id r5 --capabilities push --speed 1.0 --start 50,5
+    volumes:
+      - mrcf-data:/data
+      - ./data/credentials/r5:/run/mrcf/credentials:ro
   r6:
     <<: *robot
     labels: {mrcf.robot: r6}
     command: python -m robot_agent --id r6 --capabilities push,heavy --speed 0.8 --start 5,55
+    volumes:
+      - mrcf-data:/data
+      - ./data/credentials/r6:/run/mrcf/credentials:ro
   r7:
     <<: *robot
     labels: {mrcf.robot: r7}
     command: python -m robot_agent --id r7 --capabilities push,heavy --speed 0.8 --start 95,30
+    volumes:
+      - mrcf-data:/data
+      - ./data/credentials/r7:/run/mrcf/credentials:ro
   r8:
     <<: *robot
     labels: {mrcf.robot: r8}
     command: python -m robot_agent --id r8 --capabilities push,heavy --speed 0.8 --start 5,75
+    volumes:
+      - mrcf-data:/data
+      - ./data/credentials/r8:/run/mrcf/credentials:ro
   r9:
     <<: *robot
     labels: {mrcf.robot: r9}
     command: python -m robot_agent --id r9 --capabilities push,heavy --speed 0.8 --start 95,45
+    volumes:
+      - mrcf-data:/data
+      - ./data/credentials/r9:/run/mrcf/credentials:ro
 
 volumes:
   mrcf-data:
