@@ -26,7 +26,7 @@ import zenoh
 from services import credentials
 from services.devtools.testbed import free_port, wait_for
 from services.protocol import acl, keys
-from services.protocol.fabric import session_config
+from services.protocol.fabric import Publishers, session_config
 from services.protocol.wire import KillOrder, encode
 from tests.deployment import completed, deployed, running, upload, valid_trace
 
@@ -213,18 +213,23 @@ def test_each_principal_publishes_only_its_own_keys(fabric: tuple[str, Path]) ->
             (cmd, keys.MISSION_CURRENT, faults),
         ]
 
+        # Declared publishers, as the services use (fabric.Publishers): they send only
+        # once the router has told them of a matching subscriber.
+        pubs = {c: Publishers(c.session) for c in (r1, r2, faults, world, cmd)}
+
         def delivered() -> bool:
             for key in FORGED:
+                pubs[r2].put(key, b"forged")
                 r2.session.put(key, b"forged")
             for sender, key, _ in legit:
-                sender.session.put(key, b"ok")
+                pubs[sender].put(key, b"ok")
             return all((key, b"ok") in to.heard() for _, key, to in legit)
 
         # Polled: a route is in place once the router has seen the subscription.
         wait_for("every legitimate put to reach its subscriber", delivered, 20, every=0.2)
         for key in FORGED:  # once more, every route surely in place
-            r2.session.put(key, b"forged")
-        r1.session.put(keys.state("r1"), b"last")
+            pubs[r2].put(key, b"forged")
+        pubs[r1].put(keys.state("r1"), b"last")
         wait_for("r1's last state", lambda: (keys.state("r1"), b"last") in obs.heard(), 10)
         for name in ("r1", "r3", "commander", "faults", "world", "observer"):
             forged = {k for k, p in clients[name].heard() if p == b"forged"}

@@ -31,6 +31,7 @@ from services.protocol import keys
 
 WORLD, COMMANDER, FAULTS, OBSERVER, ROUTER = "world", "commander", "faults", "observer", "router"
 SERVICES = (ROUTER, WORLD, COMMANDER, FAULTS, OBSERVER)
+EVERYTHING = f"{keys.ROOT}/**"
 # A robot id as the mission model allows it: one wildcard-free key chunk.
 ROBOT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
@@ -39,7 +40,6 @@ PUBLISH = ("put",)
 SUBSCRIBE_IN = ("declare_subscriber",)
 SUBSCRIBE_OUT = ("put", "delete")
 QUERY_IN = ("query",)
-QUERY_OUT = ("reply", "declare_queryable")
 ANSWER_IN = ("declare_queryable", "reply")
 ANSWER_OUT = ("query",)
 TOKEN_IN = ("liveliness_token",)
@@ -60,9 +60,11 @@ class Grants:
         return self
 
     def publish(self, *key_exprs: str) -> Grants:
-        """Put on these keys, and learn who subscribes to them (write-side filtering)."""
+        """Put on these keys, and learn who subscribes (a declared publisher sends only
+        while the router has told it of a matching subscriber, whose key expression, such
+        as `mrcf/robot/*/spec` or an observer's `mrcf/**`, is wider than the key)."""
         self.add("ingress", PUBLISH, key_exprs)
-        return self.add("egress", ("declare_subscriber",), key_exprs)
+        return self.add("egress", ("declare_subscriber",), [EVERYTHING])
 
     def subscribe(self, *key_exprs: str) -> Grants:
         self.add("ingress", SUBSCRIBE_IN, key_exprs)
@@ -70,7 +72,8 @@ class Grants:
 
     def query(self, *key_exprs: str) -> Grants:
         self.add("ingress", QUERY_IN, key_exprs)
-        return self.add("egress", QUERY_OUT, key_exprs)
+        self.add("egress", ("reply",), key_exprs)
+        return self.add("egress", ("declare_queryable",), [EVERYTHING])
 
     def answer(self, *key_exprs: str) -> Grants:
         self.add("ingress", ANSWER_IN, key_exprs)
@@ -153,8 +156,7 @@ def faults_grants() -> Grants:
 
 def observer_grants() -> Grants:
     """Read-only: hear everything, watch liveliness, publish and query nothing."""
-    everything = f"{keys.ROOT}/**"
-    return Grants().subscribe(everything).watch(everything)
+    return Grants().subscribe(EVERYTHING).watch(EVERYTHING)
 
 
 def grants(principal: str) -> Grants:
