@@ -302,8 +302,8 @@ def test_a_deployment_refuses_anonymous_clients_and_completes(tmp_path: Path) ->
         # The read-only observer hears the fabric but its puts reach no one.
         with dep.fabric() as tap:
             heard: queue.SimpleQueue[str] = queue.SimpleQueue()
-            sub = tap.declare_subscriber(keys.STATE_ALL, lambda s: heard.put(str(s.key_expr)))
-            wait_for("a robot state at the observer", lambda: not heard.empty(), 30)
+            sub = tap.declare_subscriber(keys.SPEC_ALL, lambda s: heard.put(str(s.key_expr)))
+            wait_for("a robot spec at the observer", lambda: not heard.empty(), 30)
             sub.undeclare()
         mission_id = upload(dep)
         r1 = dep.pid("r1")
