@@ -29,13 +29,15 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PATH=/opt/mrcf/bin:$PATH \
     MRCF_DATA_DIR=/data
 COPY --from=build /opt/mrcf /opt/mrcf
-# A non-root user owns the data directory (compose mounts a named volume there, which
-# takes the owner of the image's directory when first created).
+# Services run as the unprivileged user mrcf (uid 10001): the entrypoint starts as root,
+# hands mrcf the writable mounts (/data, and /credentials of the credentials service, a
+# bind mount the engine creates owned by root) and drops to it (docker/entrypoint.sh).
 RUN useradd --create-home --uid 10001 --user-group mrcf \
     && mkdir -p /data \
     && chown mrcf:mrcf /data
+COPY docker/entrypoint.sh /usr/local/bin/mrcf-entrypoint
 WORKDIR /app
 COPY missions ./missions
-USER mrcf
 EXPOSE 7447 8000 8001
+ENTRYPOINT ["/usr/local/bin/mrcf-entrypoint"]
 CMD ["python", "-m", "mission_commander"]

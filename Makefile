@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 BASE_PACKAGES := python3.11-venv
 TEST_PACKAGES := nftables iproute2 iputils-ping chromium fonts-dejavu-core valgrind docker.io mmdebstrap
 
-.PHONY: install run test test-packages lint bench clean
+.PHONY: install run test test-packages lint bench clean images compose-test
 
 install: $(STAMP)
 
@@ -38,6 +38,22 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/mrcf experiment --mission missions/construction-9.json --loss 0,0.1,0.2,0.3,0.4,0.5 --failures 0,1,2 --seeds 100 --out out/construction-9
+
+# The image of compose.yaml. Where no image registry is reachable, the base image is built
+# from Debian's packages (scripts/build-base-image.sh) and the Python dependencies are
+# wheels made here (scripts/build-wheels.sh); elsewhere `docker compose build` is enough.
+MRCF_BASE_IMAGE ?= mrcf-base:bookworm
+
+images: $(STAMP)
+	scripts/system-packages.sh docker.io mmdebstrap
+	scripts/docker-ready.sh
+	MRCF_BASE_IMAGE=$(MRCF_BASE_IMAGE) scripts/build-base-image.sh
+	scripts/build-wheels.sh $(BIN)/pip
+	MRCF_BASE_IMAGE=$(MRCF_BASE_IMAGE) docker compose build
+
+# The compose deployment in containers, alone (tests/test_compose.py; part of `make test`).
+compose-test: images
+	MRCF_BASE_IMAGE=$(MRCF_BASE_IMAGE) $(BIN)/pytest -s tests/test_compose.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

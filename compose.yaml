@@ -173,12 +173,12 @@ services:
       MRCF_ZENOH_CREDENTIALS: /run/mrcf/credentials/zenoh.json
       MRCF_BIND: 0.0.0.0
       MRCF_FAULTS_PORT: "8001"
+      MRCF_KEEP_ROOT: "1"
     ports:
       - "${MRCF_FAULTS_PORT:-8001}:8001"
     # Kills and partitions act on the robots' containers through the Docker Engine API
     # (netem/docker.py): SIGKILL of a robot's container, and its disconnection from the
-    # compose network for the partition's duration. The socket is root's, hence the user.
-    user: root
+    # compose network for the partition's duration. The socket is root's: it keeps root.
     volumes:
       - ./data/credentials/faults:/run/mrcf/credentials:ro
       - ${MRCF_DOCKER_SOCKET:-/var/run/docker.sock}:/var/run/docker.sock

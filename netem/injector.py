@@ -142,6 +142,12 @@ class FaultInjector:
         self._items: list[ScheduleItem] = self._fresh_items()
         self._state_path = state_path
         self._restore()
+        if containers is not None:  # a partition that ended while no injector ran
+            held = {t for r in self._rules.values() if r.type == "partition" for t in r.targets}
+            try:
+                containers.reconcile(held)
+            except DockerError as exc:
+                log.error("could not heal the robots no partition holds: %s", exc)
         self._sync_cuts()
 
     # ------------------------------------------------------------------ API

@@ -45,6 +45,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_commander_logic": (INTEGRATION, False),
     "test_commander_resilience": (INTEGRATION, True),
     "test_commander_store": (UNIT, False),
+    "test_compose": (INTEGRATION, True),
     "test_contracts": (UNIT, False),
     "test_core_hostile": (UNIT, False),
     "test_core_purity": (UNIT, False),
