@@ -28,7 +28,14 @@ from services.devtools.testbed import free_port, wait_for
 from services.protocol import acl, keys
 from services.protocol.fabric import Publishers, session_config
 from services.protocol.wire import KillOrder, encode
-from tests.deployment import completed, deployed, running, upload, valid_trace
+from tests.deployment import (
+    achieved_at_least,
+    completed,
+    deployed,
+    running,
+    upload,
+    valid_trace,
+)
 
 PRINCIPALS = ["router", "world", "commander", "faults", "r1", "r2", "r3"]
 
@@ -312,6 +319,7 @@ def test_a_deployment_refuses_anonymous_clients_and_completes(tmp_path: Path) ->
         for who in ("r2", "observer"):
             with dep.fabric(who) as session:
                 session.put(keys.kill("r1"), encode(KillOrder(robot="r1")))
+        wait_for("the mission to run", lambda: achieved_at_least(dep, mission_id, 0), 60)
         m = completed(dep, mission_id)
         assert running(r1) and dep.pid("r1") == r1
         assert m["achieved"] == len(m["tasks"])
