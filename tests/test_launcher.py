@@ -235,10 +235,10 @@ def test_compose_services_and_shared_settings() -> None:
     assert [str(p).rsplit(":", 1)[-1] for p in faults["ports"]] == ["8001"]
     for rid in team:
         assert services[rid]["restart"] == "no", rid
+    # The image itself (base, user, entrypoint) is the container tests' to check.
     dockerfile = (ROOT / "Dockerfile").read_text()
-    assert "python:3.11-slim" in dockerfile and "\nFROM " in dockerfile
     assert 'CMD ["python", "-m", "mission_commander"]' in dockerfile
-    assert "\nUSER " in dockerfile and "WORKDIR /app" in dockerfile
+    assert "WORKDIR /app" in dockerfile
 
 
 def _flags(argv: tuple[str, ...]) -> dict[str, str]:
