@@ -80,6 +80,10 @@ def _credentials(given: Path | _FromEnvironment | None) -> Path | None:
     return given
 
 
+# How long a put may wait for room in a link's full queue before Zenoh closes that link.
+BLOCK_WAIT_US = 500_000
+
+
 def session_config(
     mode: str,
     endpoint: str,
@@ -98,7 +102,22 @@ def session_config(
     conf: dict[str, Any] = {
         "mode": mode,
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}},
+        "transport": {
+            "link": {
+                "tx": {
+                    "lease": lease_ms,
+                    "keep_alive": 4,
+                    # A peer cut off the network leaves a half-open link whose queue fills:
+                    # a put that must reach it blocks (publishers block, never drop), and
+                    # with it the router's routing of that put to everyone else. Zenoh
+                    # closes such a link after 5 s by default, long enough to stall the
+                    # whole fabric; after BLOCK_WAIT_US here (docs/design.md § 5.1).
+                    "queue": {
+                        "congestion_control": {"block": {"wait_before_close": BLOCK_WAIT_US}}
+                    },
+                }
+            }
+        },
     }
     if listen or (listen is None and mode == "router"):
         conf["listen"] = {"endpoints": [endpoint]}
