@@ -8,7 +8,8 @@
 # base is python:3.11-slim.
 set -eu
 IMAGE="${MRCF_BASE_IMAGE:-mrcf-base:bookworm}"
-MIRROR="${MRCF_DEBIAN_MIRROR:-http://deb.debian.org/debian}"
+# The mirror: MRCF_DEBIAN_MIRROR if set, else (no argument) the apt sources of this host.
+MIRROR="${MRCF_DEBIAN_MIRROR:-}"
 if [ "${1:-}" != "--force" ] && docker image inspect "$IMAGE" >/dev/null 2>&1; then
     echo "$IMAGE exists (--force rebuilds it)"
     exit 0
@@ -17,6 +18,6 @@ TAR="$(mktemp -d)/mrcf-base.tar"
 trap 'rm -rf "$(dirname "$TAR")"' EXIT
 mmdebstrap --variant=minbase \
     --include=python3.11,python3-venv,python3-pip,ca-certificates,iproute2,procps \
-    bookworm "$TAR" "$MIRROR"
+    bookworm "$TAR" ${MIRROR:+"$MIRROR"}
 docker import "$TAR" "$IMAGE"
 echo "built $IMAGE"
