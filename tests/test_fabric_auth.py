@@ -324,3 +324,18 @@ def test_a_deployment_refuses_anonymous_clients_and_completes(tmp_path: Path) ->
         assert running(r1) and dep.pid("r1") == r1
         assert m["achieved"] == len(m["tasks"])
         valid_trace(dep, mission_id)
+
+
+def test_the_attempts_table_of_mrcf_bench_deploy_auth() -> None:
+    from services.lab import bench_auth
+
+    got = {row["attempt"]: row["got"] for row in bench_auth.run()}
+    assert got["no credentials"].startswith("refused")
+    assert got["r1's name, wrong password"].startswith("refused")
+    assert got["control: r1 puts its own state"] == "delivered to the observer"
+    assert got["r2 publishes as r1 (coordination, state, effort)"].startswith("0 of ")
+    assert got["r2 publishes on the commander's, world's and injector's keys"].startswith("0 of ")
+    assert got["r2 queries r1's mission queryable (the commander's right)"].startswith(
+        "r1 was asked 0 times, 0 replies"
+    )
+    assert got["r2 subscribes to ** (while r1 and r3 publish)"].startswith("heard 0 samples")

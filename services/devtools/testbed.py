@@ -39,6 +39,7 @@ import psutil
 import zenoh
 
 from robot_agent.core.model import MissionSpec
+from services import credentials
 from services.protocol import keys
 from services.protocol.acl import OBSERVER
 from services.protocol.fabric import session_config
@@ -144,17 +145,32 @@ class Testbed:
 
     __test__ = False  # not a pytest test class
 
-    def __init__(self, tmp: Path, extra_env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        tmp: Path,
+        extra_env: dict[str, str] | None = None,
+        principals: Iterable[str] | None = None,
+    ) -> None:
+        """With `principals` (robot ids, or names a benchmark speaks as), the router admits
+        only them and the services (world, commander, faults, observer), with their access
+        control (docs/design.md, "Who may talk on the fabric"); this session is the
+        commander's. Without, the fabric is open."""
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.data = tmp / "data"
         env = {"MRCF_ZENOH_ENDPOINT": self.endpoint, "MRCF_DATA_DIR": str(self.data)}
         self.procs = ProcessSet(tmp / "logs", env | (extra_env or {}))
         self.session: zenoh.Session | None = None
+        self.auth_root: Path | None = None
+        router_env: dict[str, str] = {}
+        if principals is not None:
+            self.auth_root = tmp / "credentials"
+            credentials.ensure(self.auth_root, ["world", "commander", "faults", *principals])
+            router_env["MRCF_ZENOH_AUTH_DIR"] = str(self.auth_root / "router")
         try:
-            self.procs.start("router", "-m", "services.router")
+            self.procs.start("router", "-m", "services.router", env=router_env)
             wait_for("the router's port", lambda: port_open(self.port), 20)
-            self.session = zenoh.open(session_config("client", self.endpoint))
+            self.session = zenoh.open(self.config("commander"))
         except BaseException:
             self.procs.close()
             raise
@@ -165,6 +181,18 @@ class Testbed:
                 self.session.close()
         finally:
             self.procs.close()
+
+    def env_of(self, principal: str) -> dict[str, str]:
+        """The environment a process speaking as `principal` needs (none on an open fabric)."""
+        if self.auth_root is None:
+            return {}
+        path = self.auth_root / principal / credentials.CREDENTIALS_FILE
+        return {"MRCF_ZENOH_CREDENTIALS": str(path)}
+
+    def config(self, principal: str) -> zenoh.Config:
+        """A client config on this router, as `principal` (anonymous on an open fabric)."""
+        path = self.env_of(principal).get("MRCF_ZENOH_CREDENTIALS")
+        return session_config("client", self.endpoint, credentials=Path(path) if path else None)
 
     @property
     def zsession(self) -> zenoh.Session:
@@ -183,7 +211,7 @@ class Testbed:
 
     def start_team(self, spec: MissionSpec, world: bool = True, timeout: float = 60) -> list[str]:
         if world:
-            self.procs.start("world", "-m", "services.world")
+            self.procs.start("world", "-m", "services.world", env=self.env_of("world"))
         for r in spec.team:
             self.procs.start(
                 r.id,
@@ -197,6 +225,7 @@ class Testbed:
                 str(r.speed),
                 "--start",
                 f"{r.start[0]},{r.start[1]}",
+                env=self.env_of(r.id),
             )
         ids = sorted(r.id for r in spec.team)
         wait_for("every agent's liveliness token", lambda: set(ids) <= self.alive(), timeout)

@@ -28,6 +28,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 from robot_agent.core.messages import Status
 from robot_agent.sim.runner import SimConfig, run_sim
 from services.devtools.testbed import ROOT, Testbed, Watch, wait_for
@@ -97,18 +99,21 @@ with zenoh.open(session_config("client", endpoint)) as s:
 """
 
 
-def bench_latency(n: int, rate_hz: float) -> dict[str, Any]:
+def bench_latency(n: int, rate_hz: float, auth: bool = False) -> dict[str, Any]:
+    """Round trips between this process (speaking as robot `a`) and an echo peer (`b`);
+    with `auth`, both authenticated at a router enforcing the access control."""
     with tempfile.TemporaryDirectory() as tmp:
-        bed = Testbed(Path(tmp))
+        bed = Testbed(Path(tmp), principals=["a", "b"] if auth else None)
+        me = zenoh.open(bed.config("a"))
         try:
-            echo = bed.procs.start("echo", "-c", ECHO, bed.endpoint)
+            echo = bed.procs.start("echo", "-c", ECHO, bed.endpoint, env=bed.env_of("b"))
             wait_for("the echo process", lambda: "ready" in bed.procs.log("echo"), 30)
             got: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
-            sub = bed.zsession.declare_subscriber(
+            sub = me.declare_subscriber(
                 keys.coord("bench", "b", "a"),
                 lambda s: got.put((time.perf_counter(), s.payload.to_bytes())),
             )
-            pubs = Publishers(bed.zsession)
+            pubs = Publishers(me)
             status = Status(
                 "a", "leader", "push_a1", "a", 12.5, True, True, (10.0, 20.0),
                 frozenset({"find_a", "find_b"}), frozenset({"find_a", "find_b", "push_a1"}),
@@ -130,10 +135,12 @@ def bench_latency(n: int, rate_hz: float) -> dict[str, Any]:
             sub.undeclare()
             pubs.close()
         finally:
+            me.close()
             bed.close()
     one_way = sorted(r / 2 * 1e3 for r in rtts)
     q = statistics.quantiles(one_way, n=100)
     return {
+        "auth": auth,
         "messages": n,
         "payload_bytes": len(body),
         "one_way_ms": {
@@ -180,11 +187,13 @@ def generated_mission(robots: int, tasks: int, seed: int, side: float = 100.0) -
     return {"name": f"generated-{robots}x{tasks}", "tasks": out, "team": team}
 
 
-def bench_ticks(robots: int, tasks: int, tick: float, seconds: float) -> dict[str, Any]:
+def bench_ticks(
+    robots: int, tasks: int, tick: float, seconds: float, auth: bool = False
+) -> dict[str, Any]:
     mission = generated_mission(robots, tasks, seed=1)
     spec = parse_mission(mission).to_spec()
     with tempfile.TemporaryDirectory() as tmp:
-        bed = Testbed(Path(tmp))
+        bed = Testbed(Path(tmp), principals=[r.id for r in spec.team] if auth else None)
         try:
             bed.start_team(spec, timeout=180)
             watch = Watch(bed.zsession)
@@ -205,6 +214,7 @@ def bench_ticks(robots: int, tasks: int, tick: float, seconds: float) -> dict[st
     overruns = sum(s.tick_overruns for s in states.values())
     worst = max(states.values(), key=lambda s: s.tick_overruns / max(s.ticks, 1), default=None)
     return {
+        "auth": auth,
         "robots": robots,
         "tasks": tasks,
         "tick_s": tick,
@@ -246,13 +256,24 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--tasks", type=int, default=60)
     t.add_argument("--tick", type=float, default=0.1)
     t.add_argument("--seconds", type=float, default=40.0)
+    sub.add_parser("auth", help="what a stranger and a misbehaving robot get on the fabric")
+    for cmd in (lat, t):
+        cmd.add_argument(
+            "--auth",
+            action="store_true",
+            help="authenticated sessions at a router enforcing the access control",
+        )
     args = p.parse_args(argv)
+    if args.what == "auth":
+        from services.lab import bench_auth
+
+        return bench_auth.main()
     if args.what == "speed":
         result = bench_speed(Path(args.mission), args.tick, args.seed)
     elif args.what == "latency":
-        result = bench_latency(args.messages, args.rate)
+        result = bench_latency(args.messages, args.rate, args.auth)
     else:
-        result = bench_ticks(args.robots, args.tasks, args.tick, args.seconds)
+        result = bench_ticks(args.robots, args.tasks, args.tick, args.seconds, args.auth)
     print(json.dumps(result, indent=2))
     return 0
 
