@@ -322,11 +322,28 @@ def _sim_steps() -> int:
     return steps
 
 
-def _kill_process(dep: Compose, service: str) -> None:
-    """SIGKILL the service's process (what a crash looks like to the engine) and wait
-    until compose's restart policy has it running and healthy again."""
+def _steps(dep: Compose, mission_id: str) -> int | None:
+    m = dep.try_get(f"/api/v1/missions/{mission_id}")
+    return None if m is None else int(m["steps"])
+
+
+def _kill_process(dep: Compose, service: str, mission_id: str) -> float:
+    """SIGKILL the service's process (what a crash looks like to the engine), wait until
+    compose's restart policy has it running and healthy again; returns the stall: the
+    seconds from the kill until the mission's steps, as the commander reports them (the
+    world's), are two past what they were at the kill (one world state may have been on
+    its way; two steps are 0.2 s of a mission that never stopped)."""
     before = dep.container(service)
+    at_kill = _steps(dep, mission_id) or 0
+    t0 = time.monotonic()
     os.kill(before["State"]["Pid"], signal.SIGKILL)
+    wait_for(
+        f"the mission to move again after {service}'s kill",
+        lambda: (s := _steps(dep, mission_id)) is not None and s > at_kill + 2,
+        120,
+        every=0.1,
+    )
+    stall = time.monotonic() - t0
     wait_for(
         f"the engine to restart {service}",
         lambda: (
@@ -336,6 +353,7 @@ def _kill_process(dep: Compose, service: str) -> None:
         120,
         every=0.5,
     )
+    return round(stall, 2)
 
 
 def test_compose_deployment_in_containers(deployment: Compose, tmp_path: Path) -> None:
@@ -409,7 +427,7 @@ def test_compose_deployment_in_containers(deployment: Compose, tmp_path: Path) -
             m = dep.try_get(f"/api/v1/missions/{mission_id}")
             if m is not None and m["state"] == "completed":
                 break
-            _kill_process(dep, service)
+            dep.figures[f"{service}_stall_s"] = _kill_process(dep, service, mission_id)
         done = _completed(dep, mission_id)
         dep.figures["steps_containers_faults"] = done["steps"]
         trace = _valid_trace(dep, mission_id, tmp_path)
