@@ -322,24 +322,27 @@ def _sim_steps() -> int:
     return steps
 
 
-def _steps(dep: Compose, mission_id: str) -> int | None:
+def _moved(dep: Compose, mission_id: str, past: int) -> bool:
+    """The mission's steps (the world's, as the commander reports them) are beyond `past`,
+    or it has completed (a mission may end while a service is down)."""
     m = dep.try_get(f"/api/v1/missions/{mission_id}")
-    return None if m is None else int(m["steps"])
+    return m is not None and (m["state"] == "completed" or int(m["steps"]) > past)
 
 
 def _kill_process(dep: Compose, service: str, mission_id: str) -> float:
     """SIGKILL the service's process (what a crash looks like to the engine), wait until
     compose's restart policy has it running and healthy again; returns the stall: the
-    seconds from the kill until the mission's steps, as the commander reports them (the
-    world's), are two past what they were at the kill (one world state may have been on
-    its way; two steps are 0.2 s of a mission that never stopped)."""
+    seconds from the kill until the mission's steps are two past what they were at the
+    kill (one world state may have been on its way; two steps are 0.2 s of a mission that
+    never stopped), or it has completed."""
     before = dep.container(service)
-    at_kill = _steps(dep, mission_id) or 0
+    m = dep.try_get(f"/api/v1/missions/{mission_id}")
+    at_kill = int(m["steps"]) if m is not None else 0
     t0 = time.monotonic()
     os.kill(before["State"]["Pid"], signal.SIGKILL)
     wait_for(
         f"the mission to move again after {service}'s kill",
-        lambda: (s := _steps(dep, mission_id)) is not None and s > at_kill + 2,
+        lambda: _moved(dep, mission_id, at_kill + 2),
         120,
         every=0.1,
     )
