@@ -13,15 +13,15 @@ Every test module is one kind, from the table below; pytest's markers follow fro
 slow"` all but the long ones. A new test module must be added to KINDS (collection fails
 naming it otherwise), so no module runs unclassified.
 
-Fixtures: `zenoh_router` (an in-process Zenoh router on a free port, its endpoint) and
-`wait_until` (poll a check against a deadline; never a fixed sleep).
+Fixtures: `router_endpoint` (an in-process Zenoh router on a free port for a module, its
+endpoint). The one polling helper is `services.devtools.testbed.wait_for` (poll a check
+against a deadline, fail naming what it waited for; never a fixed sleep).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import pytest
 
@@ -100,15 +100,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.slow)
 
 
-@pytest.fixture
-def zenoh_router() -> Iterator[str]:
-    """An in-process Zenoh router on a free loopback port; yields its endpoint."""
+@pytest.fixture(scope="module")
+def router_endpoint() -> Iterator[str]:
+    """An in-process Zenoh router on a free loopback port, for a module's tests; its
+    endpoint."""
     with testbed.zenoh_router() as endpoint:
         yield endpoint
-
-
-@pytest.fixture
-def wait_until() -> Callable[..., Any]:
-    """`wait_until(what, check, timeout)`: poll `check` until it returns something truthy
-    and return it, or fail naming `what` once `timeout` seconds have passed."""
-    return testbed.wait_for

@@ -27,7 +27,7 @@ import zenoh
 
 from mission_commander.config import CommanderSettings
 from mission_commander.main import create_app
-from services.devtools.testbed import free_port, wait_for, zenoh_router
+from services.devtools.testbed import free_port, wait_for
 from services.protocol import keys
 from services.protocol.fabric import Publishers, session_config
 from services.protocol.wire import (
@@ -70,8 +70,8 @@ MISSION: dict[str, Any] = {
 class _Fake:
     """A Zenoh session with queryables whose callbacks only enqueue; `_loop` answers."""
 
-    def __init__(self, endpoint: str) -> None:
-        self.session = zenoh.open(session_config("client", endpoint))
+    def __init__(self, router_endpoint: str) -> None:
+        self.session = zenoh.open(session_config("client", router_endpoint))
         self.pubs = Publishers(self.session)
         self.queries: queue.SimpleQueue[tuple[str, zenoh.Query]] = queue.SimpleQueue()
         self.stop = threading.Event()
@@ -116,14 +116,14 @@ class FakeRobot(_Fake):
 
     def __init__(
         self,
-        endpoint: str,
+        router_endpoint: str,
         rid: str,
         caps: list[str],
         drop: float = 0.0,
         seed: int = 1,
         role: dict[str, Any] | None = None,
     ) -> None:
-        super().__init__(endpoint)
+        super().__init__(router_endpoint)
         self.id, self.caps, self.drop = rid, caps, drop
         self.rng = random.Random(seed)
         self.role = role or {}
@@ -220,8 +220,8 @@ class FakeRobot(_Fake):
 class FakeWorld(_Fake):
     """Acks the mission and start, publishes WorldState; achieves all on `finish()`."""
 
-    def __init__(self, endpoint: str) -> None:
-        super().__init__(endpoint)
+    def __init__(self, router_endpoint: str) -> None:
+        super().__init__(router_endpoint)
         self.package: MissionPackage | None = None
         self.start_at: float | None = None
         self.finished = threading.Event()
@@ -281,14 +281,8 @@ class FakeWorld(_Fake):
 
 
 @pytest.fixture(scope="module")
-def endpoint() -> Iterator[str]:
-    with zenoh_router() as ep:
-        yield ep
-
-
-@pytest.fixture(scope="module")
-def world(endpoint: str) -> Iterator[FakeWorld]:
-    w = FakeWorld(endpoint)
+def world(router_endpoint: str) -> Iterator[FakeWorld]:
+    w = FakeWorld(router_endpoint)
     try:
         yield w
     finally:
@@ -296,16 +290,16 @@ def world(endpoint: str) -> Iterator[FakeWorld]:
 
 
 @pytest.fixture(scope="module")
-def team(endpoint: str) -> Iterator[dict[str, FakeRobot]]:
+def team(router_endpoint: str) -> Iterator[dict[str, FakeRobot]]:
     robots: dict[str, FakeRobot] = {}
     try:
         lead = {"role": "leader", "task": "lift", "members": ["r1", "r2"], "maxcost": 4.5}
-        robots["r1"] = FakeRobot(endpoint, "r1", ["lift", "sense"], role=lead)
+        robots["r1"] = FakeRobot(router_endpoint, "r1", ["lift", "sense"], role=lead)
         robots["r2"] = FakeRobot(
-            endpoint, "r2", ["lift"], role={"role": "member", "task": "lift", "leader": "r1"}
+            router_endpoint, "r2", ["lift"], role={"role": "member", "task": "lift", "leader": "r1"}
         )
         # Seed 1 draws 0.134 first: r3's very first query is always lost.
-        robots["r3"] = FakeRobot(endpoint, "r3", ["sense"], drop=0.5, seed=1)
+        robots["r3"] = FakeRobot(router_endpoint, "r3", ["sense"], drop=0.5, seed=1)
         yield robots
     finally:
         for r in robots.values():
@@ -315,10 +309,10 @@ def team(endpoint: str) -> Iterator[dict[str, FakeRobot]]:
 class Commander:
     """The app on real uvicorn in a thread, on a free port."""
 
-    def __init__(self, endpoint: str, data_dir: Path, **overrides: Any) -> None:
+    def __init__(self, router_endpoint: str, data_dir: Path, **overrides: Any) -> None:
         self.port = free_port()
         self.settings = CommanderSettings(
-            zenoh_endpoint=endpoint,
+            zenoh_endpoint=router_endpoint,
             api_port=self.port,
             data_dir=data_dir,
             api_token=TOKEN,
@@ -380,8 +374,8 @@ class Commander:
 
 
 @contextmanager
-def commander(endpoint: str, data_dir: Path, **overrides: Any) -> Iterator[Commander]:
-    with Commander(endpoint, data_dir, **overrides) as c:
+def commander(router_endpoint: str, data_dir: Path, **overrides: Any) -> Iterator[Commander]:
+    with Commander(router_endpoint, data_dir, **overrides) as c:
         yield c
 
 
@@ -407,9 +401,9 @@ def _detail(r: httpx.Response) -> list[dict[str, Any]]:
 
 
 def test_health_robots_auth_and_rejections(
-    endpoint: str, team: dict[str, FakeRobot], tmp_path: Path
+    router_endpoint: str, team: dict[str, FakeRobot], tmp_path: Path
 ) -> None:
-    with commander(endpoint, tmp_path) as c:
+    with commander(router_endpoint, tmp_path) as c:
         rows = c.wait_robots(["r1", "r2", "r3"])
         by_id = {r["id"]: r for r in rows}
         assert by_id["r1"]["capabilities"] == ["lift", "sense"]
@@ -475,9 +469,9 @@ def test_health_robots_auth_and_rejections(
 
 
 def test_distribute_run_complete_and_restart(
-    endpoint: str, team: dict[str, FakeRobot], world: FakeWorld, tmp_path: Path
+    router_endpoint: str, team: dict[str, FakeRobot], world: FakeWorld, tmp_path: Path
 ) -> None:
-    with commander(endpoint, tmp_path) as c:
+    with commander(router_endpoint, tmp_path) as c:
         c.wait_robots(["r1", "r2", "r3"])
         with c.http.stream("GET", "/events") as stream:
             lines = stream.iter_lines()
@@ -549,7 +543,7 @@ def test_distribute_run_complete_and_restart(
         assert c.http.get("/health").json()["mission"] == mid
 
     # The commander restarts while the mission runs: it comes back observing it.
-    with commander(endpoint, tmp_path) as c:
+    with commander(router_endpoint, tmp_path) as c:
         assert c.mission(mid)["state"] == "running"
         world.finish()
         done = c.wait_state(mid, "completed")
@@ -571,7 +565,7 @@ def test_distribute_run_complete_and_restart(
         }
 
     # And again after it ended: the record is all there.
-    with commander(endpoint, tmp_path) as c:
+    with commander(router_endpoint, tmp_path) as c:
         again = c.mission(mid)
         assert again["state"] == "completed"
         assert (again["steps"], again["warnings"]) == (done["steps"], done["warnings"])
@@ -579,9 +573,9 @@ def test_distribute_run_complete_and_restart(
 
 
 def test_abort_reaches_everyone(
-    endpoint: str, team: dict[str, FakeRobot], world: FakeWorld, tmp_path: Path
+    router_endpoint: str, team: dict[str, FakeRobot], world: FakeWorld, tmp_path: Path
 ) -> None:
-    with commander(endpoint, tmp_path) as c:
+    with commander(router_endpoint, tmp_path) as c:
         c.wait_robots(["r1", "r2", "r3"])
         r = c.http.post("/missions", json=MISSION, headers=AUTH)
         assert r.status_code == 202, r.text
@@ -604,9 +598,9 @@ def test_abort_reaches_everyone(
 
 
 def test_fails_when_the_live_team_cannot_staff_it(
-    endpoint: str, world: FakeWorld, tmp_path: Path
+    router_endpoint: str, world: FakeWorld, tmp_path: Path
 ) -> None:
-    welders = [FakeRobot(endpoint, f"w{i}", ["weld"]) for i in (1, 2)]
+    welders = [FakeRobot(router_endpoint, f"w{i}", ["weld"]) for i in (1, 2)]
     try:
         mission = {
             "name": "weld",
@@ -616,7 +610,7 @@ def test_fails_when_the_live_team_cannot_staff_it(
                 for i in (1, 2)
             ],
         }
-        with commander(endpoint, tmp_path, unstaffable_grace_s=0.5) as c:
+        with commander(router_endpoint, tmp_path, unstaffable_grace_s=0.5) as c:
             c.wait_robots(["w1", "w2"])
             r = c.http.post("/missions", json=mission, headers=AUTH)
             assert r.status_code == 202, r.text

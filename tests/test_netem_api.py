@@ -29,7 +29,7 @@ from fastapi import FastAPI
 
 from netem.main import create_app
 from netem.schedule import parse_schedule
-from services.devtools.testbed import free_port, zenoh_router
+from services.devtools.testbed import free_port
 from services.protocol import keys
 from services.protocol.config import DeploymentSettings
 from services.protocol.fabric import Inbox, Publishers, session_config
@@ -69,10 +69,10 @@ def serving(app: FastAPI) -> Iterator[str]:
         assert not thread.is_alive(), "uvicorn did not stop"
 
 
-def settings(endpoint: str, data: Path, token: str = TOKEN) -> DeploymentSettings:
+def settings(router_endpoint: str, data: Path, token: str = TOKEN) -> DeploymentSettings:
     """`data`: the injector's data directory (it keeps its rule set there), one per app."""
     return DeploymentSettings(
-        zenoh_endpoint=endpoint, zenoh_mode="client", api_token=token, data_dir=data
+        zenoh_endpoint=router_endpoint, zenoh_mode="client", api_token=token, data_dir=data
     )
 
 
@@ -94,14 +94,8 @@ def dummy_agent(robot: str, marker: str = "robot_agent") -> Iterator[subprocess.
 
 
 @pytest.fixture(scope="module")
-def endpoint() -> Iterator[str]:
-    with zenoh_router() as ep:
-        yield ep
-
-
-@pytest.fixture(scope="module")
-def session(endpoint: str) -> Iterator[zenoh.Session]:
-    s = zenoh.open(session_config("client", endpoint))
+def session(router_endpoint: str) -> Iterator[zenoh.Session]:
+    s = zenoh.open(session_config("client", router_endpoint))
     try:
         yield s
     finally:
@@ -118,8 +112,8 @@ def pubs(session: zenoh.Session) -> Iterator[Publishers]:
 
 
 @pytest.fixture(scope="module")
-def base_url(endpoint: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    with serving(create_app(settings(endpoint, tmp_path_factory.mktemp("netem")))) as url:
+def base_url(router_endpoint: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    with serving(create_app(settings(router_endpoint, tmp_path_factory.mktemp("netem")))) as url:
         yield url
 
 
@@ -328,9 +322,9 @@ def test_mutations_need_the_token_reads_do_not(http: httpx.Client) -> None:
         assert http.get(path).status_code == 200, path
 
 
-def test_no_token_configured_means_no_authentication(endpoint: str, tmp_path: Path) -> None:
+def test_no_token_configured_means_no_authentication(router_endpoint: str, tmp_path: Path) -> None:
     with (
-        serving(create_app(settings(endpoint, tmp_path, token=""))) as url,
+        serving(create_app(settings(router_endpoint, tmp_path, token=""))) as url,
         httpx.Client(base_url=f"{url}/api/v1") as client,
     ):
         made = client.post("/faults", json={"type": "drop", "rate": 0.1, "targets": ["*"]})
@@ -421,7 +415,7 @@ def test_liveliness_is_tracked(http: httpx.Client, session: zenoh.Session) -> No
 
 
 def test_schedule_applies_after_mission_start(
-    endpoint: str, pubs: Publishers, tmp_path: Path
+    router_endpoint: str, pubs: Publishers, tmp_path: Path
 ) -> None:
     schedule = parse_schedule(
         [
@@ -435,7 +429,7 @@ def test_schedule_applies_after_mission_start(
     )
     with (
         dummy_agent("r2") as proc,
-        serving(create_app(settings(endpoint, tmp_path), schedule)) as url,
+        serving(create_app(settings(router_endpoint, tmp_path), schedule)) as url,
         httpx.Client(base_url=f"{url}/api/v1") as client,
     ):
         announce(pubs, client, "r2", proc.pid)
@@ -494,11 +488,15 @@ def test_bad_schedule_file_stops_the_command(tmp_path: Path) -> None:
     assert "Traceback" not in err
 
 
-def test_command_serves_and_exits_cleanly_on_sigterm(endpoint: str, tmp_path: Path) -> None:
+def test_command_serves_and_exits_cleanly_on_sigterm(router_endpoint: str, tmp_path: Path) -> None:
     port = free_port()
     schedule = tmp_path / "faults.yaml"
     schedule.write_text("- at_s: 5\n  fault: {type: partition, targets: [r1]}\n")
-    env = {"MRCF_ZENOH_ENDPOINT": endpoint, "MRCF_FAULTS_PORT": str(port), "MRCF_API_TOKEN": ""}
+    env = {
+        "MRCF_ZENOH_ENDPOINT": router_endpoint,
+        "MRCF_FAULTS_PORT": str(port),
+        "MRCF_API_TOKEN": "",
+    }
     env["MRCF_DATA_DIR"] = str(tmp_path / "data")
     proc = netem("--schedule", str(schedule), env=env)
     try:

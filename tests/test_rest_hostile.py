@@ -169,12 +169,6 @@ class Watch:
 # --------------------------------------------------------------------- fixtures
 
 
-@pytest.fixture(scope="module")
-def endpoint() -> Iterator[str]:
-    with zenoh_router() as ep:
-        yield ep
-
-
 @dataclass
 class CommanderProcess:
     port: int
@@ -188,12 +182,12 @@ class CommanderProcess:
 
 @contextmanager
 def commander_process(
-    endpoint: str, tmp: Path, env_extra: dict[str, str] | None = None
+    router_endpoint: str, tmp: Path, env_extra: dict[str, str] | None = None
 ) -> Iterator[CommanderProcess]:
     """`python -m mission_commander` on a free port (its log in tmp/logs)."""
     port = free_port()
     env = {
-        "MRCF_ZENOH_ENDPOINT": endpoint,
+        "MRCF_ZENOH_ENDPOINT": router_endpoint,
         "MRCF_ZENOH_MODE": "client",
         "MRCF_API_PORT": str(port),
         "MRCF_FAULTS_PORT": str(free_port()),
@@ -221,9 +215,9 @@ def commander_process(
 
 @pytest.fixture(scope="module")
 def commander(
-    endpoint: str, tmp_path_factory: pytest.TempPathFactory
+    router_endpoint: str, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[CommanderProcess]:
-    with commander_process(endpoint, tmp_path_factory.mktemp("commander")) as proc:
+    with commander_process(router_endpoint, tmp_path_factory.mktemp("commander")) as proc:
         yield proc
 
 
@@ -234,12 +228,12 @@ def http(commander: CommanderProcess) -> Iterator[httpx.Client]:
 
 
 @pytest.fixture(scope="module")
-def mission_id(endpoint: str, http: httpx.Client) -> Iterator[str]:
+def mission_id(router_endpoint: str, http: httpx.Client) -> Iterator[str]:
     """A real mission in the commander's store (one fake robot, a fake world)."""
-    world = FakeWorld(endpoint)
+    world = FakeWorld(router_endpoint)
     robot: FakeRobot | None = None
     try:
-        robot = FakeRobot(endpoint, "h1", ["sense"])
+        robot = FakeRobot(router_endpoint, "h1", ["sense"])
 
         def announced() -> bool:
             rows = http.get("/robots").json()
@@ -269,9 +263,9 @@ class Injector:
 
 
 @pytest.fixture(scope="module")
-def injector(endpoint: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Injector]:
+def injector(router_endpoint: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Injector]:
     cfg = DeploymentSettings(
-        zenoh_endpoint=endpoint,
+        zenoh_endpoint=router_endpoint,
         zenoh_mode="client",
         api_token=TOKEN,
         data_dir=tmp_path_factory.mktemp("hostile-injector"),

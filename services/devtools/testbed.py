@@ -67,14 +67,10 @@ def free_port() -> int:
 
 def wait_for(what: str, check: Callable[[], T | None], timeout: float, every: float = 0.05) -> T:
     """Poll `check` until it returns something truthy, or fail naming `what`."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = check()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(every)
+    value = poll(check, timeout, every)
+    if value is None:
+        raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+    return value
 
 
 @contextlib.contextmanager
