@@ -2,7 +2,9 @@
 # Makes `docker compose` usable here: the Docker engine running (started in the background
 # when it is not: dockerd, logging to ${TMPDIR:-/tmp}/mrcf-dockerd.log) and the compose
 # plugin found (the one of the dev extra, compose-go in .venv, linked into Docker's CLI
-# plugin directory when the CLI has none). `make images` and `make compose-test` run it.
+# plugin directory when the CLI has none). `make images` and `make compose-test` run it;
+# `scripts/docker-ready.sh plugin` only links the plugin (the compose test, which starts and
+# stops the engine itself).
 set -eu
 cd "$(dirname "$0")/.."
 if ! docker compose version >/dev/null 2>&1; then
@@ -13,6 +15,10 @@ if ! docker compose version >/dev/null 2>&1; then
     fi
     mkdir -p /usr/local/lib/docker/cli-plugins
     ln -sf "$PWD/$plugin" /usr/local/lib/docker/cli-plugins/docker-compose
+fi
+if [ "${1:-}" = plugin ]; then
+    docker compose version
+    exit 0
 fi
 if ! docker info >/dev/null 2>&1; then
     log="${TMPDIR:-/tmp}/mrcf-dockerd.log"

@@ -79,14 +79,7 @@ def engine(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
     if shutil.which("docker") is None:
         pytest.fail("no docker CLI: `make compose-test` installs docker.io and the compose plugin")
     if subprocess.run(["docker", "compose", "version"], capture_output=True).returncode:
-        # The compose plugin of the dev extra (compose-go), where Docker's CLI finds it.
-        import compose  # type: ignore[import-untyped]
-
-        plugin = Path(compose.__file__).parent / "docker-compose"
-        target = Path("/usr/local/lib/docker/cli-plugins/docker-compose")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.unlink(missing_ok=True)
-        target.symlink_to(plugin)
+        _run(str(ROOT / "scripts" / "docker-ready.sh"), "plugin")  # the dev extra's plugin
     started: subprocess.Popen[bytes] | None = None
     if not _engine_up():
         log = tmp_path_factory.mktemp("dockerd") / "dockerd.log"
