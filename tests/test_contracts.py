@@ -7,6 +7,7 @@ The drift this guards against was real: the at-site tolerance was 1e-9 in one mo
 
 from __future__ import annotations
 
+import functools
 import re
 from pathlib import Path
 
@@ -19,6 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("robot_agent", "services", "mission_commander", "netem")
 
 
+@functools.cache
 def _sources() -> dict[str, str]:
     return {
         str(p.relative_to(ROOT)): p.read_text()

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import functools
 import re
 import subprocess
 import sys
@@ -33,6 +34,7 @@ PACKAGE_ROOTS = {"robot_agent", "services", "mission_commander", "netem"}  # the
 PROTOCOL_MAY_IMPORT = {"robot_agent.core.model", "robot_agent.core.messages"}
 
 
+@functools.cache
 def _graph() -> grimp.ImportGraph:
     return grimp.build_graph(*PACKAGES, cache_dir=None)
 
