@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,3 +82,10 @@ class MissionSpec:
             if r.id == robot_id:
                 return r
         raise KeyError(robot_id)
+
+
+#: How a team coordinates (`robot_agent.core.strategy`): "plan" follows one team schedule
+#: that every robot computes alike; "paper" is the paper's greedy cost, unchanged.
+Strategy = Literal["plan", "paper"]
+STRATEGIES: tuple[Strategy, ...] = ("plan", "paper")
+DEFAULT_STRATEGY: Strategy = "plan"

@@ -1,0 +1,41 @@
+"""The strategy switch: which planner, if any, a robot's core runs with.
+
+Rules:
+- "paper": no planner; the core bids the paper's greedy cost (`cost.construction_cost`).
+  Its traces are byte-identical to the ones before the switch existed.
+- "plan": every robot follows the team schedule (`robot_agent.core.plan`), computed
+  alike by every robot from the same mission, team and knowledge.
+- `planner_factory` is what the drivers (simulator, agent) call: one planner per robot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+from robot_agent.core.domains.mrta import MrtaPlanner
+from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES, RobotSpec, Strategy, Task
+from robot_agent.core.planning import Planner
+
+__all__ = ["DEFAULT_STRATEGY", "STRATEGIES", "Strategy", "check_strategy", "planner_factory"]
+
+
+def check_strategy(name: str) -> Strategy:
+    """The strategy named, or ValueError listing the valid ones."""
+    for s in STRATEGIES:
+        if s == name:
+            return s
+    raise ValueError(f"unknown strategy {name!r}: use one of {', '.join(STRATEGIES)}")
+
+
+def planner_factory(
+    strategy: str, team: Sequence[RobotSpec], tasks: Sequence[Task]
+) -> Callable[[RobotSpec], Planner] | None:
+    """Each robot's planner for this strategy (None: the paper's protocol, no planner)."""
+    if check_strategy(strategy) == "paper":
+        return None
+    team_t, tasks_t = tuple(team), tuple(tasks)
+
+    def make(spec: RobotSpec) -> Planner:
+        return MrtaPlanner(spec.id, team_t, tasks_t, None)
+
+    return make
