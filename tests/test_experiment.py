@@ -180,7 +180,8 @@ def test_write_results_files_and_exact_json_shape(tmp_path: Path) -> None:
     write_results(grid, out)
 
     doc = json.loads((out / "results.json").read_text())
-    assert set(doc) == {"wall_s", "mission", "seeds", "runs_per_s", "settings"}
+    assert set(doc) == {"wall_s", "mission", "strategy", "seeds", "runs_per_s", "settings"}
+    assert doc["strategy"] == "plan"
     assert doc["mission"] == "toy"
     assert doc["seeds"] == 4
     assert doc["wall_s"] == pytest.approx(2.0)
@@ -257,7 +258,9 @@ class _FakeSim:
         self.calls: list[SimConfig] = []
         self.results: list[SimResult] = []
 
-    def __call__(self, mission: MissionSpec, config: SimConfig) -> SimResult:
+    def __call__(
+        self, mission: MissionSpec, config: SimConfig, planner: object = None
+    ) -> SimResult:
         self.calls.append(config)
         steps = 100 + int(100 * config.loss) + 7 * len(config.kills) + config.seed
         trace: list[dict[str, Any]] = [

@@ -70,6 +70,9 @@ class MissionSpec:
     tasks: tuple[Task, ...]
     team: tuple[RobotSpec, ...]
     params: dict[str, float] = field(default_factory=dict)
+    #: the mission's `params.strategy`; None when it names none (drivers then run
+    #: DEFAULT_STRATEGY)
+    strategy: Strategy | None = None
 
     def task(self, task_id: str) -> Task:
         for t in self.tasks:

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES
 from services.devtools import launcher
 from services.devtools.argtypes import floats, ints, names, positive_seconds
 from services.devtools.cli_client import CliError, add_client_parsers, default_data_dir
@@ -51,12 +52,15 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    from robot_agent.core.strategy import planner_factory
     from robot_agent.sim.runner import SimConfig, run_sim
+    from services.lab.experiment import strategy_of
     from services.lab.validator import validate
     from services.protocol.trace import dumps
 
     try:
         spec = load_mission(args.mission).to_spec()
+        strategy = strategy_of(spec, args.strategy)
         kills = _schedule(args.kill, "kill")
         malfunctions = _schedule(args.malfunction, "malfunction")
         config = SimConfig(
@@ -68,7 +72,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             max_steps=args.max_steps,
             record_poses=bool(args.trace),
         )
-        result = run_sim(spec, config)
+        result = run_sim(spec, config, planner=planner_factory(strategy, spec.team, spec.tasks))
     except MissionError as exc:
         print(f"{args.mission}: invalid mission", file=sys.stderr)
         for err in exc.errors:
@@ -82,6 +86,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         Path(args.trace).write_text(dumps(result.trace))
     summary = {
         "mission": spec.name,
+        "strategy": strategy,
         "seed": args.seed,
         "loss": args.loss,
         "kills": [f"{r}@{s}" for r, s in kills],
@@ -99,6 +104,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print(f"mission      {spec.name} (seed {args.seed}, loss {args.loss:.0%})")
+        print(f"strategy     {strategy}")
         if kills or malfunctions:
             print(f"failures     kills {summary['kills']} malfunctions {summary['malfunctions']}")
         print(f"completed    {result.completed}")
@@ -126,6 +132,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             args.seeds,
             workers=args.workers,
             progress=not args.quiet,
+            strategy=args.strategy,
         )
     except MissionError as exc:
         print(f"{args.mission}: invalid mission", file=sys.stderr)
@@ -228,6 +235,12 @@ def _add_up(sub: Any) -> None:
     u.set_defaults(func=cmd_up)
 
 
+STRATEGY_HELP = (
+    f"how the team coordinates: {' | '.join(STRATEGIES)} (default: the mission's"
+    f" params.strategy, else {DEFAULT_STRATEGY})"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mrcf", description="multi-robot coordination framework")
     sub = p.add_subparsers(dest="command", required=True)
@@ -246,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-steps", type=int, default=5000)
     s.add_argument("--trace", help="write the run's trace (JSON lines) to this file")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")
+    s.add_argument("--strategy", choices=STRATEGIES, help=STRATEGY_HELP)
     s.set_defaults(func=cmd_sim)
 
     e = sub.add_parser("experiment", help="run the paper's loss x failures grid")
@@ -256,6 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     e.add_argument("--out", required=True)
     e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.add_argument("--strategy", choices=STRATEGIES, help=STRATEGY_HELP)
     e.set_defaults(func=cmd_experiment)
 
     b = sub.add_parser("bench", help="benchmarks that print their numbers")

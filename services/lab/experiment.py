@@ -1,8 +1,11 @@
 """The paper's experiment grid: seeded simulator runs over message loss x robot failures.
 
 Rules:
-- A run is one `run_sim` call, fixed by (mission, seed, loss, failures). Seeds are listed
-  explicitly; `seeds=N` means seeds 0..N-1.
+- A run is one `run_sim` call, fixed by (mission, strategy, seed, loss, failures). Seeds
+  are listed explicitly; `seeds=N` means seeds 0..N-1.
+- Every run of a grid uses one strategy (`robot_agent.core.strategy`): the one asked for,
+  else the mission's `params.strategy`, else DEFAULT_STRATEGY (`strategy_of`). "paper"
+  passes no planner to `run_sim`; each run builds its own planners.
 - Per seed, the lossless run with no failures goes first: its step count fixes the failure
   schedule of every other cell of that seed, and its result is reused for the (0.0, 0)
   cell instead of being simulated twice.
@@ -17,8 +20,8 @@ Rules:
   then failures, then loss (as given), whatever the completion order.
 - Statistics (median, mean, p10, p90; numpy's linear percentiles) are over completed runs
   only; a setting with no completed run has `None` statistics. `violations` counts all runs.
-- `write_results(grid, DIR)` writes DIR/results.json, DIR/results.csv (one row per run),
-  DIR/steps.png (paper Figure 3) and DIR/active_time.png (paper Figure 4).
+- `write_results(grid, DIR)` writes DIR/results.json (with the strategy), DIR/results.csv
+  (one row per run), DIR/steps.png (paper Figure 3) and DIR/active_time.png (Figure 4).
 """
 
 from __future__ import annotations
@@ -38,7 +41,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from robot_agent.core.model import MissionSpec
+from robot_agent.core.model import DEFAULT_STRATEGY, MissionSpec, Strategy
+from robot_agent.core.strategy import check_strategy, planner_factory
 from robot_agent.sim.runner import SimConfig, SimResult, run_sim
 
 #: The per-run measures that get median/mean/p10/p90 statistics, in output order.
@@ -102,10 +106,17 @@ class GridResult:
     failures_list: tuple[int, ...]
     records: tuple[RunRecord, ...]
     wall_s: float
+    strategy: Strategy = DEFAULT_STRATEGY
 
     @property
     def runs_per_s(self) -> float:
         return len(self.records) / max(self.wall_s, 1e-9)
+
+
+def strategy_of(spec: MissionSpec, asked: str | None = None) -> Strategy:
+    """The strategy a run uses: `asked` (the command line's), else the mission's
+    `params.strategy`, else DEFAULT_STRATEGY. ValueError names the valid ones."""
+    return check_strategy(asked if asked is not None else spec.strategy or DEFAULT_STRATEGY)
 
 
 def failure_schedule(
@@ -156,14 +167,19 @@ def _record(
 
 
 def run_seed(
-    mission_path: str, seed: int, losses: Sequence[float], failures_list: Sequence[int]
+    mission_path: str,
+    seed: int,
+    losses: Sequence[float],
+    failures_list: Sequence[int],
+    strategy: str | None = None,
 ) -> list[RunRecord]:
     """Every (loss, failures) cell of one seed, ordered by failures then loss (as given)."""
     from services.protocol.mission import load_mission
 
     spec = load_mission(mission_path).to_spec()
+    planner = planner_factory(strategy_of(spec, strategy), spec.team, spec.tasks)
     base_config = SimConfig(seed=seed, loss=0.0, kills=(), record_trace=True)
-    base = _record(spec, seed, 0.0, 0, base_config, run_sim(spec, base_config))
+    base = _record(spec, seed, 0.0, 0, base_config, run_sim(spec, base_config, planner=planner))
     records: list[RunRecord] = []
     for failures in failures_list:
         kills = failure_schedule(spec, seed, failures, base.steps)
@@ -172,7 +188,8 @@ def run_seed(
                 records.append(base)
                 continue
             config = SimConfig(seed=seed, loss=loss, kills=kills, record_trace=True)
-            records.append(_record(spec, seed, loss, failures, config, run_sim(spec, config)))
+            result = run_sim(spec, config, planner=planner)
+            records.append(_record(spec, seed, loss, failures, config, result))
     return records
 
 
@@ -197,8 +214,10 @@ def run_grid(
     seeds: int | Sequence[int],
     workers: int | None = None,
     progress: bool = True,
+    strategy: str | None = None,
 ) -> GridResult:
-    """Run every (seed, loss, failures) cell, seeds in parallel over `workers` processes.
+    """Run every (seed, loss, failures) cell, seeds in parallel over `workers` processes,
+    every run with `strategy` (None: the mission's, else the default; see `strategy_of`).
 
     `workers` defaults to os.cpu_count() (capped at the number of seeds); `workers=1` runs
     in this process. The progress bar (stderr) counts runs and advances a seed at a time.
@@ -210,6 +229,7 @@ def run_grid(
 
     # Load once here to fail fast (bad path, invalid mission, too many failures).
     spec = load_mission(mission_path).to_spec()
+    chosen = strategy_of(spec, strategy)
     if max(fail_t) > len(spec.team):
         raise ValueError(f"cannot fail {max(fail_t)} robots of a team of {len(spec.team)}")
 
@@ -222,12 +242,12 @@ def run_grid(
     ) as bar:
         if n_workers <= 1:
             for seed in seed_list:
-                by_seed[seed] = run_seed(mission_path, seed, loss_t, fail_t)
+                by_seed[seed] = run_seed(mission_path, seed, loss_t, fail_t, chosen)
                 bar.update(per_seed)
         else:
             with ProcessPoolExecutor(max_workers=n_workers) as pool:
                 futures: dict[Future[list[RunRecord]], int] = {
-                    pool.submit(run_seed, mission_path, seed, loss_t, fail_t): seed
+                    pool.submit(run_seed, mission_path, seed, loss_t, fail_t, chosen): seed
                     for seed in seed_list
                 }
                 for fut in as_completed(futures):
@@ -244,6 +264,7 @@ def run_grid(
         failures_list=fail_t,
         records=tuple(r for seed in seed_list for r in by_seed[seed]),
         wall_s=wall_s,
+        strategy=chosen,
     )
 
 
@@ -301,6 +322,7 @@ def write_results(grid: GridResult, out_dir: str | os.PathLike[str]) -> Path:
     doc = {
         "wall_s": round(grid.wall_s, 3),
         "mission": grid.mission,
+        "strategy": grid.strategy,
         "seeds": len(grid.seeds),
         "runs_per_s": round(grid.runs_per_s, 3),
         "settings": [_json_setting(s) for s in settings],
@@ -322,7 +344,10 @@ def _fmt(value: float | None, digits: int = 0) -> str:
 
 def print_summary(grid: GridResult) -> None:
     """Print one line per setting, then wall time, throughput and any violations."""
-    print(f"mission {grid.mission} ({grid.mission_path}), {len(grid.seeds)} seeds")
+    print(
+        f"mission {grid.mission} ({grid.mission_path}), strategy {grid.strategy},"
+        f" {len(grid.seeds)} seeds"
+    )
     header = (
         f"{'loss':>5} {'fail':>4} {'runs':>5} {'done':>5} {'viol':>5} "
         f"{'steps med':>9} {'steps p90':>9} {'active med':>10} {'msgs med':>9}"

@@ -14,6 +14,9 @@ Rules:
 - Unknown fields are rejected everywhere (`extra="forbid"`): a typo is an error, not a no-op.
 - Numbers are not coerced from strings or booleans; integers are accepted where floats are
   expected. Coordinates, speeds and params must be finite.
+- `params` holds numbers, and optionally `strategy`: "plan" or "paper" (the core's
+  STRATEGIES; anything else is an error at `params.strategy`). Absent, the drivers run
+  the default strategy.
 - Ids (task and robot) are non-empty and match `ID_PATTERN` (letters, digits, `_ . -`, starting
   with a letter or digit): they end up in Zenoh key expressions and trace files, where `/`,
   `*`, `$`, `?`, `#` and spaces would break things.
@@ -63,6 +66,7 @@ __all__ = [
     "ID_PATTERN",
     "Mission",
     "MissionError",
+    "MissionParams",
     "RobotSpec",
     "Task",
     "format_validation_error",
@@ -175,6 +179,20 @@ class RobotSpec(BaseModel):
         return core.RobotSpec.of(self.id, self.capabilities, self.speed, self.start)
 
 
+class MissionParams(BaseModel):
+    """A mission's run parameters: numbers, and `strategy` (how the team coordinates:
+    one of the core's STRATEGIES; absent, the drivers' default)."""
+
+    model_config = ConfigDict(extra="allow")
+    __pydantic_extra__: dict[str, Coord] = Field(init=False)
+
+    strategy: core.Strategy | None = None
+
+    def numbers(self) -> dict[str, float]:
+        """The numeric parameters (every one but `strategy`)."""
+        return {k: float(v) for k, v in (self.model_extra or {}).items()}
+
+
 class Mission(BaseModel):
     """A mission: a non-empty task DAG, optionally the team, and run parameters."""
 
@@ -183,7 +201,7 @@ class Mission(BaseModel):
     name: Name
     tasks: Annotated[list[Task], Field(min_length=1)]
     team: Annotated[list[RobotSpec] | None, Field(min_length=1)] = None
-    params: dict[str, Coord] = Field(default_factory=dict)
+    params: MissionParams = Field(default_factory=MissionParams)
 
     @model_validator(mode="after")
     def _check_graph_and_team(self) -> Self:
@@ -214,14 +232,15 @@ class Mission(BaseModel):
                     "the mission has no team: give one in the file or pass the live robots",
                     self.name,
                 )
-            return core.MissionSpec(
-                self.name, tasks, tuple(r.to_core() for r in self.team), dict(self.params)
-            )
-        problems = [f"duplicate robot id {rid!r}" for rid in _duplicates(r.id for r in team)]
-        problems += [msg for _, msg in _staffing_problems(tasks, team)]
-        if problems:
-            raise MissionError(problems, self.name)
-        return core.MissionSpec(self.name, tasks, tuple(team), dict(self.params))
+            team = tuple(r.to_core() for r in self.team)
+        else:
+            problems = [f"duplicate robot id {rid!r}" for rid in _duplicates(r.id for r in team)]
+            problems += [msg for _, msg in _staffing_problems(tasks, team)]
+            if problems:
+                raise MissionError(problems, self.name)
+        return core.MissionSpec(
+            self.name, tasks, tuple(team), self.params.numbers(), self.params.strategy
+        )
 
 
 def _duplicates(ids: Iterable[str]) -> list[str]:
