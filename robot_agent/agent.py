@@ -39,6 +39,7 @@ import socket
 import threading
 import time
 import types
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,8 +47,10 @@ from typing import Any
 import zenoh
 
 from robot_agent.core.messages import Command, Message, PeerLost, Status
-from robot_agent.core.model import RobotSpec
+from robot_agent.core.model import DEFAULT_STRATEGY, RobotSpec
+from robot_agent.core.planning import Planner
 from robot_agent.core.robot import RobotCore
+from robot_agent.core.strategy import planner_factory
 from robot_agent.core.tables import MissionTables
 from robot_agent.drop import DropLayer
 from robot_agent.executor import KinematicExecutor
@@ -90,6 +93,8 @@ class _Run:
     executor: KinematicExecutor
     tables: MissionTables
     roster: dict[str, frozenset[str]]
+    # this robot's planner, a new one for each core (None: the paper strategy)
+    planner: Callable[[RobotSpec], Planner] | None = None
     start_at: float | None = None
     last_step: int = -1
     trace: Path | None = None
@@ -277,7 +282,17 @@ class Agent:
         # The team's skills: joint-skill auctions and coalitions must know who holds what.
         roster = {r.id: frozenset(r.capabilities) for r in package.roster}
         tables = MissionTables(tasks)
-        core = RobotCore(spec, tables, random.Random(f"{package.seed}:{spec.id}"), roster=roster)
+        # The mission's strategy (else the default), planned over the roster as the team.
+        strategy = mission.params.strategy or DEFAULT_STRATEGY
+        team = [r.to_core() for r in package.roster]
+        planner = planner_factory(strategy, team, tasks)
+        core = RobotCore(
+            spec,
+            tables,
+            random.Random(f"{package.seed}:{spec.id}"),
+            planner=planner(spec) if planner is not None else None,
+            roster=roster,
+        )
         hearing = RegionHearing(package.mission_id, tables) if core.scoped else None
         self.drop.rng = random.Random(f"netem:{package.seed}:{spec.id}")
         self.counters = _Counters()  # the figures of this mission, from zero
@@ -286,7 +301,14 @@ class Agent:
         trace = trace_dir / f"{spec.id}.jsonl"
         trace.write_text("")
         self.run = _Run(
-            package, core, KinematicExecutor(spec), tables, roster, trace=trace, hearing=hearing
+            package,
+            core,
+            KinematicExecutor(spec),
+            tables,
+            roster,
+            planner,
+            trace=trace,
+            hearing=hearing,
         )
         return Ack(robot=self.spec.id, mission_id=package.mission_id, op="mission")
 
@@ -415,6 +437,7 @@ class Agent:
             core.spec,
             run.tables,
             random.Random(f"{run.package.seed}:{self.spec.id}:{run.incarnation}"),
+            planner=run.planner(core.spec) if run.planner is not None else None,
             roster=run.roster,
         )
         run.executor.apply(Command())  # stand still until the world counts me again

@@ -31,6 +31,7 @@ UNIT, INTEGRATION, BROWSER = "unit", "integration", "browser"
 
 # module -> (kind, slow)
 KINDS: dict[str, tuple[str, bool]] = {
+    "test_agent_mission": (UNIT, False),
     "test_agent_zenoh": (INTEGRATION, True),
     "test_bench_counts": (INTEGRATION, True),  # runs valgrind
     "test_bench_domains": (UNIT, False),

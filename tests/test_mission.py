@@ -398,6 +398,35 @@ def test_to_spec_with_live_team() -> None:
         m.to_spec(team=(live[0], live[0]))
 
 
+def test_params_strategy_reaches_the_spec_and_the_other_params_stay_numbers() -> None:
+    doc = mission(task("a"), team=TEAM)
+    assert parse_mission(doc).to_spec().strategy is None  # the drivers' default
+    for name in core.STRATEGIES:
+        m = parse_mission(doc | {"params": {"strategy": name, "loss": 0.2}})
+        spec = m.to_spec()
+        assert spec.strategy == name and spec.params == {"loss": 0.2}
+        # what the commander distributes keeps it, for the agents
+        assert m.model_dump(mode="json", exclude_none=True)["params"]["strategy"] == name
+        assert m.to_spec(team=spec.team).strategy == name
+    assert "strategy" not in parse_mission(doc).model_dump(mode="json", exclude_none=True)["params"]
+
+
+@pytest.mark.parametrize("bad", ["greedy", "PLAN", "", 1, True, ["plan"]])
+def test_a_bad_params_strategy_is_an_error_naming_the_field(bad: object) -> None:
+    doc = mission(task("a"), team=TEAM) | {"params": {"strategy": bad}}
+    with pytest.raises(ValidationError) as exc:
+        Mission.model_validate(doc)
+    (err,) = exc.value.errors()
+    assert err["loc"] == ("params", "strategy")
+    with pytest.raises(MissionError) as mexc:
+        parse_mission(doc)
+    (line,) = mexc.value.errors
+    assert line.startswith("params.strategy: ") and "'plan' or 'paper'" in line
+    # the other params are numbers: a string there is still an error
+    with pytest.raises(MissionError, match=r"params\.loss: Input should be a valid number"):
+        parse_mission(mission(task("a")) | {"params": {"loss": "plan"}})
+
+
 # ---------------------------------------------------------------- robustness
 
 
