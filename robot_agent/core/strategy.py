@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-from robot_agent.core.domains.mrta import MrtaPlanner
 from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES, RobotSpec, Strategy, Task
+from robot_agent.core.plan.follow import TeamPlanner
 from robot_agent.core.planning import Planner
 
 __all__ = ["DEFAULT_STRATEGY", "STRATEGIES", "Strategy", "check_strategy", "planner_factory"]
@@ -36,6 +36,6 @@ def planner_factory(
     team_t, tasks_t = tuple(team), tuple(tasks)
 
     def make(spec: RobotSpec) -> Planner:
-        return MrtaPlanner(spec.id, team_t, tasks_t, None)
+        return TeamPlanner(spec.id, team_t, tasks_t)
 
     return make

@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from robot_agent.core.cost import construction_cost
-from robot_agent.core.domains.makespan import Point, plan_makespan
+from robot_agent.core.domains.makespan import Point, TeamPlan, plan_makespan
 from robot_agent.core.model import RobotSpec, Task
 from robot_agent.core.states import Role
 
@@ -61,12 +61,30 @@ class MrtaPlanner:
         stall_after: int = 40,
         max_failed: int = 12,
     ) -> None:
+        self._setup(me, team, dead_after, stall_after, max_failed)
+        self._adopt(plan_makespan(tuple(team), tuple(tasks), end, overhead))
+
+    def _setup(
+        self, me: str, team: Sequence[RobotSpec], dead_after: int, stall_after: int, max_failed: int
+    ) -> None:
         self.me = me
         self.dead_after = dead_after
         self.stall_after = stall_after
         self.max_failed = max_failed
         self.team = tuple(sorted(r.id for r in team))
-        self.plan = plan_makespan(tuple(team), tuple(tasks), end, overhead)
+        self._checked = -1
+        self._ticked = -1
+        self._sig: object = None
+        self._still = 0
+        self._was: tuple[Role | None, str | None] = (None, None)
+        self._failed = 0
+        self._failed_task: str | None = None
+        self._auctioned: set[str] = set()  # tasks seen auctioned by others at the last tick
+        self._openings: dict[str, int] = {}  # auctions of each task seen opened by others
+
+    def _adopt(self, plan: TeamPlan | None) -> None:
+        """Follow this plan: routes, coalitions and openers (None: fall back, no plan)."""
+        self.plan = plan
         self.fallback: str | None = None if self.plan is not None else "no plan"
         self.fallback_at: int | None = None if self.plan is not None else 0
         self.routes: dict[str, tuple[str, ...]] = {}
@@ -84,16 +102,7 @@ class MrtaPlanner:
                     return fin[route[k - 1]] if k > 0 else 0.0
 
                 self.opener[tid] = max(members, key=lambda r: (free_at(r), r))
-        self.mine = self.routes.get(me, ())
-        self._checked = -1
-        self._ticked = -1
-        self._sig: object = None
-        self._still = 0
-        self._was: tuple[Role | None, str | None] = (None, None)
-        self._failed = 0
-        self._failed_task: str | None = None
-        self._auctioned: set[str] = set()  # tasks seen auctioned by others at the last tick
-        self._openings: dict[str, int] = {}  # auctions of each task seen opened by others
+        self.mine = self.routes.get(self.me, ())
 
     # -- the strategy API the core calls
 
@@ -170,24 +179,35 @@ class MrtaPlanner:
         if self.fallback is not None or self._checked == core.now:
             return
         self._checked = core.now
+        reason = self._gone(core) or self._off_plan(core)
+        if reason is not None:
+            self._fall_back(core, reason)
+
+    def _gone(self, core: CoreView) -> str | None:
+        """Why a team robot counts as gone: not heard for dead_after steps, or malfunctions."""
         now, last = core.now, core.robots_last
         for r in self.team:
             if r != self.me and now - last.get(r, 0) > self.dead_after:
-                self._fall_back(core, f"{r} not heard for {self.dead_after} steps")
-                return
+                return f"{r} not heard for {self.dead_after} steps"
             if not core.peer_healthy.get(r, True):
-                self._fall_back(core, f"{r} malfunctions")
-                return
+                return f"{r} malfunctions"
+        return None
+
+    def _off_plan(self, core: CoreView) -> str | None:
+        """Why the team does not follow the plan: a role held off plan by a team robot
+        (a robot left out of the plan is gone: its last known roles do not count)."""
+        team = self.team
         for t in sorted(core.views):
             v = core.views[t]
             members = self.coalition.get(t, ())
-            if v.auctioneer is not None and v.auctioneer != self.opener.get(t):
-                self._fall_back(core, f"{v.auctioneer} auctions {t} off plan")
-                return
-            if v.leader is not None and v.leader not in members:
-                self._fall_back(core, f"{v.leader} leads {t} off plan")
-                return
+            a, lead = v.auctioneer, v.leader
+            if a is not None and a in team and a != self.opener.get(t):
+                return f"{a} auctions {t} off plan"
+            if lead is not None and lead in team and lead not in members:
+                return f"{lead} leads {t} off plan"
         for r in sorted(core.peer_role):
+            if r not in team:
+                continue
             role, peer_t = core.peer_role[r], core.peer_task.get(r)
             if role is None or peer_t is None or peer_t in core.achieved:
                 continue
@@ -196,8 +216,8 @@ class MrtaPlanner:
             if r not in self.coalition[peer_t] or (
                 role == Role.AUCTIONEER.value and r != self.opener.get(peer_t)
             ):
-                self._fall_back(core, f"{r} is {role} of {peer_t} off plan")
-                return
+                return f"{r} is {role} of {peer_t} off plan"
+        return None
 
     def _tick(self, core: CoreView) -> None:
         """Once a step (while idle or auctioning): failed auctions and stalls."""
