@@ -4,7 +4,9 @@ A refactor of the core, the simulator or the trace format must leave every one o
 byte-identical (tests/test_trace_fingerprints.py checks them against
 tests/trace_fingerprints.json). The runs cover the shipped missions under loss, kills and
 malfunctions, a generated large team (the neighbourhood protocol), and the MTSP and MRTA
-planner domains.
+planner domains. The shipped missions and the large team run the paper strategy
+(`planner_factory("paper", ...)`: no planner), as every run did before the strategy
+switch; the MTSP and MRTA runs use their domains' planners.
 
     .venv/bin/python -m tests.fingerprints            # print the fingerprints as JSON
     .venv/bin/python -m tests.fingerprints --check    # compare with the recorded ones
@@ -23,6 +25,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from robot_agent.core.model import MissionSpec, RobotSpec
+from robot_agent.core.strategy import planner_factory
 from robot_agent.sim.runner import PlannerFactory, SimConfig, run_sim
 from services.lab.bench.instances import read_mrta, read_tsplib
 from services.lab.bench.mrta import mrta_mission, mrta_planner
@@ -41,9 +44,15 @@ def _mission(name: str) -> MissionSpec:
     return load_mission(ROOT / "missions" / f"{name}.json").to_spec()
 
 
+def _paper(spec: MissionSpec) -> PlannerFactory | None:
+    """The paper strategy's planners: none (the paper's greedy cost)."""
+    return planner_factory("paper", spec.team, spec.tasks)
+
+
 def _shipped(name: str, **config: object) -> Run:
     def run() -> tuple[MissionSpec, SimConfig, PlannerFactory | None]:
-        return _mission(name), SimConfig(record_poses=True, **config), None  # type: ignore[arg-type]
+        spec = _mission(name)
+        return spec, SimConfig(record_poses=True, **config), _paper(spec)  # type: ignore[arg-type]
 
     return run
 
@@ -51,7 +60,7 @@ def _shipped(name: str, **config: object) -> Run:
 def _large_team() -> tuple[MissionSpec, SimConfig, PlannerFactory | None]:
     spec = parse_mission(generated_mission(30, 150, seed=7)).to_spec()
     config = SimConfig(seed=2, loss=0.2, kills=(("r3", 80),), max_steps=8000, record_poses=True)
-    return spec, config, None
+    return spec, config, _paper(spec)
 
 
 def _mtsp(objective: str, loss: float) -> Run:

@@ -114,3 +114,77 @@ def test_sim_bad_kill_spec_is_a_usage_error() -> None:
     proc = mrcf("sim", "--mission", str(MISSION), "--kill", "zz@3")
     assert proc.returncode == 2
     assert "unknown robot 'zz'" in proc.stderr
+
+
+# ---------------------------------------------------------------- the strategy switch
+
+
+def test_sim_strategy_paper_is_run_sim_with_no_planner_byte_for_byte(tmp_path: Path) -> None:
+    from robot_agent.sim.runner import SimConfig, run_sim
+    from services.protocol.mission import load_mission
+    from services.protocol.trace import dumps
+
+    trace = tmp_path / "paper.jsonl"
+    args = ("--seed", "4", "--loss", "0.3", "--kill", "r6@30", "--trace", str(trace))
+    proc = mrcf("sim", "--mission", str(MISSION), "--strategy", "paper", *args, "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["strategy"] == "paper"
+    spec = load_mission(MISSION).to_spec()
+    config = SimConfig(seed=4, loss=0.3, kills=(("r6", 30),), record_poses=True)
+    assert trace.read_text() == dumps(run_sim(spec, config).trace)
+
+
+def test_sim_runs_plan_by_default_and_names_it() -> None:
+    proc = mrcf("sim", "--mission", str(MISSION), "--seed", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["strategy"] == "plan" and out["completed"] and out["violations"] == []
+    proc = mrcf(
+        "sim", "--mission", str(MISSION), "--seed", "2", "--loss", "0.3", "--strategy", "plan"
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "strategy     plan" in proc.stdout and "violations   0" in proc.stdout
+
+
+def test_an_unknown_strategy_is_a_usage_error_naming_the_valid_ones() -> None:
+    for command in ("sim", "experiment"):
+        proc = mrcf(command, "--mission", str(MISSION), "--out", "x", "--strategy", "greedy")
+        assert proc.returncode == 2
+        assert "'plan', 'paper'" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def _with_params(tmp_path: Path, params: dict[str, object]) -> Path:
+    doc = json.loads(MISSION.read_text()) | {"params": params}
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_the_missions_strategy_applies_unless_the_flag_says_otherwise(tmp_path: Path) -> None:
+    paper = _with_params(tmp_path, {"strategy": "paper"})
+    proc = mrcf("sim", "--mission", str(paper), "--seed", "1", "--json")
+    assert proc.returncode == 0, proc.stderr
+    by_mission = json.loads(proc.stdout)
+    assert by_mission["strategy"] == "paper"
+    plain = mrcf("sim", "--mission", str(MISSION), "--seed", "1", "--strategy", "paper", "--json")
+    assert json.loads(plain.stdout) == by_mission
+    flag = mrcf("sim", "--mission", str(paper), "--seed", "1", "--strategy", "plan", "--json")
+    assert json.loads(flag.stdout)["strategy"] == "plan"
+
+
+def test_a_bad_params_strategy_is_an_invalid_mission(tmp_path: Path) -> None:
+    bad = _with_params(tmp_path, {"strategy": "greedy"})
+    for proc in (mrcf("validate", str(bad)), mrcf("sim", "--mission", str(bad))):
+        assert proc.returncode == 1
+        assert "params.strategy: Input should be 'plan' or 'paper'" in proc.stderr
+
+
+def test_experiment_records_its_strategy(tmp_path: Path) -> None:
+    out = tmp_path / "grid"
+    proc = mrcf(
+        "experiment", "--mission", str(MISSION), "--loss", "0,0.3", "--failures", "0,1",
+        "--seeds", "2", "--workers", "1", "--quiet", "--out", str(out), "--strategy", "paper",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((out / "results.json").read_text())["strategy"] == "paper"
+    assert "strategy paper" in proc.stdout

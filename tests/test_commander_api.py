@@ -461,6 +461,10 @@ def test_health_robots_auth_and_rejections(
         (err,) = _detail(c.http.post("/missions", json=bad_field, headers=AUTH))
         assert err["loc"] == ["body", "tasks", 0, "work"] and "'a'" in err["msg"]
 
+        greedy = MISSION | {"params": {"strategy": "greedy"}}
+        (err,) = _detail(c.http.post("/missions", json=greedy, headers=AUTH))
+        assert err["loc"] == ["body", "params", "strategy"] and "'paper'" in err["msg"]
+
         assert c.http.get("/missions/none").status_code == 404
         assert c.http.post("/missions/none/abort", headers=AUTH).status_code == 404
         assert c.http.get("/missions").json() == []

@@ -308,6 +308,17 @@ def test_upload_rejections_name_field_and_reason() -> None:
     assert exc.value.errors[1]["type"] == "robot_not_announced"
 
 
+def test_upload_checks_params_strategy_and_the_package_carries_it() -> None:
+    robots = _live(("r1", ["lift", "sense"]), ("r2", ["lift"]))
+    with pytest.raises(UploadRejected) as exc:
+        validate_upload(MISSION | {"params": {"strategy": "greedy"}}, robots)
+    (err,) = exc.value.errors
+    assert err["loc"] == ["body", "params", "strategy"]
+    assert err["msg"].startswith("params.strategy: ") and "'plan' or 'paper'" in err["msg"]
+    mission, roster = validate_upload(MISSION | {"params": {"strategy": "paper"}}, robots)
+    assert distributed_mission(mission, roster)["params"] == {"strategy": "paper"}
+
+
 def test_unstaffable_looks_at_unachieved_tasks_only() -> None:
     mission = Mission.model_validate(MISSION)
     r1 = RosterEntry(id="r1", capabilities=["lift", "sense"], speed=1.0, start=(0, 0))

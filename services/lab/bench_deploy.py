@@ -1,7 +1,8 @@
 """Deployment benchmarks: real processes on a real Zenoh router (services/devtools/testbed.py).
 
 - `speed`: one mission deployed at 0% loss; wall time from start to completion, against
-  the simulator's steps for the same mission and seed times the tick.
+  the simulator's steps for the same mission, seed and strategy (`--strategy`, default
+  plan; the deployment gets it as the mission's `params.strategy`) times the tick.
 - `latency`: coordination-message latency between two processes on loopback: a real
   Status payload published by one process, decoded by another (the agents' code path:
   reliable publisher, callback that only enqueues, drain, wire decode) and echoed back.
@@ -31,28 +32,33 @@ from typing import Any
 import zenoh
 
 from robot_agent.core.messages import Status
+from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES
+from robot_agent.core.strategy import planner_factory
 from robot_agent.sim.runner import SimConfig, run_sim
 from services.devtools.testbed import ROOT, Testbed, Watch, wait_for
 from services.lab.validator import validate
 from services.protocol import keys
 from services.protocol.deploy_trace import merge
 from services.protocol.fabric import Publishers
-from services.protocol.mission import load_mission, parse_mission
+from services.protocol.mission import parse_mission
 from services.protocol.wire import encode_message
 
 
-def bench_speed(mission_path: Path, tick: float, seed: int) -> dict[str, Any]:
-    spec = load_mission(mission_path).to_spec()
-    sim = run_sim(spec, SimConfig(seed=seed, loss=0.0))
+def bench_speed(
+    mission_path: Path, tick: float, seed: int, strategy: str = DEFAULT_STRATEGY
+) -> dict[str, Any]:
+    mission = json.loads(mission_path.read_text())
+    mission["params"] = {**mission.get("params", {}), "strategy": strategy}
+    spec = parse_mission(mission).to_spec()
+    planner = planner_factory(strategy, spec.team, spec.tasks)
+    sim = run_sim(spec, SimConfig(seed=seed, loss=0.0), planner=planner)
     with tempfile.TemporaryDirectory() as tmp:
         bed = Testbed(Path(tmp))
         try:
             bed.start_team(spec)
             watch = Watch(bed.zsession)
             try:
-                start_at = bed.distribute_and_start(
-                    json.loads(mission_path.read_text()), spec, "bench-speed", tick, seed
-                )
+                start_at = bed.distribute_and_start(mission, spec, "bench-speed", tick, seed)
                 wait_for("mission completion", watch.completed, sim.steps * tick * 4 + 60)
                 wall = time.time() - start_at
                 assert watch.world is not None
@@ -66,6 +72,7 @@ def bench_speed(mission_path: Path, tick: float, seed: int) -> dict[str, Any]:
             bed.close()
     return {
         "mission": spec.name,
+        "strategy": strategy,
         "tick_s": tick,
         "sim_steps": sim.steps,
         "sim_steps_x_tick_s": round(sim.steps * tick, 2),
@@ -248,6 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--mission", default=str(ROOT / "missions" / "construction-9.json"))
     s.add_argument("--tick", type=float, default=0.1)
     s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--strategy", choices=STRATEGIES, default=DEFAULT_STRATEGY)
     lat = sub.add_parser("latency")
     lat.add_argument("--messages", type=int, default=2000)
     lat.add_argument("--rate", type=float, default=200.0, help="messages per second")
@@ -269,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return bench_auth.main()
     if args.what == "speed":
-        result = bench_speed(Path(args.mission), args.tick, args.seed)
+        result = bench_speed(Path(args.mission), args.tick, args.seed, args.strategy)
     elif args.what == "latency":
         result = bench_latency(args.messages, args.rate, args.auth)
     else:
