@@ -56,6 +56,7 @@ def test_a_large_team_completes_over_zenoh_with_the_large_team_protocol(bed: Tes
     region: Zenoh carries them only to the agents hearing the region, whose cores keep
     those of tasks in their neighbourhood."""
     mission = generated_mission(12, 80, seed=3)
+    mission["params"] = {"strategy": "paper"}  # the large-team protocol runs no planner
     spec = parse_mission(mission).to_spec()
     bed.start_team(spec)
     watch = Watch(bed.zsession)
@@ -83,6 +84,7 @@ def test_zenoh_carries_a_large_teams_task_broadcasts_only_to_the_agents_hearing_
     on average, measured; a plain broadcast reaches all).
     The run stops after 15 tasks achieved; its trace so far is valid."""
     mission = generated_mission(12, 400, seed=3)
+    mission["params"] = {"strategy": "paper"}  # the large-team protocol runs no planner
     spec = parse_mission(mission).to_spec()
     regions = Regions(MissionTables(spec.tasks))
     bed.start_team(spec)
