@@ -1,4 +1,9 @@
-"""`mrcf bench mtsp | mrta | quality`: the numbers of docs/quality.md.
+"""`mrcf bench mtsp | mrta | quality | mission | missions`: the numbers of docs/quality.md.
+
+`--strategy plan|paper` (robot_agent.core.model.STRATEGIES): on `mrta`, "plan" runs the
+MRTA planner and "paper" the plain construction cost (`run_mrta(planner="construction")`);
+`mtsp` has only its planner ("paper" is refused: `run_mtsp` has no plain-cost mode);
+`mission` and `missions` run `robot_agent.core.strategy.planner_factory`.
 
 Every mrcf run here is checked by the trace validator (and MTSP tours by
 `instances.tours_problems`); `valid` is false if either finds a problem. The MRTA
@@ -16,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES
 from services.devtools.argtypes import floats, ints
 from services.lab.bench.instances import (
     BENCH_DIR,
@@ -41,7 +47,14 @@ def reference(name: str, m: int, objective: str) -> float | None:
     return minsum_reference(name, m) if objective == "minsum" else minmax_reference(name, m)
 
 
-def bench_mtsp(path: str, m: int, objective: str, loss: float, seeds: int) -> dict[str, Any]:
+def bench_mtsp(
+    path: str, m: int, objective: str, loss: float, seeds: int, strategy: str = DEFAULT_STRATEGY
+) -> dict[str, Any]:
+    if strategy != "plan":
+        raise BenchError(
+            "bench mtsp runs only the plan strategy (its MTSP planner): run_mtsp has no"
+            " plain-cost mode"
+        )
     try:
         inst = read_tsplib(path)
     except InstanceError as exc:
@@ -74,18 +87,24 @@ def bench_mtsp(path: str, m: int, objective: str, loss: float, seeds: int) -> di
 
 
 def bench_mrta(
-    path: str, loss: float, seeds: int, cpsat_time_limit: float = 30.0
+    path: str,
+    loss: float,
+    seeds: int,
+    cpsat_time_limit: float = 30.0,
+    strategy: str = DEFAULT_STRATEGY,
 ) -> dict[str, Any]:
     try:
         inst = read_mrta(path)
     except InstanceError as exc:
         raise BenchError(str(exc)) from None
-    runs = [run_mrta(inst, seed=s, loss=loss) for s in range(max(1, seeds))]
+    planner = {"plan": "mrta", "paper": "construction"}[strategy]
+    runs = [run_mrta(inst, seed=s, loss=loss, planner=planner) for s in range(max(1, seeds))]
     med = statistics.median(r["makespan"] for r in runs)
     ref = inst.optimum
     out: dict[str, Any] = {
         "instance": inst.name,
         "planner": runs[0]["planner"],
+        "strategy": strategy,
         "loss": loss,
         "makespan": med,
         "valid": all(r["valid"] for r in runs),
@@ -236,9 +255,21 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> None:
 def cmd_bench(args: argparse.Namespace) -> int:
     try:
         if args.bench == "mtsp":
-            res = bench_mtsp(args.instance, args.salesmen, args.objective, args.loss, args.seeds)
+            res = bench_mtsp(
+                args.instance, args.salesmen, args.objective, args.loss, args.seeds, args.strategy
+            )
         elif args.bench == "mrta":
-            res = bench_mrta(args.instance, args.loss, args.seeds)
+            res = bench_mrta(args.instance, args.loss, args.seeds, strategy=args.strategy)
+        elif args.bench == "mission":
+            return cmd_mission(args)
+        elif args.bench == "missions":
+            from services.lab.bench.mission_suite import run_suite
+
+            t0 = time.perf_counter()
+            res = run_suite(Path(args.out), args.seeds, args.time_limit)
+            print(f"wrote {args.out}/missions.md, missions.json, missions.png")
+            print(f"wall time {time.perf_counter() - t0:.1f} s")
+            return 0 if all(_suite_valid(r) for r in res["missions"]) else 1
         elif args.bench == "teams":
             from services.lab.bench.teams import run as run_teams
 
@@ -251,7 +282,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
             from services.lab.bench.scale import run as run_scale
             from services.lab.bench.scale import run_larger
 
-            if args.robots is not None:
+            if args.strategy is not None:
+                from services.lab.bench.scale import run_strategies
+
+                res = run_strategies(Path(args.out), args.steps, args.rounds, args.strategy)
+                written = "scale_strategies.json, scale_strategies.png"
+            elif args.robots is not None:
                 res = run_larger(Path(args.out), args.robots, args.steps, args.rounds)
                 written = "scale_larger.json, scale_larger.png"
             else:
@@ -282,6 +318,28 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return 1
     print(json.dumps(res) if args.json else json.dumps(res, indent=2))
     return 0 if res.get("valid", True) else 1
+
+
+def cmd_mission(args: argparse.Namespace) -> int:
+    """`mrcf bench mission`: exactly the keys of `mission_suite.bench_mission` but
+    `detail` with --json, else a readable table."""
+    from services.lab.bench.mission_suite import bench_mission, mission_table
+    from services.protocol.mission import MissionError
+
+    try:
+        res = bench_mission(args.mission, args.loss, args.seeds, args.strategy, args.time_limit)
+    except (MissionError, SolverUnavailable) as exc:
+        print(f"mrcf: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps({k: v for k, v in res.items() if k != "detail"}))
+    else:
+        print(mission_table(res))
+    return 0 if res["valid"] else 1
+
+
+def _suite_valid(row: dict[str, Any]) -> bool:
+    return all(v["valid"] for v in row.values() if isinstance(v, dict) and "valid" in v)
 
 
 def _team_sizes(text: str) -> list[int]:
@@ -326,14 +384,31 @@ def add_parsers(bsub: Any) -> None:
     bm.add_argument("--objective", choices=("minsum", "minmax"), default="minsum")
     bm.add_argument("--loss", type=float, default=0.0)
     bm.add_argument("--seeds", type=int, default=1)
+    bm.add_argument("--strategy", choices=STRATEGIES, default=DEFAULT_STRATEGY)
     bm.add_argument("--json", action="store_true")
     bm.set_defaults(func=cmd_bench)
     br = bsub.add_parser("mrta", help="mrcf on an MRTA precedence instance")
     br.add_argument("--instance", required=True)
     br.add_argument("--loss", type=float, default=0.0)
     br.add_argument("--seeds", type=int, default=1)
+    br.add_argument("--strategy", choices=STRATEGIES, default=DEFAULT_STRATEGY)
     br.add_argument("--json", action="store_true")
     br.set_defaults(func=cmd_bench)
+    bn = bsub.add_parser("mission", help="a strategy on any mission against its CP-SAT optimum")
+    bn.add_argument("--mission", required=True, help="a mission file (missions/*.json)")
+    bn.add_argument("--loss", type=float, default=0.0)
+    bn.add_argument("--seeds", type=_count, default=3)
+    bn.add_argument("--strategy", choices=STRATEGIES, default=DEFAULT_STRATEGY)
+    bn.add_argument("--time-limit", type=float, default=30.0, help="CP-SAT seconds")
+    bn.add_argument("--json", action="store_true")
+    bn.set_defaults(func=cmd_bench)
+    bx = bsub.add_parser(
+        "missions", help="generated and shipped missions, both strategies, table and plot"
+    )
+    bx.add_argument("--out", required=True)
+    bx.add_argument("--seeds", type=_count, default=5)
+    bx.add_argument("--time-limit", type=float, default=10.0, help="CP-SAT seconds per solve")
+    bx.set_defaults(func=cmd_bench)
     bq = bsub.add_parser("quality", help="the whole quality suite, table and plot")
     bq.add_argument("--out", required=True)
     bq.add_argument("--seeds", type=int, default=5)
@@ -356,6 +431,12 @@ def add_parsers(bsub: Any) -> None:
         type=_fit_sizes,
         default=None,
         help="only the constant-density series, at these team sizes (e.g. 200,400,800)",
+    )
+    bs.add_argument(
+        "--strategy",
+        choices=("both", *STRATEGIES),
+        default=None,
+        help="the team and mission series with this strategy (both: plan beside paper)",
     )
     bs.set_defaults(func=cmd_bench)
     bc = bsub.add_parser(

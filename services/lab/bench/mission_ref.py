@@ -270,6 +270,29 @@ def _retime(
     return starts
 
 
+def _static_bound(p: _Problem) -> float:
+    """A lower bound (relative to the offset) that needs no search: the dependency chains,
+    each task starting no earlier than the reqno-th arrival straight from the start."""
+    est: dict[str, float] = {}
+    spec = {r.id: r for r in p.robots}
+
+    def earliest(t: Task) -> float:
+        if t.id not in est:
+            arr = sorted(
+                _float_travel(spec[r], spec[r].start, t.location) for r in p.qualified[t.id]
+            )
+            e = arr[t.reqno - 1] if len(arr) >= t.reqno else math.inf
+            for d in p.hard[t.id]:
+                e = max(e, earliest(by_id[d]) + p.work[d])
+            for d in p.soft[t.id]:
+                e = max(e, earliest(by_id[d]))
+            est[t.id] = e
+        return est[t.id]
+
+    by_id = {t.id: t for t in p.tasks}
+    return max((earliest(t) + p.work[t.id] for t in p.tasks), default=0.0)
+
+
 def _float_travel(r: RobotSpec, a: Point, b: Point) -> float:
     return _dist(a, b) / r.speed
 
@@ -376,8 +399,11 @@ def solve_mission(
     state: StartState | None = None,
     num_workers: int = 2,
     seed: int = 0,
+    hints: Sequence[MissionSchedule] = (),
 ) -> MissionSchedule:
-    """The CP-SAT reference of the module docstring (best schedule, lower bound)."""
+    """The CP-SAT reference of the module docstring (best schedule, lower bound). The
+    best of the greedy schedule and `hints` (valid schedules of the same problem, e.g.
+    `schedule_from_trace` of simulated runs) seeds the search."""
     try:
         from ortools.sat.python import cp_model
     except ImportError:
@@ -389,7 +415,10 @@ def solve_mission(
     if not p.tasks:
         return _schedule(p, {}, float(p.offset), True, "EMPTY", "cpsat", 0.0)
     greedy = greedy_schedule(mission, state)
-    g_routes = {r: list(rt) for r, rt in greedy.routes.items()}
+    for h in hints:
+        if h.makespan < greedy.makespan and not check_mission_schedule(mission, h, state):
+            greedy = h
+    g_routes = {r.id: list(greedy.routes.get(r.id, ())) for r in p.robots}
     g_int = _retime(p, g_routes, _int_travel, SCALE, direct=True)
     horizon = int(max(g_int[t] + p.work[t] * SCALE for t in g_int)) + 1
     spec = {r.id: r for r in p.robots}
@@ -486,10 +515,10 @@ def solve_mission(
     name = solver.status_name(status)
     if status == cp_model.INFEASIBLE:  # cannot be: the greedy schedule is a solution
         raise SolverUnavailable(f"CP-SAT: the model is infeasible ({name})")
-    bound = p.offset + max(0.0, solver.best_objective_bound) / SCALE
+    bound = p.offset + max(_static_bound(p), solver.best_objective_bound / SCALE)
     wall = time.perf_counter() - t0
     if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
-        return _schedule(p, g_routes, bound, False, name, "greedy", wall)
+        return _schedule(p, g_routes, bound, False, name, greedy.solver, wall)
     routes: dict[str, list[str]] = {r.id: [] for r in p.robots}
     for r, arcs in arcs_of.items():
         succ = {i: j for (i, j), lit in arcs.items() if i != j and solver.boolean_value(lit)}
@@ -499,8 +528,53 @@ def solve_mission(
             node = succ[node]
     best = _schedule(p, routes, bound, status == cp_model.OPTIMAL, name, "cpsat", wall)
     if greedy.makespan < best.makespan - EPS:  # only by the rounding, when time ran out
-        return _schedule(p, g_routes, bound, False, name, "greedy", wall)
+        return _schedule(p, g_routes, bound, False, name, greedy.solver, wall)
     return best
+
+
+def schedule_from_trace(
+    mission: MissionSpec, trace: Iterable[Event], state: StartState | None = None
+) -> MissionSchedule | None:
+    """The schedule a completed run executed (from `state`'s step on), as a hint: per
+    task left, reqno robots counted in the work event that achieved it (covering its
+    jointcap), each robot's tasks in the order achieved, re-timed with the continuous
+    model's earliest starts. None when the run did not complete or its orders cannot be
+    re-timed (a robot that joined a task after it had left the task's soft dependant)."""
+    t0 = time.perf_counter()
+    p = _problem(mission, state)
+    caps = {r.id: r.capabilities for r in p.robots}
+    when: dict[str, int] = {}
+    co: dict[str, tuple[str, ...]] = {}
+    for ev in trace:
+        if ev.get("ev") != "work" or int(ev["step"]) < p.offset:
+            continue
+        t = str(ev["task"])
+        task = next((x for x in p.tasks if x.id == t), None)
+        if task is None or t in co or int(ev["progress"]) < task.work:
+            continue
+        counted = sorted(str(r) for r in ev["counted"] if str(r) in caps)
+        pick = next(
+            (
+                c
+                for c in itertools.combinations(counted, task.reqno)
+                if covers([caps[r] for r in c], task.jointcap)
+            ),
+            None,
+        )
+        if pick is None:
+            return None
+        co[t], when[t] = pick, int(ev["step"])
+    if len(co) != len(p.tasks):
+        return None
+    routes = {
+        r.id: sorted((t for t in co if r.id in co[t]), key=lambda t: (when[t], t)) for r in p.robots
+    }
+    try:
+        return _schedule(
+            p, routes, float(p.offset), False, "TRACE", "trace", time.perf_counter() - t0
+        )
+    except ValueError:
+        return None
 
 
 # --- the independent checker ---------------------------------------------------------------

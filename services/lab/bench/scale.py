@@ -40,6 +40,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from robot_agent.core.strategy import STRATEGIES, planner_factory
 from robot_agent.sim.runner import SimConfig, Simulation
 from services.lab.bench_deploy import generated_mission
 from services.protocol.mission import parse_mission
@@ -62,11 +63,17 @@ def measure(
     steps: int,
     seed: int = 1,
     side: float = FIELD,
+    strategy: str = "paper",
 ) -> dict[str, Any]:
-    """One size, in the calling process (run it in a fresh one for the memory figure)."""
+    """One size, in the calling process (run it in a fresh one for the memory figure).
+    `strategy` (robot_agent.core.strategy): "paper" (no planner) or "plan"; building the
+    cores (and their planners) is timed apart, as `setup_s`."""
     spec = parse_mission(generated_mission(robots, tasks, seed, side=side)).to_spec()
 
-    sim = Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False))
+    t0 = time.perf_counter()
+    planner = planner_factory(strategy, spec.team, spec.tasks)
+    sim = Simulation(spec, SimConfig(seed=seed, loss=0.0, record_trace=False), planner=planner)
+    setup = time.perf_counter() - t0
     start = time.perf_counter()
     while not sim.done and sim.now < steps:
         sim.step()
@@ -78,6 +85,8 @@ def measure(
         "robots": robots,
         "tasks": tasks,
         "side": side,
+        "strategy": strategy,
+        "setup_s": round(setup, 3),
         "steps": sim.now,
         "completed": result.completed,
         "wall_s": round(wall, 3),
@@ -193,6 +202,64 @@ def run_larger(out: Path, sizes: list[int], steps: int, rounds: int = 2) -> dict
     (out / "scale_larger.json").write_text(json.dumps(report, indent=2) + "\n")
     _plot_larger(report, out / "scale_larger.png")
     return report
+
+
+def run_strategies(out: Path, steps: int, rounds: int, which: str = "both") -> dict[str, Any]:
+    """`mrcf bench scale --strategy plan|paper|both`: the constant-density team series
+    (10 to 200 robots) and the mission series (50 robots, 250 to 2,000 tasks) with each
+    strategy, wall time per robot-step side by side (`us_per_robot_step`), with the fits.
+    Writes scale_strategies.json and scale_strategies.png."""
+    out.mkdir(parents=True, exist_ok=True)
+    chosen = STRATEGIES if which == "both" else (which,)
+    plan: Plan = {}
+    fits: dict[str, tuple[str, str]] = {}
+    for s in chosen:
+        plan[f"team_series_{s}"] = [
+            (measure, (r, t, steps, 1, dense_side(r), s)) for r, t in TEAM_SERIES
+        ]
+        plan[f"task_series_{s}"] = [(measure, (r, t, steps, 1, FIELD, s)) for r, t in TASK_SERIES]
+        fits[f"ms_per_step_vs_robots_loglog_slope_{s}"] = (f"team_series_{s}", "robots")
+        fits[f"ms_per_step_vs_tasks_loglog_slope_{s}"] = (f"task_series_{s}", "tasks")
+    report: dict[str, Any] = {"steps_per_size": steps, "rounds": max(1, rounds)}
+    report |= _timed(plan, rounds)
+    _with_fits(report, fits)
+    report["us_per_robot_step"] = {
+        series: {
+            f"{r['robots']}x{r['tasks']}": {
+                s: report[f"{series}_{s}"][i]["us_per_robot_step"] for s in chosen
+            }
+            for i, r in enumerate(report[f"{series}_{chosen[0]}"])
+        }
+        for series in ("team_series", "task_series")
+    }
+    (out / "scale_strategies.json").write_text(json.dumps(report, indent=2) + "\n")
+    _plot_strategies(report, chosen, out / "scale_strategies.png")
+    return report
+
+
+def _plot_strategies(report: dict[str, Any], chosen: tuple[str, ...], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, (series, x) in zip(
+        axes, (("team_series", "robots"), ("task_series", "tasks")), strict=True
+    ):
+        for s in chosen:
+            rows = report[f"{series}_{s}"]
+            ax.plot([r[x] for r in rows], [r["us_per_robot_step"] for r in rows], "o-", label=s)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(x)
+        ax.set_ylabel("wall time per robot-step (µs)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"plan beside paper, first {report['steps_per_size']} steps", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def run(out: Path, steps: int, rounds: int = ROUNDS) -> dict[str, Any]:
