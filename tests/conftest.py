@@ -55,6 +55,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_dashboard_browser": (BROWSER, True),
     "test_determinism": (INTEGRATION, False),  # runs under other hash seeds
     "test_domain_mrta": (INTEGRATION, False),
+    "test_plan_strategy": (INTEGRATION, False),
     "test_e2e_deployment": (INTEGRATION, True),
     "test_experiment": (UNIT, False),
     "test_fabric_auth": (INTEGRATION, True),

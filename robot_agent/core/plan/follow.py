@@ -9,10 +9,15 @@ Rules:
   task's site, so the auction overlaps their travel.
 - Repair: a robot not heard for `dead_after` steps, or whose Status says it malfunctions
   (or this robot itself, when it malfunctions), is gone for good. When the set of gone
-  robots grows, the robot repairs the plan (`schedule.repair_plan`): a function of the
-  first plan and the gone robots only, so every robot computes the same repair whenever
-  it learns the same deaths, and no two robots disagree for longer than their detections
-  differ. When the survivors cannot do the rest, the robot falls back.
+  robots grows, the robot plans the mission again for the robots not gone, from the
+  mission's start: tasks known achieved are skipped as they come up, so each robot goes
+  on with the first task of its new list not yet achieved. The repair is a function of
+  the mission and the gone robots only, not of what each robot has heard of the tasks'
+  progress, so every robot computes the same repair whenever it learns the same deaths,
+  and robots disagree only for as long as their detections differ. (A repair from each
+  robot's knowledge of achieved and started tasks did no better on average and split the
+  team into disagreeing plans: docs/quality.md.) When the survivors cannot do some task,
+  the robot falls back.
 - Delays need no repair: the plan fixes orders and coalitions, not times; a late task
   delays its planned successors, which wait for it as the plan says.
 - Off plan: a role held off plan must be seen `grace` checks in a row before the robot
@@ -37,19 +42,11 @@ if TYPE_CHECKING:
     from robot_agent.core.planning import CoreView
 
 
-
-REPAIR_BUDGET = 12_000  # a repair's search effort (tasks x evaluations)
-
-
 @lru_cache(maxsize=256)
 def _plan(
-    robots: tuple[RobotSpec, ...],
-    tasks: tuple[Task, ...],
-    overhead: float,
-    budget: int,
-    keep: tuple[tuple[str, tuple[str, ...]], ...] = (),
+    robots: tuple[RobotSpec, ...], tasks: tuple[Task, ...], overhead: float, budget: int
 ) -> TeamPlan | None:
-    return plan_team(robots, tasks, overhead, budget, dict(keep))
+    return plan_team(robots, tasks, overhead, budget)
 
 
 class TeamPlanner(MrtaPlanner):
@@ -72,6 +69,7 @@ class TeamPlanner(MrtaPlanner):
         self.all_tasks = tuple(tasks)
         self.overhead = overhead
         self.grace = grace
+        self.budget = budget
         self.gone: frozenset[str] = frozenset()
         self.repair_log: list[tuple[int, frozenset[str]]] = []  # (step, gone) per repair
         self._off_for = 0  # consecutive checks that saw a role off plan
@@ -106,34 +104,14 @@ class TeamPlanner(MrtaPlanner):
         return frozenset(gone)
 
     def _repair(self, core: CoreView, gone: frozenset[str]) -> None:
-        """Plan the tasks not known achieved for the robots not gone (module rules)."""
-        achieved = core.achieved
-        left = tuple(t for t in self.all_tasks if t.id not in achieved)
-        started = {
-            t.id
-            for t in left
-            if core.progress.get(t.id, 0) > 0
-            or (t.id in core.views and core.views[t.id].leader is not None)
-        }
-        keep = tuple(
-            (t, tuple(r for r in self.coalition.get(t, ()) if r not in gone))
-            for t in sorted(started)
-        )
-        survivors = []
-        for spec in self.robots:
-            if spec.id in gone:
-                continue
-            at = spec.start
-            for t in self.routes.get(spec.id, ()):
-                if t in achieved or t in started:
-                    at = core.tasks[t].location
-            survivors.append(RobotSpec(spec.id, spec.capabilities, spec.speed, at))
-        new = _plan(tuple(survivors), left, self.overhead, REPAIR_BUDGET, keep) if left else None
+        """The mission planned again for the robots not gone (module rules)."""
+        alive = tuple(r for r in self.robots if r.id not in gone)
+        new = _plan(alive, self.all_tasks, self.overhead, self.budget) if alive else None
         if new is None:
             self._fall_back(core, f"no plan without {', '.join(sorted(gone))}")
             return
         self.gone = gone
-        self.team = tuple(r.id for r in survivors)
+        self.team = tuple(r.id for r in alive)
         self.repair_log.append((core.now, gone))
         self._adopt(new)
         # the failure and stall counts start over under the new plan

@@ -19,8 +19,8 @@ Rules (the mission's semantics, as the simulator executes them):
 - Orders: the priority rule (longest remaining path first: `work + overhead` along hard
   dependencies to the mission's end), then a local search that moves one task to another
   place its dependencies allow, kept when the makespan does not grow. Its moves come from
-  a xorshift seeded from the inputs only, and its budget is a count of schedule
-  evaluations (`budget`), never a clock, so every robot computes the same schedule.
+  a xorshift seeded from the inputs only, and its budget is a count of candidate robots
+  scanned (`budget`), never a clock, so every robot computes the same schedule.
   More budget never gives a worse schedule (anytime: `improve` continues a search).
 - Cost: one evaluation is O(tasks x qualified robots); distances are computed when
   needed, never as a full table, so 2,000 tasks and 200 robots plan in well under a second
@@ -42,7 +42,9 @@ Point = tuple[float, float]
 
 POOL = 3  # robots beyond reqno considered for a joint-skill task (by their start)
 MAX_COMBOS = 64  # coalitions tried per joint-skill task
-DEFAULT_BUDGET = 60_000  # tasks x evaluations: the local search's default effort
+# the local search's effort: candidate robots scanned, summed over the evaluations (one
+# evaluation scans every qualified robot of every task)
+DEFAULT_BUDGET = 400_000
 GREEDY_MAX = 4_000  # tasks x robots up to which the greedy orders are tried too
 
 
@@ -388,8 +390,7 @@ def plan_team(
 ) -> TeamPlan | None:
     """The team schedule of the module rules, or None when the mission has none (a task no
     coalition of this team can do, or cyclic dependencies). `budget` bounds the local
-    search: about `budget / tasks` schedule evaluations. `keep`: robots a task's coalition
-    must include."""
+    search (`DEFAULT_BUDGET`). `keep`: robots a task's coalition must include."""
     prob = Problem.of(robots, tasks, overhead, keep)
     if not prob.robots or not prob.feasible():
         return None
@@ -400,8 +401,7 @@ def plan_team(
     value, _, order = min(scored)
     if math.isinf(value):
         return None
-    evaluations = budget // max(1, prob.n)
+    evaluations = budget // max(1, sum(len(c) for c in prob.capable))
     if evaluations > 0:
         value, order = prob.improve(order, value, evaluations, input_seed(robots, tasks))
     return prob.team_plan(order)
-
