@@ -99,3 +99,12 @@ def test_a_small_generated_mission_end_to_end() -> None:
         robot, k = _kill_choice(spec, trace, row["steps"])
         assert k == max(1, row["steps"] // 3) and robot in {r.id for r in spec.team}
         assert _kill_choice(spec, trace, row["steps"]) == (robot, k)
+
+
+def test_scale_measures_the_plan_strategy_beside_paper() -> None:
+    from services.lab.bench.scale import measure
+
+    rows = {s: measure(robots=6, tasks=20, steps=5, strategy=s) for s in ("plan", "paper")}
+    for s, row in rows.items():
+        assert row["strategy"] == s and row["steps"] == 5
+        assert row["us_per_robot_step"] > 0 and row["setup_s"] >= 0
