@@ -2,7 +2,8 @@
 
 Rules:
 - While its auction is open the auctioneer re-broadcasts its Offer every step and
-  collects bids (a bidder that took up another role since is void). At `closes_at` it
+  collects bids (a bidder that took up another role since is void). At `closes_at` (or
+  sooner or later, when a planner says so: `Planner.auction_closes`) it
   awards the task to the cheapest bidders that cover it (`auction.py`), itself included
   when it bid; the auctioneer's role ends when it awards (*): Accepts go to the leader
   named in the award.
@@ -28,7 +29,11 @@ if TYPE_CHECKING:
 
 
 def step(core: RobotCore, a: Auctioneering) -> None:
-    if core.now < a.closes_at:
+    due = core.now >= a.closes_at
+    planner = core.planner
+    if not (due if planner is None else planner.auction_closes(core, a.task, a.bids, due)):
+        if due:
+            a.closes_at = core.now + 1  # the planner keeps it open: bidders wait on
         core.fx.send(Offer(core.id, a.task, a.closes_at))
         return
     task = core.tasks[a.task]

@@ -79,3 +79,11 @@ class Planner(Protocol):
         """Where the robot should wait, without executing, while it holds no role or
         auctions: e.g. its next planned task's site. None: stay where it is."""
         ...
+
+    def auction_closes(
+        self, core: CoreView, task: str, bidders: Collection[str], due: bool
+    ) -> bool:
+        """Whether this robot's open auction of `task` closes now. `due`: its window is
+        over (the paper's rule: close then). A planner may close it sooner (the planned
+        coalition has bid) or keep it open longer (it has not, yet)."""
+        ...

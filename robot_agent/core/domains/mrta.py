@@ -35,7 +35,7 @@ Rules (multi-robot task allocation with coalitions and precedence, makespan obje
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from typing import TYPE_CHECKING
 
 from robot_agent.core.cost import construction_cost
@@ -141,6 +141,11 @@ class MrtaPlanner:
             return None
         t = self._next(core)
         return core.tasks[t].location if t is not None else None
+
+    def auction_closes(
+        self, core: CoreView, task: str, bidders: Collection[str], due: bool
+    ) -> bool:
+        return due
 
     # -- helpers
 

@@ -22,7 +22,7 @@ achieved or taken, other robots' positions from their Status, who went silent):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
@@ -90,6 +90,11 @@ class MtspPlanner:
 
     def observe(self, core: CoreView) -> None:
         """Nothing to do eagerly: the plan is repaired lazily when a cost is asked."""
+
+    def auction_closes(
+        self, core: CoreView, task: str, bidders: Collection[str], due: bool
+    ) -> bool:
+        return due
 
     # -- planning
 

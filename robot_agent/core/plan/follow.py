@@ -18,6 +18,11 @@ Rules:
   robot's knowledge of achieved and started tasks did no better on average and split the
   team into disagreeing plans: docs/quality.md.) When the survivors cannot do some task,
   the robot falls back.
+- Auctions (`auction_closes`): an auction of a planned task closes as soon as its planned
+  coalition has bid (no other bidder would be chosen), and stays open up to `extend`
+  steps past its window while it has not: a lost bid is sent again at the next Offer
+  instead of the auction being cancelled and backed off (an exponential back-off that
+  breaks the symmetry of rival auctioneers, which a plan's single opener does not have).
 - Delays need no repair: the plan fixes orders and coalitions, not times; a late task
   delays its planned successors, which wait for it as the plan says.
 - Off plan: a role held off plan must be seen `grace` checks in a row before the robot
@@ -29,7 +34,7 @@ Rules:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
@@ -62,6 +67,7 @@ class TeamPlanner(MrtaPlanner):
         stall_after: int = 40,
         max_failed: int = 12,
         grace: int = 10,
+        extend: int = 8,
         budget: int = DEFAULT_BUDGET,
     ) -> None:
         self._setup(me, team, dead_after, stall_after, max_failed)
@@ -70,11 +76,33 @@ class TeamPlanner(MrtaPlanner):
         self.overhead = overhead
         self.grace = grace
         self.budget = budget
+        self.extend = extend
+        self._due: dict[str, int] = {}  # task -> when my auction of it was first due
         self.gone: frozenset[str] = frozenset()
         self.repair_log: list[tuple[int, frozenset[str]]] = []  # (step, gone) per repair
         self._off_for = 0  # consecutive checks that saw a role off plan
         self.first = _plan(self.robots, self.all_tasks, overhead, budget)
         self._adopt(self.first)
+
+    def auction_closes(
+        self, core: CoreView, task: str, bidders: Collection[str], due: bool
+    ) -> bool:
+        """Close as soon as the planned coalition has bid (no one else would be chosen);
+        until then keep the auction open up to `extend` steps past its window, so that
+        lost bids are sent again rather than the auction cancelled and backed off."""
+        if self.fallback is not None:
+            return due
+        members = self.coalition.get(task)
+        if members is not None and set(members) <= set(bidders):
+            self._due.pop(task, None)
+            return True
+        if not due:
+            return False
+        since = self._due.setdefault(task, core.now)
+        if core.now - since < self.extend:
+            return False
+        del self._due[task]
+        return True
 
     def _check(self, core: CoreView) -> None:
         """Once a step: repair when more robots are gone; fall back when the team keeps
