@@ -26,6 +26,7 @@ from services.lab.experiment import (
     print_summary,
     run_grid,
     run_seed,
+    strategy_of,
     summarize,
     write_results,
 )
@@ -256,12 +257,14 @@ class _FakeSim:
 
     def __init__(self) -> None:
         self.calls: list[SimConfig] = []
+        self.planners: list[object] = []
         self.results: list[SimResult] = []
 
     def __call__(
         self, mission: MissionSpec, config: SimConfig, planner: object = None
     ) -> SimResult:
         self.calls.append(config)
+        self.planners.append(planner)
         steps = 100 + int(100 * config.loss) + 7 * len(config.kills) + config.seed
         trace: list[dict[str, Any]] = [
             {"ev": "start", "step": 0, "loss": config.loss},
@@ -318,6 +321,27 @@ def test_run_grid_serial_order_and_count(fake_sim: _FakeSim) -> None:
     ]
     assert grid.wall_s > 0
     assert grid.runs_per_s > 0
+
+
+def test_the_strategy_asked_else_the_missions_else_plan() -> None:
+    spec = _spec()
+    assert strategy_of(spec) == "plan"
+    assert strategy_of(spec, "paper") == "paper"
+    paper = MissionSpec(spec.name, spec.tasks, spec.team, strategy="paper")
+    assert strategy_of(paper) == "paper" and strategy_of(paper, "plan") == "plan"
+    with pytest.raises(ValueError, match="use one of plan, paper"):
+        strategy_of(spec, "greedy")
+
+
+def test_every_run_gets_the_strategys_planners(fake_sim: _FakeSim) -> None:
+    grid = run_grid("toy.json", [0.0, 0.3], [0, 1], [0], workers=1, progress=False)
+    assert grid.strategy == "plan" and len(fake_sim.planners) == 4
+    assert all(callable(p) for p in fake_sim.planners)
+    fake_sim.planners.clear()
+    grid = run_grid(
+        "toy.json", [0.0, 0.3], [0, 1], [0], workers=1, progress=False, strategy="paper"
+    )
+    assert grid.strategy == "paper" and fake_sim.planners == [None] * 4
 
 
 @pytest.mark.parametrize(
