@@ -265,11 +265,14 @@ class MrtaPlanner:
         else:
             self._still = 0
         self._sig = sig
+        limit = self._stall_limit(core)
+        return f"no progress for {limit} steps" if self._still >= limit else None
+
+    def _stall_limit(self, core: CoreView) -> int:
         # never shorter than the core's longest back-off after cancelled auctions
         # (1 + 16 * max_backoff) plus an auction: a retried auction is not a stall
         p = core.params
-        limit = max(self.stall_after, 2 + 16 * p.max_backoff + p.auction_window)
-        return f"no progress for {limit} steps" if self._still >= limit else None
+        return max(self.stall_after, 2 + 16 * p.max_backoff + p.auction_window)
 
     def _signature(self, core: CoreView) -> object:
         """The team's progress as this robot knows it. Roles held on one's next planned

@@ -9,15 +9,20 @@ Rules:
   task's site, so the auction overlaps their travel.
 - Repair: a robot not heard for `dead_after` steps, or whose Status says it malfunctions
   (or this robot itself, when it malfunctions), is gone for good. When the set of gone
-  robots grows, the robot plans the mission again for the robots not gone, from the
-  mission's start: tasks known achieved are skipped as they come up, so each robot goes
-  on with the first task of its new list not yet achieved. The repair is a function of
-  the mission and the gone robots only, not of what each robot has heard of the tasks'
-  progress, so every robot computes the same repair whenever it learns the same deaths,
-  and robots disagree only for as long as their detections differ. (A repair from each
-  robot's knowledge of achieved and started tasks did no better on average and split the
-  team into disagreeing plans: docs/quality.md.) When the survivors cannot do some task,
-  the robot falls back.
+  robots grows, the robot plans the tasks not known achieved for the robots not gone:
+  each survivor starts at the site of the last task of its planned list known achieved
+  (else its start), and the ready tasks (hard dependencies achieved: they may be running)
+  keep their planned coalitions without the gone robots. Those inputs are the plan and
+  facts every robot learns within a few steps (who is gone, what is achieved), not
+  positions or progress heard by message, so robots that detect a death at about the same
+  time compute the same repair. Planning the whole mission again from its start instead
+  (a function of the deaths only, so always the same repair) did worse on average: it
+  sends robots back to tasks the team is long past (docs/quality.md).
+- Resync: robots that repaired from different knowledge follow different plans, and may
+  wait for each other. A robot that has repaired and sees no progress for RESYNC_AFTER
+  steps plans again from what it knows then (up to MAX_RESYNC times): in a stall nobody
+  moves and nothing is achieved, so every robot knows the same positions and
+  achievements, and they compute the same plan.
 - Auctions (`auction_closes`): an auction of a planned task closes as soon as its planned
   coalition has bid (no other bidder would be chosen), and stays open up to `extend`
   steps past its window while it has not: a lost bid is sent again at the next Offer
@@ -49,9 +54,17 @@ if TYPE_CHECKING:
 
 @lru_cache(maxsize=256)
 def _plan(
-    robots: tuple[RobotSpec, ...], tasks: tuple[Task, ...], overhead: float, budget: int
+    robots: tuple[RobotSpec, ...],
+    tasks: tuple[Task, ...],
+    overhead: float,
+    budget: int,
+    keep: tuple[tuple[str, tuple[str, ...]], ...] = (),
 ) -> TeamPlan | None:
-    return plan_team(robots, tasks, overhead, budget)
+    return plan_team(robots, tasks, overhead, budget, dict(keep))
+
+
+MAX_RESYNC = 3  # replans after a stall, per robot
+RESYNC_AFTER = 20  # steps of a stall after a repair before the robot replans
 
 
 class TeamPlanner(MrtaPlanner):
@@ -81,6 +94,7 @@ class TeamPlanner(MrtaPlanner):
         self.gone: frozenset[str] = frozenset()
         self.repair_log: list[tuple[int, frozenset[str]]] = []  # (step, gone) per repair
         self._off_for = 0  # consecutive checks that saw a role off plan
+        self._resyncs = 0
         self.first = _plan(self.robots, self.all_tasks, overhead, budget)
         self._adopt(self.first)
 
@@ -120,6 +134,19 @@ class TeamPlanner(MrtaPlanner):
         if reason is not None and self._off_for >= self.grace:
             self._fall_back(core, reason)
 
+    def _stall_limit(self, core: CoreView) -> int:
+        if self.gone and self._resyncs < MAX_RESYNC:
+            return RESYNC_AFTER
+        return super()._stall_limit(core)
+
+    def _stall(self, core: CoreView) -> str | None:
+        reason = super()._stall(core)
+        if reason is not None and self.gone and self._resyncs < MAX_RESYNC:
+            self._resyncs += 1  # repaired plans that disagree deadlock: replan alike
+            self._repair(core, self.gone, stalled=True)
+            return None
+        return reason
+
     def _gone_now(self, core: CoreView) -> frozenset[str]:
         now, last = core.now, core.robots_last
         gone = set(self.gone)
@@ -131,17 +158,37 @@ class TeamPlanner(MrtaPlanner):
                 gone.add(r)
         return frozenset(gone)
 
-    def _repair(self, core: CoreView, gone: frozenset[str]) -> None:
-        """The mission planned again for the robots not gone (module rules)."""
-        alive = tuple(r for r in self.robots if r.id not in gone)
-        new = _plan(alive, self.all_tasks, self.overhead, self.budget) if alive else None
-        if new is None:
+    def _repair(self, core: CoreView, gone: frozenset[str], stalled: bool = False) -> None:
+        """Plan the tasks not known achieved for the robots not gone (module rules)."""
+        achieved = core.achieved
+        left = tuple(t for t in self.all_tasks if t.id not in achieved)
+        keep: tuple[tuple[str, tuple[str, ...]], ...] = ()
+        if not stalled:  # the ready tasks keep their coalitions (they may be running)
+            keep = tuple(
+                (t.id, tuple(r for r in self.coalition[t.id] if r not in gone))
+                for t in left
+                if t.id in self.coalition and all(d in achieved for d in t.hard_deps)
+            )
+        alive = []
+        for spec in self.robots:
+            if spec.id in gone:
+                continue
+            at = spec.start  # where the plan last put it
+            for t in self.routes.get(spec.id, ()):
+                if t in achieved:
+                    at = core.tasks[t].location
+            if stalled:  # nobody moves: every robot knows the same positions
+                at = core.position if spec.id == self.me else core.positions.get(spec.id, at)
+            alive.append(RobotSpec(spec.id, spec.capabilities, spec.speed, at))
+        new = _plan(tuple(alive), left, self.overhead, self.budget, keep) if alive else None
+        if new is None and left:
             self._fall_back(core, f"no plan without {', '.join(sorted(gone))}")
             return
         self.gone = gone
         self.team = tuple(r.id for r in alive)
         self.repair_log.append((core.now, gone))
-        self._adopt(new)
+        if new is not None:
+            self._adopt(new)
         # the failure and stall counts start over under the new plan
         self._still, self._sig, self._off_for = 0, None, 0
         self._failed, self._failed_task = 0, None
