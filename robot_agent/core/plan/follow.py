@@ -63,6 +63,8 @@ def _plan(
     return plan_team(robots, tasks, overhead, budget, dict(keep))
 
 
+REPAIR_BUDGET = 50_000  # a repair's search (`schedule.DEFAULT_BUDGET`): a mission is
+# repaired in many states, planned first in one
 MAX_RESYNC = 3  # replans after a stall, per robot
 RESYNC_AFTER = 20  # steps of a stall after a repair before the robot replans
 
@@ -180,7 +182,7 @@ class TeamPlanner(MrtaPlanner):
             if stalled:  # nobody moves: every robot knows the same positions
                 at = core.position if spec.id == self.me else core.positions.get(spec.id, at)
             alive.append(RobotSpec(spec.id, spec.capabilities, spec.speed, at))
-        new = _plan(tuple(alive), left, self.overhead, self.budget, keep) if alive else None
+        new = _plan(tuple(alive), left, self.overhead, REPAIR_BUDGET, keep) if alive else None
         if new is None and left:
             self._fall_back(core, f"no plan without {', '.join(sorted(gone))}")
             return
