@@ -208,8 +208,13 @@ class Problem:
                     best_val, best = val, list(cand)
         return best_val, best
 
-    def team_plan(self, order: Sequence[int]) -> TeamPlan:
-        span, chosen, start = self.sgs(order)
+    def team_plan(
+        self,
+        order: Sequence[int],
+        scheduled: tuple[float, list[tuple[int, ...]], list[float]] | None = None,
+    ) -> TeamPlan:
+        """The plan of this order (`scheduled`: its `sgs` result, if at hand)."""
+        span, chosen, start = scheduled if scheduled is not None else self.sgs(order)
         routes: dict[str, list[str]] = {r.id: [] for r in self.robots}
         for i in order:
             for k in chosen[i]:
@@ -397,11 +402,12 @@ def plan_team(
     starts = [prob.priority_order()]
     if prob.n * len(prob.robots) <= GREEDY_MAX:
         starts += [prob.dispatch(f, t) for f in (True, False) for t in (True, False)]
-    scored = [(prob.sgs(o)[0], k, o) for k, o in enumerate(starts) if o]
-    value, _, order = min(scored)
-    if math.isinf(value):
+    scored = [(prob.sgs(o), k, o) for k, o in enumerate(starts) if o]
+    best, _, order = min(scored, key=lambda x: (x[0][0], x[1]))
+    if math.isinf(best[0]):
         return None
     evaluations = budget // max(1, sum(len(c) for c in prob.capable))
-    if evaluations > 0:
-        value, order = prob.improve(order, value, evaluations, input_seed(robots, tasks))
+    if evaluations < 2:  # no room to search: the construction's schedule
+        return prob.team_plan(order, best)
+    _, order = prob.improve(order, best[0], evaluations, input_seed(robots, tasks))
     return prob.team_plan(order)
