@@ -38,6 +38,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_bench_mission": (UNIT, False),
     "test_bench_missions": (INTEGRATION, False),  # runs mrcf bench mission
     "test_bench_mrta_solvers": (UNIT, False),
+    "test_bench_planner": (UNIT, False),
     "test_bench_readers": (UNIT, False),
     "test_bench_scale": (UNIT, False),
     "test_bench_teams": (UNIT, False),

@@ -270,6 +270,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
             print(f"wrote {args.out}/missions.md, missions.json, missions.png")
             print(f"wall time {time.perf_counter() - t0:.1f} s")
             return 0 if all(_suite_valid(r) for r in res["missions"]) else 1
+        elif args.bench == "planner":
+            from services.lab.bench.planner import markdown
+            from services.lab.bench.planner import run as run_planner
+
+            rows = run_planner(Path(args.root), rounds=args.rounds)
+            print(json.dumps(rows) if args.json else markdown(rows))
+            return 0
         elif args.bench == "teams":
             from services.lab.bench.teams import run as run_teams
 
@@ -415,6 +422,11 @@ def add_parsers(bsub: Any) -> None:
     bq.add_argument("--time-limit", type=float, default=10.0, help="OR-Tools seconds")
     bq.add_argument("--m", default="2,3,5,7")
     bq.set_defaults(func=cmd_bench)
+    bp = bsub.add_parser("planner", help="the plan strategy's solver: CPU time and makespan")
+    bp.add_argument("--rounds", type=_count, default=3, help="runs per size; fastest counts")
+    bp.add_argument("--root", default=".", help="the repository (for missions/)")
+    bp.add_argument("--json", action="store_true")
+    bp.set_defaults(func=cmd_bench)
     bt = bsub.add_parser("teams", help="large teams under loss and a kill: completion, steps")
     bt.add_argument("--robots", type=_team_sizes, default=[30, 60, 120], help="e.g. 30,60,120")
     bt.add_argument("--loss", type=_losses, default=[0.0, 0.3, 0.5], help="e.g. 0,0.3,0.5")
