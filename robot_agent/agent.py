@@ -286,12 +286,13 @@ class Agent:
         strategy = mission.params.strategy or DEFAULT_STRATEGY
         team = [r.to_core() for r in package.roster]
         planner = planner_factory(strategy, team, tasks)
+        try:
+            mine = planner(spec) if planner is not None else None
+        except (ArithmeticError, ValueError) as exc:  # a mission it cannot plan: refused
+            detail = f"the {strategy} strategy cannot plan it: {type(exc).__name__}: {exc}"
+            return self._nack(package.mission_id, "mission", detail)
         core = RobotCore(
-            spec,
-            tables,
-            random.Random(f"{package.seed}:{spec.id}"),
-            planner=planner(spec) if planner is not None else None,
-            roster=roster,
+            spec, tables, random.Random(f"{package.seed}:{spec.id}"), planner=mine, roster=roster
         )
         hearing = RegionHearing(package.mission_id, tables) if core.scoped else None
         self.drop.rng = random.Random(f"netem:{package.seed}:{spec.id}")

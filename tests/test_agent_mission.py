@@ -73,3 +73,21 @@ def test_a_bad_strategy_in_the_package_is_refused(tmp_path: Path) -> None:
     team = list(load_mission(MISSION).to_spec().team)
     ack = _agent(team[0], tmp_path)._mission(_package({"strategy": "greedy"}, team))
     assert not ack.ok and "params.strategy" in ack.detail
+
+
+def test_a_mission_the_planner_cannot_plan_is_refused_not_a_crash(tmp_path: Path) -> None:
+    team = list(load_mission(MISSION).to_spec().team)
+    agent = _agent(team[0], tmp_path)
+    far = [RobotSpec(r.id, r.capabilities, r.speed, (-1e308, -1e308)) for r in team]
+    doc = json.loads(MISSION.read_text())
+    doc.pop("team")
+    for t in doc["tasks"]:
+        t["location"] = [1e308, 1e308]
+    entries = [RosterEntry.of(r) for r in far]
+    payload = encode(MissionPackage(mission_id="m-far", mission=doc, roster=entries, tick_s=0.1))
+    try:
+        ack = agent._mission(payload)
+    except (ArithmeticError, ValueError) as exc:  # pragma: no cover - the failure this guards
+        pytest.fail(f"the agent raised {exc!r}")
+    if not ack.ok:  # the planner could not plan it (an overflow): a nack naming the strategy
+        assert "plan strategy cannot plan it" in ack.detail and agent.run is None
