@@ -74,6 +74,13 @@ def test_no_plan_when_no_coalition_can_do_a_task() -> None:
     assert plan_team(team, (two,)) is None
 
 
+def test_distances_beyond_integers_give_no_plan_and_the_planner_falls_back() -> None:
+    team = (RobotSpec.of("a", ["x"], 1.0, (-1e308, -1e308)),)
+    far = (Task("t", "k", frozenset(), 1, (1e308, 1e308), 3),)
+    assert plan_team(team, far) is None  # an overflow, not an exception
+    assert TeamPlanner("a", team, far).fallback == "no plan"
+
+
 def test_soft_and_hard_dependencies_and_joint_skills_are_planned() -> None:
     team = (
         RobotSpec.of("a", ["x"], 1.0, (0, 0)),

@@ -267,7 +267,10 @@ class _State:
         ready: list[tuple[float, int, int]] = []
         for k in prob.capable[i]:
             f = free[k]
-            a = f + ceil(dist(pos[k], loc) / speed[k] - 1e-9)
+            d = dist(pos[k], loc) / speed[k]
+            # a distance too large for an integer (coordinates near the float limit):
+            # infinite, and the plan with it (no plan: the robots fall back)
+            a = f + (ceil(d - 1e-9) if d < 1e15 else math.inf)
             ready.append((a if a > f + oh else f + oh, len(ready), k))
         best = _coalition(prob, t, ready, prob.keep[i])
         if best is None:
