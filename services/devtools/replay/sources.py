@@ -22,7 +22,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
@@ -35,6 +35,9 @@ from services.protocol.wire import RosterEntry
 ROOT = Path(__file__).resolve().parents[3]
 DEFAULT_TICK_S = 0.1
 _SUFFIX = re.compile(r"-[0-9a-f]{8}$")
+
+if TYPE_CHECKING:
+    from robot_agent.sim.runner import PlannerFactory, SimConfig
 
 
 class ReplayError(Exception):
@@ -189,8 +192,11 @@ def load_source(
 
 
 def resimulate(spec: core.MissionSpec, trace: Sequence[Event]) -> Counters | None:
-    """Per-step message counters from running the simulator again, if it reproduces `trace`."""
-    from robot_agent.sim.runner import SimConfig, Simulation
+    """Per-step message counters from running the simulator again, if it reproduces `trace`
+    with one of the strategies (the mission's first; a trace does not name its own)."""
+    from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES
+    from robot_agent.core.strategy import planner_factory
+    from robot_agent.sim.runner import SimConfig
 
     start, end = trace[0], trace[-1]
     if start.get("ev") != "start" or end.get("ev") != "end" or "seed" not in start:
@@ -206,7 +212,24 @@ def resimulate(spec: core.MissionSpec, trace: Sequence[Event]) -> Counters | Non
             max_steps=int(end["step"]),
             record_poses=any(e["ev"] == "pose" for e in trace),
         )
-        sim = Simulation(spec, config)
+    except (ValueError, KeyError, TypeError):
+        return None
+    first = spec.strategy or DEFAULT_STRATEGY
+    wanted = json.loads(json.dumps(list(trace)))
+    for strategy in sorted(STRATEGIES, key=lambda s: s != first):
+        counters = _rerun(spec, config, planner_factory(strategy, spec.team, spec.tasks), wanted)
+        if counters is not None:
+            return counters
+    return None
+
+
+def _rerun(
+    spec: core.MissionSpec, config: SimConfig, planner: PlannerFactory | None, wanted: list[Any]
+) -> Counters | None:
+    from robot_agent.sim.runner import Simulation
+
+    try:
+        sim = Simulation(spec, config, planner=planner)
     except (ValueError, KeyError, TypeError):
         return None
     robots = sim.order
@@ -226,8 +249,7 @@ def resimulate(spec: core.MissionSpec, trace: Sequence[Event]) -> Counters | Non
         counters.received.append([received[r] for r in robots])
         counters.dropped.append(sim.network.dropped)
     sim.result()
-    again = json.loads(json.dumps(sim.trace))
-    if again != json.loads(json.dumps(list(trace))):
+    if json.loads(json.dumps(sim.trace)) != wanted:
         return None
     if not counters.dropped:
         counters.sent.append([0] * len(robots))
