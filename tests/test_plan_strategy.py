@@ -81,6 +81,15 @@ def test_distances_beyond_integers_give_no_plan_and_the_planner_falls_back() -> 
     assert TeamPlanner("a", team, far).fallback == "no plan"
 
 
+def test_priority_breaks_ties() -> None:
+    team = (RobotSpec.of("a", ["x"], 1.0, (0, 0)),)
+    low = Task("low", "k", frozenset(), 1, (0.0, 0.0), 3)
+    high = Task("high", "k", frozenset(), 1, (0.0, 0.0), 3, priority=5)
+    for tasks in ((low, high), (high, low)):
+        plan = plan_team(team, tasks, budget=0)
+        assert plan is not None and plan.route("a") == ("high", "low")
+
+
 def test_soft_and_hard_dependencies_and_joint_skills_are_planned() -> None:
     team = (
         RobotSpec.of("a", ["x"], 1.0, (0, 0)),

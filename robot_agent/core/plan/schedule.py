@@ -17,11 +17,14 @@ Rules (the mission's semantics, as the simulator executes them):
   starts, the robots with fewer capabilities (so versatile robots stay free for the tasks
   only they can do), then the lower id.
 - Orders: the priority rule (longest remaining path first: `work + overhead` along hard
-  dependencies to the mission's end), then a local search that moves one task to another
-  place its dependencies allow, kept when the makespan does not grow. Its moves come from
-  a xorshift seeded from the inputs only, and its budget is a count of candidate robots
-  scanned (`budget`), never a clock, so every robot computes the same schedule.
-  More budget never gives a worse schedule (anytime: `improve` continues a search).
+  dependencies to the mission's end; then the task's `priority`) and, for missions small
+  enough, four greedy dispatches (the ready task that starts or finishes first; ties by
+  the remaining path or not, then `priority`); the best of them, then a local search that
+  moves one task to another place its dependencies allow, kept when the makespan does not
+  grow. Its moves come from a xorshift seeded from the inputs only, and its budget is a
+  count of candidate robots scanned (`budget`), never a clock, so every robot computes
+  the same schedule. More budget never gives a worse schedule (anytime: the search only
+  keeps improvements). `priority` only breaks ties: the objective is the makespan.
 - Cost: one evaluation is O(tasks x qualified robots); distances are computed when
   needed, never as a full table, so 2,000 tasks and 200 robots plan in well under a second
   (`docs/quality.md`).
@@ -110,15 +113,16 @@ class Problem:
         return True
 
     def priority_order(self) -> list[int]:
-        """Dependencies first; among the ready tasks the longest remaining path first."""
+        """Dependencies first; among the ready tasks the longest remaining path first, then
+        the higher `priority`."""
         n = self.n
         indeg = [len({*self.hard[i], *self.soft[i]}) for i in range(n)]
-        key = [(-self.tail[i], i) for i in range(n)]
+        key = [(-self.tail[i], -self.tasks[i].priority, i) for i in range(n)]
         heap = [key[i] for i in range(n) if indeg[i] == 0]
         heapq.heapify(heap)
         out: list[int] = []
         while heap:
-            i = heapq.heappop(heap)[1]
+            i = heapq.heappop(heap)[2]
             out.append(i)
             for s in self.succ[i]:
                 indeg[s] -= 1
@@ -139,15 +143,15 @@ class Problem:
 
     def dispatch(self, by_finish: bool, by_tail: bool) -> list[int]:
         """The greedy order: repeatedly the ready task that starts (or finishes) first
-        (ties: the longest remaining path if `by_tail`, then the index). [] when a task
-        finds no coalition."""
+        (ties: the longest remaining path if `by_tail`, the higher `priority`, the index).
+        [] when a task finds no coalition."""
         n = self.n
         state = _State(self)
         indeg = [len({*self.hard[i], *self.soft[i]}) for i in range(n)]
         ready = {i for i in range(n) if indeg[i] == 0}
         out: list[int] = []
         while ready:
-            best: tuple[float, float, int] | None = None
+            best: tuple[float, float, int, int] | None = None
             for i in sorted(ready):
                 at = state.earliest(i)
                 if at is None:
@@ -155,12 +159,13 @@ class Problem:
                 key = (
                     at[0] + (self.tasks[i].work if by_finish else 0.0),
                     -self.tail[i] if by_tail else 0.0,
+                    -self.tasks[i].priority,
                     i,
                 )
                 if best is None or key < best:
                     best = key
             assert best is not None
-            i = best[2]
+            i = best[3]
             state.place(i)
             out.append(i)
             ready.discard(i)
