@@ -30,6 +30,7 @@ from functools import lru_cache
 from itertools import combinations
 
 from robot_agent.core.model import RobotSpec, Task, covers
+from robot_agent.core.plan.search import fnv1a, improve_order
 
 Point = tuple[float, float]
 
@@ -336,51 +337,22 @@ class _Problem:
         self, order: list[int], value: float, iterations: int, seed: int
     ) -> tuple[float, list[int]]:
         """Move one task to another place its dependencies allow; keep the move when the
-        makespan does not grow. A fixed number of moves, xorshift-driven."""
+        makespan does not grow. A fixed number of moves, xorshift-driven (`plan.search`)."""
         n = self.n
-        if n < 2:
-            return value, order
         succ: list[set[int]] = [set() for _ in range(n)]
         for i in range(n):
             for p in (*self.hard[i], *self.soft[i]):
                 succ[p].add(i)
-        state = seed or 0x9E3779B97F4A7C15
-        best_val, best = value, list(order)
-        cur_val, cur = value, list(order)
-        for _ in range(iterations):
-            state ^= (state << 13) & 0xFFFFFFFFFFFFFFFF
-            state ^= state >> 7
-            state ^= (state << 17) & 0xFFFFFFFFFFFFFFFF
-            a = state % n
-            b = (state >> 20) % n
-            if a == b:
-                continue
-            task = cur[a]
-            rest = cur[:a] + cur[a + 1 :]
-            preds = {*self.hard[task], *self.soft[task]}
-            lo = max((k + 1 for k, t in enumerate(rest) if t in preds), default=0)
-            hi = min((k for k, t in enumerate(rest) if t in succ[task]), default=len(rest))
-            if hi < lo:
-                continue
-            b = lo + b % (hi - lo + 1)
-            cand = [*rest[:b], task, *rest[b:]]
-            val, _ = self.sgs(cand)
-            if val <= cur_val + 1e-9:
-                cur_val, cur = val, cand
-                if val < best_val - 1e-9:
-                    best_val, best = val, list(cand)
-        return best_val, best
+        preds = [frozenset({*self.hard[i], *self.soft[i]}) for i in range(n)]
+        return improve_order(order, value, iterations, seed, preds, succ, lambda o: self.sgs(o)[0])
 
 
 def _seed(robots: tuple[RobotSpec, ...], tasks: tuple[Task, ...]) -> int:
     """FNV-1a over the inputs' text: the same seed in every process (no hash seed)."""
-    text = repr([(r.id, sorted(r.capabilities), r.start, r.speed) for r in robots]) + repr(
-        [(t.id, t.location, t.work, t.reqno, sorted(t.jointcap)) for t in tasks]
+    return fnv1a(
+        repr([(r.id, sorted(r.capabilities), r.start, r.speed) for r in robots])
+        + repr([(t.id, t.location, t.work, t.reqno, sorted(t.jointcap)) for t in tasks])
     )
-    h = 0xCBF29CE484222325
-    for ch in text.encode():
-        h = ((h ^ ch) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
-    return h
 
 
 @lru_cache(maxsize=32)

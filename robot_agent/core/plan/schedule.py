@@ -40,6 +40,7 @@ from itertools import combinations
 
 from robot_agent.core.domains.makespan import TeamPlan
 from robot_agent.core.model import RobotSpec, Task, covers
+from robot_agent.core.plan.search import fnv1a, improve_order
 
 Point = tuple[float, float]
 
@@ -180,38 +181,10 @@ class Problem:
     def improve(
         self, order: list[int], value: float, evaluations: int, seed: int
     ) -> tuple[float, list[int]]:
-        """Local search: move one task to another place its dependencies allow; keep the
-        move when the makespan does not grow. `evaluations` schedules, xorshift-driven."""
-        n = self.n
-        if n < 2:
-            return value, order
-        state = seed or 0x9E3779B97F4A7C15
-        best_val, best = value, list(order)
-        cur_val, cur = value, list(order)
-        for _ in range(evaluations):
-            state ^= (state << 13) & 0xFFFFFFFFFFFFFFFF
-            state ^= state >> 7
-            state ^= (state << 17) & 0xFFFFFFFFFFFFFFFF
-            a = state % n
-            b = (state >> 20) % n
-            if a == b:
-                continue
-            task = cur[a]
-            rest = cur[:a] + cur[a + 1 :]
-            preds = {*self.hard[task], *self.soft[task]}
-            succ = set(self.succ[task])
-            lo = max((k + 1 for k, x in enumerate(rest) if x in preds), default=0)
-            hi = min((k for k, x in enumerate(rest) if x in succ), default=len(rest))
-            if hi < lo:
-                continue
-            b = lo + b % (hi - lo + 1)
-            cand = [*rest[:b], task, *rest[b:]]
-            val = self.sgs(cand)[0]
-            if val <= cur_val + 1e-9:
-                cur_val, cur = val, cand
-                if val < best_val - 1e-9:
-                    best_val, best = val, list(cand)
-        return best_val, best
+        """The shared local search (`plan.search`) over this problem's orders."""
+        preds = [frozenset({*self.hard[i], *self.soft[i]}) for i in range(self.n)]
+        succ = [frozenset(x) for x in self.succ]
+        return improve_order(order, value, evaluations, seed, preds, succ, lambda o: self.sgs(o)[0])
 
     def team_plan(
         self,
@@ -384,14 +357,16 @@ def _tails(
 
 
 def input_seed(robots: Sequence[RobotSpec], tasks: Sequence[Task]) -> int:
-    """FNV-1a over the inputs' text: the same seed in every process (no hash seed)."""
-    text = repr(sorted((r.id, sorted(r.capabilities), r.start, r.speed) for r in robots)) + repr(
-        [(t.id, t.location, t.work, t.reqno, sorted(t.jointcap), sorted(t.reqcap)) for t in tasks]
+    """The search's seed, from the inputs' text only."""
+    return fnv1a(
+        repr(sorted((r.id, sorted(r.capabilities), r.start, r.speed) for r in robots))
+        + repr(
+            [
+                (t.id, t.location, t.work, t.reqno, sorted(t.jointcap), sorted(t.reqcap))
+                for t in tasks
+            ]
+        )
     )
-    h = 0xCBF29CE484222325
-    for ch in text.encode():
-        h = ((h ^ ch) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
-    return h
 
 
 def plan_team(
