@@ -74,11 +74,13 @@ def test_no_plan_when_no_coalition_can_do_a_task() -> None:
     assert plan_team(team, (two,)) is None
 
 
-def test_distances_beyond_integers_give_no_plan_and_the_planner_falls_back() -> None:
+def test_numbers_beyond_a_floats_integers_give_no_plan_and_the_planner_falls_back() -> None:
     team = (RobotSpec.of("a", ["x"], 1.0, (-1e308, -1e308)),)
     far = (Task("t", "k", frozenset(), 1, (1e308, 1e308), 3),)
     assert plan_team(team, far) is None  # an overflow, not an exception
     assert TeamPlanner("a", team, far).fallback == "no plan"
+    huge = (Task("t", "k", frozenset(), 1, (1.0, 1.0), 10**400),)
+    assert plan_team((RobotSpec.of("a", ["x"], 1.0, (0, 0)),), huge) is None
 
 
 def test_priority_breaks_ties() -> None:

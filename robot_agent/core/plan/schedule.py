@@ -49,6 +49,7 @@ MAX_COMBOS = 64  # coalitions tried per joint-skill task
 # the local search's effort: candidate robots scanned, summed over the evaluations (one
 # evaluation scans every qualified robot of every task)
 DEFAULT_BUDGET = 400_000
+MAX_WORK = 10**15  # steps of work a plan can count (a float's exact integers)
 GREEDY_MAX = 4_000  # tasks x robots up to which the greedy orders are tried too
 
 
@@ -104,6 +105,8 @@ class Problem:
     def feasible(self) -> bool:
         if len(self.topo) != self.n:
             return False
+        if any(t.work > MAX_WORK for t in self.tasks):
+            return False  # beyond what a float counts exactly: no plan (robots fall back)
         for i, t in enumerate(self.tasks):
             cap = self.capable[i]
             caps = [self.robots[k].capabilities for k in cap]
@@ -348,7 +351,7 @@ def _tails(
     dependencies, one step along soft ones."""
     tail = [0.0] * len(tasks)
     for i in reversed(topo):
-        w = tasks[i].work + overhead
+        w = min(tasks[i].work, MAX_WORK) + overhead  # (no plan beyond MAX_WORK anyway)
         best = w
         for s in succ[i]:
             best = max(best, w + tail[s] if i in hard[s] else 1 + tail[s])
