@@ -30,6 +30,7 @@ from functools import lru_cache
 from itertools import combinations
 
 from robot_agent.core.model import RobotSpec, Task, covers
+from robot_agent.core.plan.release import released
 from robot_agent.core.plan.search import fnv1a, improve_order
 
 Point = tuple[float, float]
@@ -189,12 +190,9 @@ class _Problem:
                 arrive = a
             if f > rel:
                 rel = f
-        for p in self.hard[i]:
-            if fin[p] > rel:
-                rel = fin[p]
-        for p in self.soft[i]:
-            if start[p] + 1 > rel:
-                rel = start[p] + 1
+        deps = released(self.hard[i], self.soft[i], fin, start)
+        if deps > rel:
+            rel = deps
         rel += self.overhead
         return arrive if arrive > rel else rel
 

@@ -40,6 +40,7 @@ from itertools import combinations
 
 from robot_agent.core.domains.makespan import TeamPlan
 from robot_agent.core.model import RobotSpec, Task, covers
+from robot_agent.core.plan.release import released
 from robot_agent.core.plan.search import fnv1a, improve_order
 
 Point = tuple[float, float]
@@ -233,15 +234,7 @@ class _State:
         t = prob.tasks[i]
         loc = t.location
         oh = prob.overhead
-        rel = 0.0
-        fin, start = self.fin, self.start
-        for p in prob.hard[i]:
-            if fin[p] > rel:
-                rel = fin[p]
-        for p in prob.soft[i]:
-            if start[p] + 1 > rel:
-                rel = start[p] + 1
-        rel += oh
+        rel = released(prob.hard[i], prob.soft[i], self.fin, self.start) + oh
         free, pos, speed = self.free, self.pos, self.speed
         dist, ceil = math.dist, math.ceil
         # each robot's earliest start here: its arrival, and its free time + overhead
