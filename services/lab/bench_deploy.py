@@ -195,9 +195,15 @@ def generated_mission(robots: int, tasks: int, seed: int, side: float = 100.0) -
 
 
 def bench_ticks(
-    robots: int, tasks: int, tick: float, seconds: float, auth: bool = False
+    robots: int,
+    tasks: int,
+    tick: float,
+    seconds: float,
+    auth: bool = False,
+    strategy: str = DEFAULT_STRATEGY,
 ) -> dict[str, Any]:
     mission = generated_mission(robots, tasks, seed=1)
+    mission["params"] = {"strategy": strategy}  # the agents plan with the mission's
     spec = parse_mission(mission).to_spec()
     with tempfile.TemporaryDirectory() as tmp:
         bed = Testbed(Path(tmp), principals=[r.id for r in spec.team] if auth else None)
@@ -222,6 +228,7 @@ def bench_ticks(
     worst = max(states.values(), key=lambda s: s.tick_overruns / max(s.ticks, 1), default=None)
     return {
         "auth": auth,
+        "strategy": strategy,
         "robots": robots,
         "tasks": tasks,
         "tick_s": tick,
@@ -264,6 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--tasks", type=int, default=60)
     t.add_argument("--tick", type=float, default=0.1)
     t.add_argument("--seconds", type=float, default=40.0)
+    t.add_argument("--strategy", choices=STRATEGIES, default=DEFAULT_STRATEGY)
     sub.add_parser("auth", help="what a stranger and a misbehaving robot get on the fabric")
     for cmd in (lat, t):
         cmd.add_argument(
@@ -281,7 +289,9 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "latency":
         result = bench_latency(args.messages, args.rate, args.auth)
     else:
-        result = bench_ticks(args.robots, args.tasks, args.tick, args.seconds, args.auth)
+        result = bench_ticks(
+            args.robots, args.tasks, args.tick, args.seconds, args.auth, args.strategy
+        )
     print(json.dumps(result, indent=2))
     return 0
 
