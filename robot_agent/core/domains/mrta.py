@@ -189,13 +189,19 @@ class MrtaPlanner:
             self._fall_back(core, reason)
 
     def _gone(self, core: CoreView) -> str | None:
-        """Why a team robot counts as gone: not heard for dead_after steps, or malfunctions."""
-        now, last = core.now, core.robots_last
+        """Why some team robot counts as gone (`_why_gone`), the first in id order."""
         for r in self.team:
-            if r != self.me and now - last.get(r, 0) > self.dead_after:
-                return f"{r} not heard for {self.dead_after} steps"
-            if not core.peer_healthy.get(r, True):
-                return f"{r} malfunctions"
+            reason = self._why_gone(core, r)
+            if reason is not None:
+                return reason
+        return None
+
+    def _why_gone(self, core: CoreView, r: str) -> str | None:
+        """Why robot r counts as gone: not heard for dead_after steps, or malfunctions."""
+        if r != self.me and core.now - core.robots_last.get(r, 0) > self.dead_after:
+            return f"{r} not heard for {self.dead_after} steps"
+        if not core.peer_healthy.get(r, True):
+            return f"{r} malfunctions"
         return None
 
     def _off_plan(self, core: CoreView) -> str | None:

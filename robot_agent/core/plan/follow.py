@@ -90,7 +90,6 @@ class TeamPlanner(MrtaPlanner):
         self.all_tasks = tuple(tasks)
         self.overhead = overhead
         self.grace = grace
-        self.budget = budget
         self.extend = extend
         self._due: dict[str, int] = {}  # task -> when my auction of it was first due
         self.gone: frozenset[str] = frozenset()
@@ -150,13 +149,12 @@ class TeamPlanner(MrtaPlanner):
         return reason
 
     def _gone_now(self, core: CoreView) -> frozenset[str]:
-        now, last = core.now, core.robots_last
+        """The robots gone so far: peers by the MRTA rule (`_why_gone`), this robot when it
+        knows it malfunctions."""
         gone = set(self.gone)
         for r in self.team:
-            if r == self.me:
-                if not core.healthy:
-                    gone.add(r)
-            elif now - last.get(r, 0) > self.dead_after or not core.peer_healthy.get(r, True):
+            mine = r == self.me
+            if (mine and not core.healthy) or (not mine and self._why_gone(core, r)):
                 gone.add(r)
         return frozenset(gone)
 

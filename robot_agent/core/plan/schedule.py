@@ -63,6 +63,7 @@ class Problem:
     overhead: float
     hard: tuple[tuple[int, ...], ...]
     soft: tuple[tuple[int, ...], ...]
+    preds: tuple[frozenset[int], ...]  # hard and soft predecessors
     succ: tuple[tuple[int, ...], ...]  # hard and soft successors
     capable: tuple[tuple[int, ...], ...]  # per task: qualified robots, fewest skills first
     # per task: robots its coalition must include (what a repair keeps of a plan)
@@ -87,17 +88,18 @@ class Problem:
         index = {t.id: i for i, t in enumerate(ts)}
         hard = tuple(tuple(sorted({index[d] for d in t.hard_deps if d in index})) for t in ts)
         soft = tuple(tuple(sorted({index[d] for d in t.soft_deps if d in index})) for t in ts)
+        preds = tuple(frozenset({*hard[i], *soft[i]}) for i in range(len(ts)))
         succ_l: list[list[int]] = [[] for _ in ts]
         for i in range(len(ts)):
-            for p in {*hard[i], *soft[i]}:
+            for p in preds[i]:
                 succ_l[p].append(i)
         succ = tuple(tuple(sorted(x)) for x in succ_l)
         # robots ordered by (number of capabilities, id): the tie-break of `sgs`
         rank = sorted(range(len(rs)), key=lambda k: (len(rs[k].capabilities), rs[k].id))
         capable = tuple(tuple(k for k in rank if rs[k].can_do(t)) for t in ts)
-        topo = _topological(hard, soft, succ)
+        topo = _topological(preds, succ)
         tail = _tails(ts, hard, succ, topo, overhead)
-        return cls(rs, ts, overhead, hard, soft, succ, capable, keep_t, topo, tail)
+        return cls(rs, ts, overhead, hard, soft, preds, succ, capable, keep_t, topo, tail)
 
     @property
     def n(self) -> int:
@@ -121,7 +123,7 @@ class Problem:
         """Dependencies first; among the ready tasks the longest remaining path first, then
         the higher `priority`."""
         n = self.n
-        indeg = [len({*self.hard[i], *self.soft[i]}) for i in range(n)]
+        indeg = [len(p) for p in self.preds]
         key = [(-self.tail[i], -self.tasks[i].priority, i) for i in range(n)]
         heap = [key[i] for i in range(n) if indeg[i] == 0]
         heapq.heapify(heap)
@@ -152,7 +154,7 @@ class Problem:
         [] when a task finds no coalition."""
         n = self.n
         state = _State(self)
-        indeg = [len({*self.hard[i], *self.soft[i]}) for i in range(n)]
+        indeg = [len(p) for p in self.preds]
         ready = {i for i in range(n) if indeg[i] == 0}
         out: list[int] = []
         while ready:
@@ -186,9 +188,9 @@ class Problem:
         self, order: list[int], value: float, evaluations: int, seed: int
     ) -> tuple[float, list[int]]:
         """The shared local search (`plan.search`) over this problem's orders."""
-        preds = [frozenset({*self.hard[i], *self.soft[i]}) for i in range(self.n)]
         succ = [frozenset(x) for x in self.succ]
-        return improve_order(order, value, evaluations, seed, preds, succ, lambda o: self.sgs(o)[0])
+        sgs = self.sgs
+        return improve_order(order, value, evaluations, seed, self.preds, succ, lambda o: sgs(o)[0])
 
     def team_plan(
         self,
@@ -317,12 +319,10 @@ def _coalition(
 
 
 def _topological(
-    hard: tuple[tuple[int, ...], ...],
-    soft: tuple[tuple[int, ...], ...],
-    succ: tuple[tuple[int, ...], ...],
+    preds: tuple[frozenset[int], ...], succ: tuple[tuple[int, ...], ...]
 ) -> tuple[int, ...]:
-    left = [len({*hard[i], *soft[i]}) for i in range(len(hard))]
-    topo = [i for i in range(len(hard)) if left[i] == 0]
+    left = [len(p) for p in preds]
+    topo = [i for i in range(len(preds)) if left[i] == 0]
     k = 0
     while k < len(topo):
         for s in succ[topo[k]]:
@@ -330,7 +330,7 @@ def _topological(
             if left[s] == 0:
                 topo.append(s)
         k += 1
-    return tuple(topo) if len(topo) == len(hard) else ()
+    return tuple(topo) if len(topo) == len(preds) else ()
 
 
 def _tails(
