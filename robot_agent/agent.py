@@ -47,10 +47,10 @@ from typing import Any
 import zenoh
 
 from robot_agent.core.messages import Command, Message, PeerLost, Status
-from robot_agent.core.model import DEFAULT_STRATEGY, RobotSpec
+from robot_agent.core.model import RobotSpec
 from robot_agent.core.planning import Planner
 from robot_agent.core.robot import RobotCore
-from robot_agent.core.strategy import planner_factory
+from robot_agent.core.strategy import planner_factory, strategy_of
 from robot_agent.core.tables import MissionTables
 from robot_agent.drop import DropLayer
 from robot_agent.executor import KinematicExecutor
@@ -283,7 +283,7 @@ class Agent:
         roster = {r.id: frozenset(r.capabilities) for r in package.roster}
         tables = MissionTables(tasks)
         # The mission's strategy (else the default), planned over the roster as the team.
-        strategy = mission.params.strategy or DEFAULT_STRATEGY
+        strategy = strategy_of(mission.params.strategy)
         team = [r.to_core() for r in package.roster]
         planner = planner_factory(strategy, team, tasks)
         try:

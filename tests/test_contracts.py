@@ -79,3 +79,10 @@ def test_the_roster_conversion_is_written_once() -> None:
     # RobotSpec.to_core both end in the core's RobotSpec.of, which normalises.
     assert _defined_in(r"RosterEntry\(\s*id=") == []
     assert _defined_in(r"\bcore(_model)?\.RobotSpec\(") == []
+
+
+def test_the_strategy_rule_is_written_once() -> None:
+    # which strategy a run uses (asked, else the mission's, else the default): the agent,
+    # the simulator's commands, chaos and replay all ask core.strategy.strategy_of
+    assert _defined_in(r"^def strategy_of\(") == ["robot_agent/core/strategy.py"]
+    assert _defined_in(r"\bor DEFAULT_STRATEGY\b") == ["robot_agent/core/strategy.py"]

@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 
 from robot_agent.core.model import MissionSpec, RobotSpec, Task
+from robot_agent.core.strategy import strategy_of
 from robot_agent.sim.runner import SimConfig, SimResult
 from services.lab import experiment
 from services.lab.experiment import (
@@ -26,7 +27,6 @@ from services.lab.experiment import (
     print_summary,
     run_grid,
     run_seed,
-    strategy_of,
     summarize,
     write_results,
 )
@@ -325,12 +325,12 @@ def test_run_grid_serial_order_and_count(fake_sim: _FakeSim) -> None:
 
 def test_the_strategy_asked_else_the_missions_else_plan() -> None:
     spec = _spec()
-    assert strategy_of(spec) == "plan"
-    assert strategy_of(spec, "paper") == "paper"
+    assert strategy_of(spec.strategy) == "plan"
+    assert strategy_of(spec.strategy, "paper") == "paper"
     paper = MissionSpec(spec.name, spec.tasks, spec.team, strategy="paper")
-    assert strategy_of(paper) == "paper" and strategy_of(paper, "plan") == "plan"
+    assert strategy_of(paper.strategy) == "paper" and strategy_of(paper.strategy, "plan") == "plan"
     with pytest.raises(ValueError, match="use one of plan, paper"):
-        strategy_of(spec, "greedy")
+        strategy_of(spec.strategy, "greedy")
 
 
 def test_every_run_gets_the_strategys_planners(fake_sim: _FakeSim) -> None:

@@ -5,6 +5,8 @@ Rules:
   Its traces are byte-identical to the ones before the switch existed.
 - "plan": every robot follows the team schedule (`robot_agent.core.plan`), computed
   alike by every robot from the same mission, team and knowledge.
+- Which one a run uses (`strategy_of`, the one home of the rule): the one asked for (a
+  command line's), else the mission's `params.strategy`, else DEFAULT_STRATEGY.
 - `planner_factory` is what the drivers (simulator, agent) call: one planner per robot.
 """
 
@@ -16,7 +18,14 @@ from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES, RobotSpec, Stra
 from robot_agent.core.plan.follow import TeamPlanner
 from robot_agent.core.planning import Planner
 
-__all__ = ["DEFAULT_STRATEGY", "STRATEGIES", "Strategy", "check_strategy", "planner_factory"]
+__all__ = [
+    "DEFAULT_STRATEGY",
+    "STRATEGIES",
+    "Strategy",
+    "check_strategy",
+    "planner_factory",
+    "strategy_of",
+]
 
 
 def check_strategy(name: str) -> Strategy:
@@ -25,6 +34,12 @@ def check_strategy(name: str) -> Strategy:
         if s == name:
             return s
     raise ValueError(f"unknown strategy {name!r}: use one of {', '.join(STRATEGIES)}")
+
+
+def strategy_of(named: str | None, asked: str | None = None) -> Strategy:
+    """The strategy a run uses: `asked`, else `named` (the mission's `params.strategy`),
+    else DEFAULT_STRATEGY. ValueError names the valid ones."""
+    return check_strategy(asked if asked is not None else named or DEFAULT_STRATEGY)
 
 
 def planner_factory(

@@ -52,15 +52,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    from robot_agent.core.strategy import planner_factory
+    from robot_agent.core.strategy import planner_factory, strategy_of
     from robot_agent.sim.runner import SimConfig, run_sim
-    from services.lab.experiment import strategy_of
     from services.lab.validator import validate
     from services.protocol.trace import dumps
 
     try:
         spec = load_mission(args.mission).to_spec()
-        strategy = strategy_of(spec, args.strategy)
+        strategy = strategy_of(spec.strategy, args.strategy)
         kills = _schedule(args.kill, "kill")
         malfunctions = _schedule(args.malfunction, "malfunction")
         config = SimConfig(

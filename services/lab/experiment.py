@@ -3,8 +3,8 @@
 Rules:
 - A run is one `run_sim` call, fixed by (mission, strategy, seed, loss, failures). Seeds
   are listed explicitly; `seeds=N` means seeds 0..N-1.
-- Every run of a grid uses one strategy (`robot_agent.core.strategy`): the one asked for,
-  else the mission's `params.strategy`, else DEFAULT_STRATEGY (`strategy_of`). "paper"
+- Every run of a grid uses one strategy (`robot_agent.core.strategy.strategy_of`): the
+  one asked for, else the mission's `params.strategy`, else DEFAULT_STRATEGY. "paper"
   passes no planner to `run_sim`; each run builds its own planners.
 - Per seed, the lossless run with no failures goes first: its step count fixes the failure
   schedule of every other cell of that seed, and its result is reused for the (0.0, 0)
@@ -42,7 +42,7 @@ import numpy as np
 from tqdm import tqdm
 
 from robot_agent.core.model import DEFAULT_STRATEGY, MissionSpec, Strategy
-from robot_agent.core.strategy import check_strategy, planner_factory
+from robot_agent.core.strategy import planner_factory, strategy_of
 from robot_agent.sim.runner import SimConfig, SimResult, run_sim
 
 #: The per-run measures that get median/mean/p10/p90 statistics, in output order.
@@ -113,12 +113,6 @@ class GridResult:
         return len(self.records) / max(self.wall_s, 1e-9)
 
 
-def strategy_of(spec: MissionSpec, asked: str | None = None) -> Strategy:
-    """The strategy a run uses: `asked` (the command line's), else the mission's
-    `params.strategy`, else DEFAULT_STRATEGY. ValueError names the valid ones."""
-    return check_strategy(asked if asked is not None else spec.strategy or DEFAULT_STRATEGY)
-
-
 def failure_schedule(
     spec: MissionSpec, seed: int, failures: int, lossless_steps: int
 ) -> tuple[tuple[str, int], ...]:
@@ -177,7 +171,7 @@ def run_seed(
     from services.protocol.mission import load_mission
 
     spec = load_mission(mission_path).to_spec()
-    planner = planner_factory(strategy_of(spec, strategy), spec.team, spec.tasks)
+    planner = planner_factory(strategy_of(spec.strategy, strategy), spec.team, spec.tasks)
     base_config = SimConfig(seed=seed, loss=0.0, kills=(), record_trace=True)
     base = _record(spec, seed, 0.0, 0, base_config, run_sim(spec, base_config, planner=planner))
     records: list[RunRecord] = []
@@ -217,7 +211,7 @@ def run_grid(
     strategy: str | None = None,
 ) -> GridResult:
     """Run every (seed, loss, failures) cell, seeds in parallel over `workers` processes,
-    every run with `strategy` (None: the mission's, else the default; see `strategy_of`).
+    every run with `strategy` (None: the mission's, else the default: `strategy_of`).
 
     `workers` defaults to os.cpu_count() (capped at the number of seeds); `workers=1` runs
     in this process. The progress bar (stderr) counts runs and advances a seed at a time.
@@ -229,7 +223,7 @@ def run_grid(
 
     # Load once here to fail fast (bad path, invalid mission, too many failures).
     spec = load_mission(mission_path).to_spec()
-    chosen = strategy_of(spec, strategy)
+    chosen = strategy_of(spec.strategy, strategy)
     if max(fail_t) > len(spec.team):
         raise ValueError(f"cannot fail {max(fail_t)} robots of a team of {len(spec.team)}")
 

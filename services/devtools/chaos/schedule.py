@@ -123,11 +123,10 @@ def expected_duration_s(spec: MissionSpec, seed: int, tick_s: float) -> float:
     """The seed's lossless simulated mission with the strategy the deployment runs it with
     (the mission's, else the default), in seconds at `tick_s` (docs/results.md: the
     deployment's steps against the simulator's)."""
-    from robot_agent.core.strategy import planner_factory
+    from robot_agent.core.strategy import planner_factory, strategy_of
     from robot_agent.sim.runner import SimConfig, run_sim
-    from services.lab.experiment import strategy_of
 
-    planner = planner_factory(strategy_of(spec), spec.team, spec.tasks)
+    planner = planner_factory(strategy_of(spec.strategy), spec.team, spec.tasks)
     result = run_sim(spec, SimConfig(seed=seed, record_trace=False), planner=planner)
     return result.steps * tick_s
 

@@ -194,8 +194,8 @@ def load_source(
 def resimulate(spec: core.MissionSpec, trace: Sequence[Event]) -> Counters | None:
     """Per-step message counters from running the simulator again, if it reproduces `trace`
     with one of the strategies (the mission's first; a trace does not name its own)."""
-    from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES
-    from robot_agent.core.strategy import planner_factory
+    from robot_agent.core.model import STRATEGIES
+    from robot_agent.core.strategy import planner_factory, strategy_of
     from robot_agent.sim.runner import SimConfig
 
     start, end = trace[0], trace[-1]
@@ -214,7 +214,7 @@ def resimulate(spec: core.MissionSpec, trace: Sequence[Event]) -> Counters | Non
         )
     except (ValueError, KeyError, TypeError):
         return None
-    first = spec.strategy or DEFAULT_STRATEGY
+    first = strategy_of(spec.strategy)
     wanted = json.loads(json.dumps(list(trace)))
     for strategy in sorted(STRATEGIES, key=lambda s: s != first):
         counters = _rerun(spec, config, planner_factory(strategy, spec.team, spec.tasks), wanted)
