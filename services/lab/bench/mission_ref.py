@@ -63,6 +63,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from robot_agent.core.model import MissionSpec, RobotSpec, Task, covers
+from services.lab.bench.longest import longest_paths
 from services.lab.bench.solvers import SolverUnavailable
 from services.protocol.physics import reached, step_toward
 from services.protocol.trace import Event
@@ -249,25 +250,7 @@ def _retime(
     for t in p.hard:
         preds[t] += [(d, p.work[d] * unit) for d in p.hard[t]]
         preds[t] += [(d, 0.0) for d in p.soft[t]]
-    starts: dict[str, float] = {}
-    state: dict[str, int] = {}
-
-    def visit(t: str) -> float:
-        if state.get(t) == 2:
-            return starts[t]
-        if state.get(t) == 1:
-            raise ValueError(f"cyclic order through task {t}")
-        state[t] = 1
-        best = 0.0
-        for d, w in preds[t]:
-            best = max(best, (visit(d) if d is not None else 0.0) + w)
-        starts[t] = best
-        state[t] = 2
-        return best
-
-    for task in p.tasks:
-        visit(task.id)
-    return starts
+    return longest_paths((t.id for t in p.tasks), preds)
 
 
 def _static_bound(p: _Problem) -> float:

@@ -54,6 +54,7 @@ from itertools import combinations
 from typing import Any
 
 from services.lab.bench.instances import MrtaInstance
+from services.lab.bench.longest import longest_paths
 from services.lab.bench.solvers import SolverUnavailable
 
 SCALE = 1000  # CP-SAT time unit: 1/1000 of the instance's time unit
@@ -179,32 +180,18 @@ def earliest_starts(inst: MrtaInstance, routes: Sequence[Sequence[int]]) -> list
     cycle (orders that contradict each other or the precedence)."""
     n = inst.n_tasks
     te, tt = inst.exec_time, inst.travel
-    preds: dict[int, list[tuple[int, float]]] = {k: [] for k in range(1, n - 1)}
+    # task 0 is the start depot: an arc from it is an arc from the origin (None)
+    preds: dict[int, list[tuple[int | None, float]]] = {k: [] for k in range(1, n - 1)}
     for rt in routes:
         prev = 0
         for k in rt:
-            preds[k].append((prev, (te[prev] if prev else 0.0) + tt[prev][k]))
+            preds[k].append((prev or None, (te[prev] if prev else 0.0) + tt[prev][k]))
             prev = k
     for i, j in inst.precedence:
-        preds[j].append((i, te[i]))
+        preds[j].append((i or None, te[i]))
     starts = [0.0] * n
-    state: dict[int, int] = {}  # 1 visiting, 2 done
-
-    def visit(k: int) -> float:
-        if state.get(k) == 2:
-            return starts[k]
-        if state.get(k) == 1:
-            raise ValueError(f"cyclic order through task {k}")
-        state[k] = 1
-        best = 0.0
-        for p, w in preds[k]:
-            best = max(best, (visit(p) if p else 0.0) + w)
-        starts[k] = best
-        state[k] = 2
-        return best
-
-    for k in range(1, n - 1):
-        visit(k)
+    for k, at in longest_paths(range(1, n - 1), preds).items():
+        starts[k] = at
     return starts
 
 
