@@ -23,8 +23,9 @@ Rules:
   failed with that reason once it lasts `stall_fail_s`.
 - Trace syncs (stream.EventStream.sync_traces) of the active and the latest mission run
   when `resync_at` says: `startup_settle_s` after the start (what was in flight when the
-  commander subscribed) and RESYNC_AFTER_S after its session reconnects (what was
-  published while the fabric was down).
+  commander subscribed), RESYNC_AFTER_S after its session reconnects (what was
+  published while the fabric was down), and RESYNC_AFTER_S after a team robot is back
+  (what that robot published while its own session was down: a paused process).
 - A robot's row goes out when its alive/mission/role/task/leader/health changes, and
   otherwise at most every ROBOT_EVENT_PERIOD_S; the coalitions when their shape changes.
 """
@@ -201,6 +202,9 @@ class FleetObserver:
                     stream.warn(cur.id, "robot_lost", why)
                 elif u.kind == "back":
                     log.info("robot %s is back (its liveliness token returned)", u.robot)
+                    # What it published while its session was down never arrived: its
+                    # trace has it once it has reconnected (as after our own blink).
+                    self._resync = (time.monotonic() + RESYNC_AFTER_S, f"robot {u.robot} is back")
                     stream.publish(
                         "event",
                         {"source": "commander", "mission": cur.id, "ev": "robot_back"}

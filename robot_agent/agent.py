@@ -20,11 +20,18 @@ and loses nobody. SIGTERM and SIGINT close the session cleanly.
 
 Presumed dead, and back: an agent that the world lists as dead in its current incarnation
 (its lease ran out while the process was paused, say) was taken for dead by everyone.
-After its loop stood still for longer than the lease it takes no step before a fresh
-world state says whether that happened. It drops the roles it held (their `end` in its trace),
-starts the next incarnation with a fresh core, and stands by, telling the world its new
-incarnation, until the world lists it alive again (its `revive`); then it coordinates as
-a new team member whose work counts.
+Whenever it may have been (its ticks stood still for longer than the lease, or its own
+session lost the router), it *holds*: it takes no step until a world state published at
+least HOLD_SETTLE_S after it could act again says whether that happened. The world
+confirms a death CONFIRM_S after the token went, so a state that late lists it dead if
+it died. Two details make this hold (docs/design.md § 5.1): the stand-still is measured at
+the tick, after reading the clock the step is computed from, so a pause anywhere in the
+loop is seen before the step it delays; and a world state is fresh by its step, not by
+its arrival (a resumed process first reads what its socket buffered while it was
+stopped). Dead, it drops the roles it held (their `end` in its trace), starts the next
+incarnation with a fresh core, and stands by, telling the world its new incarnation,
+until the world lists it alive again (its `revive`); then it coordinates as a new team
+member whose work counts.
 """
 
 from __future__ import annotations
@@ -60,7 +67,7 @@ from services.protocol.config import DeploymentSettings
 from services.protocol.fabric import ChannelInbox, Publishers, connected, open_session
 from services.protocol.faults import FaultRules
 from services.protocol.mission import MissionError, parse_mission
-from services.protocol.presence import Presence
+from services.protocol.presence import CONFIRM_S, Presence
 from services.protocol.trace import core_event_record
 from services.protocol.wire import (
     Ack,
@@ -81,7 +88,9 @@ from services.protocol.wire import (
 )
 
 ANNOUNCE_EVERY_S = 2.0
-WORLD_WAIT_S = 2.0  # after standing still past the lease, wait this long for the world
+# A hold ends on a world state at least this long after the robot could act again: the
+# world's confirmation of a death (presence.CONFIRM_S) and a tick or so of its loop.
+HOLD_SETTLE_S = CONFIRM_S + 0.3
 
 
 @dataclass
@@ -105,9 +114,9 @@ class _Run:
     incarnation: int = 0
     # presumed dead, standing by until the world lists this incarnation alive
     rejoining: bool = False
-    # after standing still past the lease: no step before a fresh world state, or this
-    # (monotonic) deadline
-    hold_until: float | None = None
+    # holding (module docstring): no step before a world state of this step or later
+    hold_for_step: int | None = None
+    last_tick_mono: float | None = None  # monotonic time of the last tick
     # the counters of the cores of earlier incarnations (dropped, ignored, warnings):
     # a mission's figures go on across a rejoin
     earlier: tuple[int, int, int] = (0, 0, 0)
@@ -136,7 +145,6 @@ class Agent:
         self._queryables: dict[str, Any] = {}
         self.lost: list[str] = []  # peers whose liveliness token vanished since the last step
         self.presence = Presence()
-        self._last_loop: float | None = None  # monotonic time of the last loop iteration
         self.lease_s = settings.zenoh_lease_ms / 1000
         self._last_announce = 0.0
         self._state_every = 3  # RobotState every 3rd tick, and whenever role or task change
@@ -163,19 +171,14 @@ class Agent:
             inbox.subscribe_liveliness(keys.ALIVE_ALL, history=True)
             self._announce(pubs)
             while not self.stop.is_set():
-                stood_still = self._stood_still()
                 self._handle_queries()
                 for item in inbox.drain():
                     self._handle_control_plane(item.key, item.payload, item.deleted)
-                changes = self.presence.poll(time.monotonic(), connected(session))
+                online = connected(session)
+                changes = self.presence.poll(time.monotonic(), online)
                 run = self.run
                 if run is not None:
                     self.lost.extend(r for r in changes.lost if r != self.spec.id)
-                    if stood_still and run.start_at is not None:
-                        # What the world said before is stale: hold still until it says
-                        # whether it took this robot for dead meanwhile.
-                        run.world = None
-                        run.hold_until = time.monotonic() + WORLD_WAIT_S
                 if run is not None and subscribed_mission != run.package.mission_id:
                     coord_inbox.close()
                     for key in keys.coord_inbox(run.package.mission_id, self.spec.id):
@@ -191,7 +194,7 @@ class Agent:
                         pass  # not started: nothing to coordinate yet
                     self.stop.wait(0.05)
                     continue
-                self._tick(run, coord_inbox, pubs)
+                self._tick(run, coord_inbox, pubs, online)
         finally:
             coord_inbox.close()
             inbox.close()
@@ -218,14 +221,6 @@ class Agent:
         )
 
     # ------------------------------------------------------------------ control plane
-
-    def _stood_still(self) -> bool:
-        """Whether this loop stood still longer than the lease since its last iteration
-        (the process was paused or starved): the router has then dropped its session,
-        and everyone took it for dead."""
-        now = time.monotonic()
-        last, self._last_loop = self._last_loop, now
-        return last is not None and now - last > self.lease_s
 
     def _handle_control_plane(self, key: str, payload: bytes, deleted: bool = False) -> None:
         if key.startswith(f"{keys.ROOT}/alive/"):
@@ -335,11 +330,17 @@ class Agent:
 
     # ------------------------------------------------------------------ coordination
 
-    def _tick(self, run: _Run, coord: ChannelInbox, pubs: Publishers) -> None:
+    def _tick(self, run: _Run, coord: ChannelInbox, pubs: Publishers, online: bool) -> None:
         assert run.start_at is not None
         tick = run.package.tick_s
         now = time.time()
+        # Read after `now`: a pause between the two reads shows as standing still.
+        mono = time.monotonic()
         step = math.floor((now - run.start_at) / tick)
+        stood_still = run.last_tick_mono is not None and mono - run.last_tick_mono > self.lease_s
+        run.last_tick_mono = mono
+        if (stood_still or not online) and step >= 0:
+            self._hold(run, step, stood_still)
         if step <= run.last_step:
             due = run.start_at + (run.last_step + 1) * tick
             self.stop.wait(max(0.0, min(due - time.time(), 0.05)))
@@ -351,11 +352,18 @@ class Agent:
             if run.last_step >= 0 and (step > run.last_step + 1 or lateness > tick * 0.5):
                 self.counters.overruns += 1
         world = run.world
-        if run.hold_until is not None:
-            if world is None and time.monotonic() < run.hold_until:
+        if run.hold_for_step is not None:
+            if not online or world is None or world.step < run.hold_for_step:
                 run.last_step = step
+                for _ in coord.drain():
+                    pass  # heard before it knows it is alive: as good as lost
                 return
-            run.hold_until = None
+            print(
+                f"{self.spec.id}: hold over at step {step} (the world's step {world.step}"
+                f" {'lists it dead' if self._presumed_dead(run, world) else 'counts it alive'})",
+                flush=True,
+            )
+            run.hold_for_step = None
         if world is not None and not run.rejoining and self._presumed_dead(run, world):
             self._reincarnate(run, pubs)
         progress = world.progress if world else {}
@@ -416,6 +424,15 @@ class Agent:
             keys.events(self.spec.id),
             encode(AgentEvents(robot=self.spec.id, mission=run.package.mission_id, events=events)),
         )
+
+    def _hold(self, run: _Run, step: int, stood_still: bool) -> None:
+        """It may have been taken for dead: no step before a world state of a step
+        HOLD_SETTLE_S after this one (module docstring)."""
+        settle = math.ceil(HOLD_SETTLE_S / run.package.tick_s)
+        if run.hold_for_step is None:
+            why = f"stood still past its {self.lease_s:g} s lease" if stood_still else "offline"
+            print(f"{self.spec.id}: {why} at step {step}; holding for the world", flush=True)
+        run.hold_for_step = max(run.hold_for_step or 0, step + settle)
 
     def _presumed_dead(self, run: _Run, world: WorldState) -> bool:
         """The world holds this robot dead in its current incarnation."""
