@@ -64,6 +64,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_hearing": (UNIT, False),
     "test_hostile_fabric": (INTEGRATION, True),
     "test_infra_faults": (INTEGRATION, True),
+    "test_pauses": (INTEGRATION, True),
     "test_large_team": (UNIT, False),
     "test_launcher": (INTEGRATION, True),
     "test_layers": (INTEGRATION, False),  # runs lint-imports

@@ -19,7 +19,10 @@ Rules:
   the seed's simulated duration (the simulator's steps x tick, `expected_duration_s`), at
   least MIN_GAP_S apart when the window allows. Kinds:
   robot_kill (POST /faults {"type": "kill"}, else SIGKILL of the pid in launcher.json),
-  robot_stop (SIGSTOP of the agent's process group, SIGCONT after a seeded 5-20 s),
+  robot_stop (SIGSTOP of the agent's process group, SIGCONT after a seeded 5-20 s; a
+  schedule made by hand may name a role instead of a robot, `@leader`, `@member` or
+  `@auctioneer`: the fault goes to the first robot holding it when due, waiting up to
+  ROLE_WAIT_S for one),
   partition (one robot for 15 s), drop (every robot, rate 0.2-0.5, 10-20 s),
   delay (every robot, 50-300 ms, 10-20 s), and router_kill, world_kill, commander_kill,
   faults_kill (SIGKILL of the service's pid in launcher.json; the launcher restarts it).
@@ -45,8 +48,9 @@ Rules:
   and warning events of <robot>.jsonl missing from the commander's event log (GET
   /missions/{id}/events, read until nothing is missing or SETTLE_S passed); robots the
   world marked dead, and robot processes that exited, without being killed by the
-  schedule; fault rules still unexpired at a fault-injector kill that the restarted
-  injector no longer lists; a mission the commander no longer knows (404).
+  schedule (or still stopped by it when the mission ended); fault rules still unexpired
+  at a fault-injector kill that the restarted injector no longer lists; a mission the
+  commander no longer knows (404).
 - Output: OUT/chaos.json {"runs": [{"seed", "faults", "completed", "violations",
   "steps", "recovery_s", "lost", "baseline_steps", ...}], "summary": {...}}, OUT/chaos.md
   (a table per run and the summary), each run's data in OUT/runs/<seed>-faults/ and

@@ -15,7 +15,7 @@ import httpx
 
 from services.devtools.chaos.losses import lost_items
 from services.devtools.chaos.monitor import HTTP_S, TERMINAL, Monitor, recovery
-from services.devtools.chaos.schedule import INFRA, KINDS, Fault
+from services.devtools.chaos.schedule import INFRA, KINDS, ROLE_TARGETS, Fault
 from services.devtools.testbed import (
     LocalDeployment,
     deployment_ready,
@@ -27,6 +27,7 @@ from services.devtools.testbed import (
 from services.devtools.trace_check import TraceCheckError, check_dir
 
 INJECTOR_WAIT_S = 20.0  # a rule due while the fault injector is down waits this long for it
+ROLE_WAIT_S = 5.0  # a fault on a role waits this long for a robot to hold it
 READY_TIMEOUT_S = 120.0
 START_TIMEOUT_S = 60.0
 SETTLE_S = 5.0
@@ -111,6 +112,7 @@ class _Run:
         self.monitor: Monitor | None = None
         self.rules: list[tuple[str, str, float | None, float]] = []  # id, type, expires, made
         self.rule_checks: list[tuple[int | None, float]] = []  # faults kill: old pid, at
+        self._stopped_to_end: set[str] = set()  # robot_stop targets SIGCONTed at the end
         # Seconds: until the deployment was ready, from step 0 to the mission's end, to stop.
         self.timings: dict[str, float] = {}
 
@@ -284,7 +286,8 @@ class _Run:
                     )
                 )
             return True
-        say(f"    {at:6.1f} s  {f.kind} {f.target}")
+        if f.kind != "robot_stop" or f.target not in ROLE_TARGETS:
+            say(f"    {at:6.1f} s  {f.kind} {f.target}")
         if f.kind == "robot_kill":
             created = self._post_fault(dep, {"type": "kill", "targets": [f.target]}, rec)
             rec.pop("unreachable", None)
@@ -302,10 +305,22 @@ class _Run:
             rec.update(applied_at_s=at, ended_at_s=at)
             return True
         if f.kind == "robot_stop":
-            pid = dep.pid(f.target)
+            target = f.target
+            if target in ROLE_TARGETS:
+                holder = self._role_holder(dep, ROLE_TARGETS[target])
+                if holder is None:
+                    if at < f.at_s + ROLE_WAIT_S:
+                        return False  # nobody holds it right now: again on the next pass
+                    rec["error"] = f"no robot held the role {ROLE_TARGETS[target]}"
+                    return True
+                target = holder
+                rec["robot"], rec["role"] = holder, ROLE_TARGETS[f.target]
+            pid = dep.pid(target)
             if pid is None or not process_running(pid):
-                rec["error"] = f"no running process of {f.target} in launcher.json"
+                rec["error"] = f"no running process of {target} in launcher.json"
                 return True
+            if f.target in ROLE_TARGETS:
+                say(f"    {at:6.1f} s  {f.kind} {target} (holding {ROLE_TARGETS[f.target]})")
             _signal(pid, signal.SIGSTOP, group=True)
             a.pgid = pid
             a.cont_at = at + (f.duration_s or 0.0)
@@ -321,6 +336,20 @@ class _Run:
         if f.kind == "faults_kill":
             self.rule_checks.append((pid, time.time()))
         return True
+
+    def _role_holder(self, dep: LocalDeployment, role: str) -> str | None:
+        """The first team robot (by id) holding `role` in the commander's view, alive,
+        in this mission, and not the target of another robot fault of the run."""
+        robots = dep.try_get("/api/v1/robots", timeout=HTTP_S)
+        if not isinstance(robots, list):
+            return None
+        taken = {a.record.get("robot", a.fault.target) for a in self.faults}
+        for r in sorted((r for r in robots if isinstance(r, dict)), key=lambda r: str(r.get("id"))):
+            rid = str(r.get("id"))
+            mine = r.get("mission") == self.result["mission_id"] and r.get("alive")
+            if mine and r.get("role") == role and rid in self.robots and rid not in taken:
+                return rid
+        return None
 
     def _post_fault(
         self, dep: LocalDeployment, body: dict[str, Any], rec: dict[str, Any]
@@ -347,9 +376,10 @@ class _Run:
         a.record["ended_at_s"] = at
         if why is not None:
             a.record["ended_by_mission"] = True
+            self._stopped_to_end.add(a.record.get("robot", a.fault.target))
             a.record["method"] += f"; SIGCONT at {why}"
         else:
-            say(f"    {at:6.1f} s  SIGCONT {a.fault.target}")
+            say(f"    {at:6.1f} s  SIGCONT {a.record.get('robot', a.fault.target)}")
         a.pgid = None
         a.cont_at = None
 
@@ -440,11 +470,14 @@ class _Run:
         return {rid: services.get(rid, {}) for rid in self.robots}
 
     def _killed(self) -> set[str]:
+        """The robots the schedule took out: killed, or still stopped when the mission
+        ended (the world rightly never saw them back)."""
         return {
-            a.fault.target
+            a.record.get("robot", a.fault.target)
             for a in self.faults
-            if a.fault.kind == "robot_kill" and a.record["applied_at_s"] is not None
-        }
+            if a.record["applied_at_s"] is not None
+            and (a.fault.kind == "robot_kill" or (a.fault.kind == "robot_stop" and a.pgid))
+        } | self._stopped_to_end
 
     # -- after the deployment stopped
 

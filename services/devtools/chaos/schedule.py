@@ -22,6 +22,10 @@ INFRA: Final = {
 }
 KINDS: Final = (*ROBOT_KINDS, *RULE_KINDS, *INFRA)
 
+# A robot fault's target may name a role instead of a robot: the run gives the fault to a
+# robot holding that role when it is due (run.py `_role_holder`).
+ROLE_TARGETS: Final = {"@leader": "leader", "@member": "member", "@auctioneer": "auctioneer"}
+
 MIN_GAP_S = 3.0
 STOP_S = (5.0, 20.0)
 PARTITION_S = 15.0
@@ -37,7 +41,9 @@ class Fault:
     """One scheduled fault; `at_s` is seconds after the mission's step 0."""
 
     kind: str
-    target: str  # a robot id, "*" (every robot) or the infrastructure service
+    # a robot id, a role (ROLE_TARGETS: whoever holds it when the fault is due), "*"
+    # (every robot) or the infrastructure service
+    target: str
     at_s: float
     duration_s: float | None = None
     rate: float | None = None
