@@ -196,6 +196,8 @@ def test_write_results_files_and_exact_json_shape(tmp_path: Path) -> None:
             "runs",
             "completed",
             "violations",
+            "deadline_misses",
+            "lateness",
             "steps",
             "active_time",
             "messages",
@@ -219,6 +221,8 @@ def test_write_results_files_and_exact_json_shape(tmp_path: Path) -> None:
         "messages",
         "warnings",
         "violations",
+        "deadline_misses",
+        "lateness",
     ]
     assert len(rows) == len(grid.records)
     assert rows[0]["steps"] == str(grid.records[0].steps)

@@ -222,7 +222,7 @@ def test_the_agent_counts_and_drops_the_corpus_on_every_key(
     assert agent._coordination_in(cast(ChannelInbox, inbox), run, time.time()) == []
     assert agent.counters.malformed == before + 1
     # ... and the tick that drains them goes on
-    agent._tick(run, cast(ChannelInbox, FakeInbox()), cast(Publishers, FakePubs()))
+    agent._tick(run, cast(ChannelInbox, FakeInbox()), cast(Publishers, FakePubs()), True)
     assert agent.counters.malformed >= before + 1
 
 
@@ -382,7 +382,7 @@ def test_valid_missions_with_extreme_numbers_are_taken_and_ticked(
     for _ in range(3):
         CASES["agent._tick (extreme mission)"] += 1
         run.last_step -= 1  # the next tick steps again, without waiting for the clock
-        agent._tick(run, cast(ChannelInbox, FakeInbox()), cast(Publishers, pubs))
+        agent._tick(run, cast(ChannelInbox, FakeInbox()), cast(Publishers, pubs), True)
     for key, sent in pubs.sent:
         assert not refused(_decoder_of(key), sent), (key, sent[:300])
 

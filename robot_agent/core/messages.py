@@ -158,6 +158,18 @@ MESSAGE_TYPES.update({"terminate": Terminate, "status": Status})
 
 
 @dataclass(frozen=True, slots=True)
+class Revision:
+    """A new version of the mission (from the driver): its tasks now, arrivals added and
+    cancelled tasks gone (`RobotCore` takes one only when `version` is newer than its
+    own). `tasks` is the mission's read-only `tables.MissionTables` (typed loosely here:
+    messages know no tables)."""
+
+    version: int
+    tasks: object
+    kind: str = "revision"
+
+
+@dataclass(frozen=True, slots=True)
 class Observation:
     """What the robot's own executor and sensors report this step (from the driver).
 

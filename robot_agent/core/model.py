@@ -29,6 +29,7 @@ class Task:
     deadline: int | None = None
     priority: int = 0
     jointcap: frozenset[str] = frozenset()
+    release: int = 0  # the step the team learns of the task (it arrives then)
 
 
 def covers(caps: list[frozenset[str]] | tuple[frozenset[str], ...], need: frozenset[str]) -> bool:

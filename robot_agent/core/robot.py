@@ -49,6 +49,7 @@ from robot_agent.core.messages import (
     Outbox,
     PeerLost,
     Release,
+    Revision,
     Status,
     Terminate,
     Warning,
@@ -96,6 +97,12 @@ _HANDLERS: dict[type, Callable[[RobotCore, Any], None]] = {
     Achieved: knowledge.on_achieved,
     Terminate: knowledge.on_terminate,
 }
+# A duty on a task the mission cancelled ends as it ends when nobody wants it.
+_CANCELLED = {
+    Role.AUCTIONEER: RoleEvent.CLOSE_AUCTION,
+    Role.LEADER: RoleEvent.TERMINATE,
+    Role.MEMBER: RoleEvent.LEAVE,
+}
 _DRIVERS: dict[type, RoleDriver] = {
     Auctioneering: auctioneer.DRIVER,
     Leading: leader.DRIVER,
@@ -118,12 +125,8 @@ class RobotCore:
         self.id = spec.id
         # Read-only mission tables, shared with the other cores of a simulation.
         tables = tasks if isinstance(tasks, MissionTables) else MissionTables(tasks)
-        self.tasks: dict[str, Task] = tables.tasks
-        capable = tables.capable(spec)
-        self.capable: tuple[Task, ...] = capable.tasks
-        self.capable_ids = capable.ids
-        # `dependents`: which tasks to re-check as completions and starts are learnt.
-        self.dependents = capable.dependents
+        self.version = 0  # the mission's version this core holds (`Revision`)
+        self._take_tables(tables)
         # The team's capabilities (joint-skill tasks: auctions and coalitions must cover
         # `jointcap`); a robot missing from it is taken to hold no skill. Shared, not
         # copied, when it already names this robot as it is.
@@ -141,20 +144,6 @@ class RobotCore:
         # a planner reads every peer's Status (positions, roles, liveness), so a team run
         # by a planner keeps the broadcast protocol at any size.
         self.large_team = len(self.team) > self.params.broadcast_team and planner is None
-        # Large missions, and any large team (its neighbourhood): a grid over the capable
-        # tasks' sites holds those ready (`knowledge.ready`) and prunes action selection.
-        # Only for the construction cost, which is never below the travel time (the bound
-        # the pruning needs); a planner's costs carry no such promise.
-        self.grid: TaskGrid | None = None
-        if (
-            planner is None
-            and cost_fn is construction_cost
-            and self.capable
-            and (len(self.capable) > action.GRID_MIN_TASKS or self.large_team)
-        ):
-            self.grid = TaskGrid(tables.layout(spec), holds=partial(knowledge.ready, self))
-        self.footprints = tables.footprints(spec) if self.grid is not None else {}
-        self.visited_cells = self.grid.visited_cells if self.grid is not None else {}
         # other robots' last known position, task, role, health (their Status; planner only)
         self.positions: dict[str, tuple[float, float]] = {}
         self.peer_task: dict[str, str | None] = {}
@@ -176,9 +165,6 @@ class RobotCore:
         self.started_snap: frozenset[str] = frozenset()
         self.gossip_achieved = Gossip()
         self.gossip_started = Gossip()
-        # Starts matter only to soft dependencies: without any, a large team's gossip
-        # leaves them out altogether.
-        self.starts_matter = tables.has_soft_deps
         # own commitments: the duty (`duty.py`), awards and bids, back-off, cooldowns
         self.duty: Duty | None = None
         self.awards: dict[str, AwardInfo] = {}
@@ -189,22 +175,76 @@ class RobotCore:
         self.cooldown: dict[str, int] = {}
         self.announced: set[str] = set()
         self.deferred: tuple[str, int] | None = None  # task, since (`action.defers`)
-        # A large team scopes task broadcasts to the robot's neighbourhood (`wants`);
-        # the rest of the team's progress reaches it by the Status gossip.
-        self.scoped = self.large_team and self.grid is not None
-        self.hood: Neighbourhood | None = None
         # Set by a driver that routes scoped broadcasts itself (the simulator): the inbox
         # then holds only what `wants` accepted, and is not filtered twice.
         self.prefiltered = False
         self.dropped = 0
         self.ignored = 0
         self.fx = Effects()
+        self._index(tables)
+
+    def _take_tables(self, tables: MissionTables) -> None:
+        """The mission's tables and what this robot reads off them."""
+        self.tables = tables
+        self.tasks: dict[str, Task] = tables.tasks
+        capable = tables.capable(self.spec)
+        self.capable: tuple[Task, ...] = capable.tasks
+        self.capable_ids = capable.ids
+        # `dependents`: which tasks to re-check as completions and starts are learnt.
+        self.dependents = capable.dependents
+        # Starts matter only to soft dependencies: without any, a large team's gossip
+        # leaves them out altogether.
+        self.starts_matter = tables.has_soft_deps
+
+    def _index(self, tables: MissionTables) -> None:
+        """The indexes over the capable tasks, built from what the robot knows."""
+        # Large missions, and any large team (its neighbourhood): a grid over the capable
+        # tasks' sites holds those ready (`knowledge.ready`) and prunes action selection.
+        # Only for the construction cost, which is never below the travel time (the bound
+        # the pruning needs); a planner's costs carry no such promise.
+        self.grid: TaskGrid | None = None
+        if (
+            self.planner is None
+            and self.cost_fn is construction_cost
+            and self.capable
+            and (len(self.capable) > action.GRID_MIN_TASKS or self.large_team)
+        ):
+            self.grid = TaskGrid(tables.layout(self.spec), holds=partial(knowledge.ready, self))
+        self.footprints = tables.footprints(self.spec) if self.grid is not None else {}
+        self.visited_cells = self.grid.visited_cells if self.grid is not None else {}
+        # A large team scopes task broadcasts to the robot's neighbourhood (`wants`);
+        # the rest of the team's progress reaches it by the Status gossip.
+        self.scoped = self.large_team and self.grid is not None
+        self.hood: Neighbourhood | None = None
         if self.scoped:
             assert self.grid is not None
             self.hood = Neighbourhood(self.grid, len(self.capable))
             self.hood.update(self)
             if self.starts_matter:
                 self.hood.refresh_maybe_relevant(self)
+
+    def _revise(self, r: Revision) -> None:
+        """A newer mission (module rules): take its tables; what was cancelled is
+        forgotten, and a duty on it ends without a word (every robot gets the revision)."""
+        if r.version <= self.version or not isinstance(r.tasks, MissionTables):
+            self.ignored += 1
+            return
+        self.version = r.version
+        self._take_tables(r.tasks)
+        self._index(r.tasks)
+        gone = [t for t in sorted({*self.views, *self.awards, *self.pending_bids})]
+        for t in gone:
+            if t not in self.tasks:
+                self.views.pop(t, None)
+                self.awards.pop(t, None)
+                self.pending_bids.pop(t, None)
+                self.cooldown.pop(t, None)
+        duty = self.duty
+        if duty is not None and duty.task not in self.tasks:
+            self.change_role(_CANCELLED[duty.role], None)
+        revise = getattr(self.planner, "revise", None)
+        if revise is not None:
+            revise(self)
 
     # ------------------------------------------------------------------ driver API
 
@@ -219,6 +259,9 @@ class RobotCore:
                 hood.refresh_maybe_relevant(self)
             scoped = not self.prefiltered
         for item in inbox:
+            if type(item) is Revision:
+                self._revise(item)
+                continue
             handler = _HANDLERS.get(type(item))
             if handler is None:
                 self.dropped += 1

@@ -48,7 +48,8 @@ def planner_factory(
     """Each robot's planner for this strategy (None: the paper's protocol, no planner)."""
     if check_strategy(strategy) == "paper":
         return None
-    team_t, tasks_t = tuple(team), tuple(tasks)
+    # the tasks known at the start (`arrivals.py`): later ones come as revisions
+    team_t, tasks_t = tuple(team), tuple(t for t in tasks if t.release <= 0)
 
     def make(spec: RobotSpec) -> Planner:
         return TeamPlanner(spec.id, team_t, tasks_t)

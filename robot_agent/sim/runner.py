@@ -17,17 +17,25 @@ Rules:
   `random.Random(f"{seed}:{robot_id}")`. The same seed gives a byte-identical trace.
 - active_time: robot-steps spent executing at a task's site. steps: the number of steps
   until the last task was achieved.
+- Arrivals (`core/arrivals.py`): a task with a `release` step is unknown to every robot
+  before it. At that step, before anyone steps, every live core gets a `Revision` with
+  the tasks known then (a `release` event per task in the trace). The world knows every
+  task from the start; nobody can work on one before it is known.
+- Deadlines: a task with a `deadline` achieved after it, or not achieved by the end, is
+  a miss; `lateness` sums the steps by which misses were late (to the end of the run for
+  one never achieved). A mission with no deadline reports 0 and 0.
 """
 
 from __future__ import annotations
 
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
+from robot_agent.core.arrivals import Arrivals
 from robot_agent.core.cost import CostFn, construction_cost
-from robot_agent.core.messages import Achieved, Command, Message, Observation
-from robot_agent.core.model import MissionSpec, RobotSpec
+from robot_agent.core.messages import Achieved, Command, Message, Observation, Revision
+from robot_agent.core.model import MissionSpec, RobotSpec, Task
 from robot_agent.core.params import CoreParams
 from robot_agent.core.robot import SCOPED_BROADCASTS, Planner, RobotCore
 from robot_agent.core.tables import MissionTables
@@ -62,6 +70,8 @@ class SimResult:
     dropped: int = 0
     delivered: int = 0
     warnings_by_precaution: dict[str, int] = field(default_factory=dict)
+    deadline_misses: int = 0
+    lateness: int = 0  # steps, summed over the misses
 
 
 class Simulation:
@@ -84,7 +94,12 @@ class Simulation:
         self.tasks = {t.id: t for t in mission.tasks}
         self.specs = {r.id: r for r in mission.team}
         self.caps = roster = {r.id: r.capabilities for r in mission.team}
-        tables = MissionTables(mission.tasks)  # read-only, shared by every core
+        self.arrivals = Arrivals(mission.tasks)
+        self.achieved_at: dict[str, int] = {}
+        # read-only, shared by every core: the tasks known at the start
+        tables = (
+            self.arrivals.tables_at(0) if self.arrivals.dynamic else MissionTables(mission.tasks)
+        )
         self.cores = {
             r.id: RobotCore(
                 r,
@@ -179,6 +194,7 @@ class Simulation:
             if rid in self.alive and rid in self.healthy:
                 self.healthy.discard(rid)
                 self._record({"ev": "malfunction", "step": s, "robot": rid})
+        revision = self._arrivals(s)
         for rid in self.order:
             if rid not in self.alive:
                 continue
@@ -190,7 +206,7 @@ class Simulation:
                 achieved=site in self.achieved if site else False,
                 effective=rid in self.healthy,
             )
-            inbox: list[object] = [obs]
+            inbox: list[object] = [obs] if revision is None else [revision, obs]
             inbox.extend(self.network.take(s, rid))
             out = self.cores[rid].step(s, inbox)
             for e in out.events:
@@ -206,6 +222,19 @@ class Simulation:
             self._interest.rebuild(self.cores, self.alive)
         self._world(s)
         self.now = s + 1
+
+    def _arrivals(self, s: int) -> Revision | None:
+        """The revision every core takes at step `s`, when tasks arrive then."""
+        arriving = self.arrivals.arriving_at(s)
+        if not arriving:
+            return None
+        for t in arriving:
+            self._record({"ev": "release", "step": s, "task": t.id})
+        tables = self.arrivals.tables_at(s)
+        if self._interest is not None:  # routing by the new tasks' regions
+            self._interest = InterestIndex(tables)
+            self._interest.rebuild(self.cores, self.alive)
+        return Revision(self.arrivals.epoch(s), tables)
 
     def _send(self, s: int, rid: str, messages: list[Message]) -> None:
         self.network.send(s, rid, messages, self.alive, self._filter)
@@ -248,6 +277,8 @@ class Simulation:
         if achieved:
             self.achieved.update(achieved)
             self.last_achieved = s
+            for t in achieved:
+                self.achieved_at[t] = s
         if self.config.record_trace:
             self.trace.extend(events)
 
@@ -266,7 +297,10 @@ class Simulation:
                 "warnings": warnings,
             }
         )
+        misses, lateness = deadline_misses(self.mission.tasks, self.achieved_at, self.now)
         return SimResult(
+            deadline_misses=misses,
+            lateness=lateness,
             completed=completed,
             steps=steps,
             active_time=self.active_time,
@@ -277,6 +311,21 @@ class Simulation:
             delivered=self.network.delivered,
             warnings_by_precaution=dict(sorted(self.warnings.items())),
         )
+
+
+def deadline_misses(
+    tasks: Iterable[Task], achieved_at: Mapping[str, int], end: int
+) -> tuple[int, int]:
+    """(misses, lateness) of the tasks with a deadline (module rules)."""
+    misses = lateness = 0
+    for t in tasks:
+        if t.deadline is None:
+            continue
+        done = achieved_at.get(t.id, end)
+        if done > t.deadline or t.id not in achieved_at:
+            misses += 1
+            lateness += max(0, done - t.deadline)
+    return misses, lateness
 
 
 def run_sim(

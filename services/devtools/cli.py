@@ -97,6 +97,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         "dropped": result.dropped,
         "warnings": result.warnings,
         "warnings_by_precaution": result.warnings_by_precaution,
+        "deadline_misses": result.deadline_misses,
+        "lateness": result.lateness,
         "violations": [str(v) for v in violations],
     }
     if args.json:
@@ -112,6 +114,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(f"messages     {result.messages} sent, {result.dropped} deliveries dropped")
         by = ", ".join(f"{k} {v}" for k, v in result.warnings_by_precaution.items())
         print(f"warnings     {result.warnings}" + (f" ({by})" if by else ""))
+        deadlines = sum(1 for t in spec.tasks if t.deadline is not None)
+        if deadlines:
+            print(
+                f"deadlines    {result.deadline_misses} of {deadlines} missed,"
+                f" {result.lateness} steps late in all"
+            )
+        arrivals = sum(1 for t in spec.tasks if t.release > 0)
+        if arrivals:
+            print(f"arrivals     {arrivals} tasks released after the start")
         print(f"violations   {len(violations)}")
         for v in violations[:20]:
             print(f"  - {v}")

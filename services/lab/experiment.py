@@ -19,7 +19,8 @@ Rules:
 - `run_grid` runs seeds in parallel processes; its records are ordered by seed (as given),
   then failures, then loss (as given), whatever the completion order.
 - Statistics (median, mean, p10, p90; numpy's linear percentiles) are over completed runs
-  only; a setting with no completed run has `None` statistics. `violations` counts all runs.
+  only; a setting with no completed run has `None` statistics. `violations`,
+  `deadline_misses` and `lateness` (`robot_agent/sim/runner.py`) count all runs.
 - `write_results(grid, DIR)` writes DIR/results.json (with the strategy), DIR/results.csv
   (one row per run), DIR/steps.png (paper Figure 3) and DIR/active_time.png (Figure 4).
 """
@@ -61,6 +62,8 @@ CSV_COLUMNS = (
     "messages",
     "warnings",
     "violations",
+    "deadline_misses",
+    "lateness",
 )
 #: How many violation messages a record keeps (the count is always exact).
 MAX_VIOLATION_MESSAGES = 3
@@ -93,6 +96,8 @@ class RunRecord:
     violations: int
     violation_messages: tuple[str, ...] = ()
     kills: tuple[tuple[str, int], ...] = ()
+    deadline_misses: int = 0  # tasks achieved after their deadline, or never
+    lateness: int = 0  # steps, summed over those
 
 
 @dataclass(frozen=True)
@@ -157,6 +162,8 @@ def _record(
         violations=len(violations),
         violation_messages=messages,
         kills=config.kills,
+        deadline_misses=result.deadline_misses,
+        lateness=result.lateness,
     )
 
 
@@ -277,8 +284,9 @@ def _stats(values: Sequence[float]) -> dict[str, float | None]:
 def summarize(records: Iterable[RunRecord]) -> list[Setting]:
     """One dict per (loss, failures) setting, sorted by failures then loss.
 
-    Keys: loss, failures, runs, completed (count), violations (total over all runs), and per
-    measure in MEASURES a dict of STATS over the completed runs.
+    Keys: loss, failures, runs, completed (count), violations, deadline_misses and
+    lateness (totals over all runs), and per measure in MEASURES a dict of STATS over the
+    completed runs.
     """
     groups: dict[tuple[int, float], list[RunRecord]] = {}
     for r in records:
@@ -292,6 +300,9 @@ def summarize(records: Iterable[RunRecord]) -> list[Setting]:
             "runs": len(runs),
             "completed": len(done),
             "violations": sum(r.violations for r in runs),
+            # every run's, completed or not (a run that never finished misses the most)
+            "deadline_misses": sum(r.deadline_misses for r in runs),
+            "lateness": sum(r.lateness for r in runs),
         }
         for measure in MEASURES:
             setting[measure] = _stats([getattr(r, measure) for r in done])
@@ -300,7 +311,8 @@ def summarize(records: Iterable[RunRecord]) -> list[Setting]:
 
 
 def _json_setting(setting: Setting) -> Setting:
-    out = {k: setting[k] for k in ("loss", "failures", "runs", "completed", "violations")}
+    keys = ("loss", "failures", "runs", "completed", "violations", "deadline_misses", "lateness")
+    out = {k: setting[k] for k in keys}
     for measure in MEASURES:
         out[measure] = {s: setting[measure][s] for s in JSON_STATS}
     return out

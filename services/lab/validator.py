@@ -31,6 +31,9 @@ Rules (the `rule` of each `Violation`):
   time: a "begin" while another role is active is a violation, an "end" must match an
   active (role, task), role names must be one of `services.protocol.states.ROLE_NAMES`. A
   kill ends the robot's active role implicitly (a later "end" matching it is accepted).
+- release: a task that arrives (its `release` step, `core/arrivals.py`) is unknown
+  before it: no role on it begins and no work on it happens at an earlier step, and its
+  `release` event is not earlier either.
 - complete: the trace must end with an `end` event saying completed=true, and then every
   task must have an `achieved` event. Otherwise one violation: "mission not complete: N
   tasks not achieved: ...".
@@ -72,6 +75,7 @@ RULES: Final = (
     "joint_skill",
     "role",
     "dead_robot",
+    "release",
     "complete",
     "format",
     "progress",
@@ -159,6 +163,7 @@ _SCHEMA: Final[dict[str, tuple[_Field, ...]]] = {
         ("progress", _is_int, "an integer"),
     ),
     "achieved": (("task", _is_str, "a string"),),
+    "release": (("task", _is_str, "a string"),),
     "kill": (("robot", _is_str, "a string"),),
     "revive": (("robot", _is_str, "a string"),),
     "malfunction": (("robot", _is_str, "a string"),),
@@ -232,6 +237,7 @@ class _Checker:
             "role": self._role,
             "work": self._work,
             "achieved": self._achieved,
+            "release": self._release,
             "kill": self._kill,
             "revive": self._revive,
             "malfunction": self._malfunction,
@@ -407,6 +413,9 @@ class _Checker:
         if tid not in self.started:
             self.started[tid] = step
             self.check_deps(task, step)
+            if step < task.release:
+                why = f"{tid} starts before its release at step {task.release}"
+                self.report(step, "release", tid, None, why)
 
         if self.dead and not self.dead.isdisjoint(robots):
             for r in robots:
@@ -594,6 +603,17 @@ class _Checker:
         if self.fields_ok(ev, step, "pose"):
             self.robot_ok(ev, step, "pose")
 
+    def _release(self, ev: Event, step: int) -> None:
+        if not self.fields_ok(ev, step, "release"):
+            return
+        tid: str = ev["task"]
+        task = self.tasks.get(tid)
+        if task is None:
+            self.bad_format(step, f"release of unknown task {tid!r}", task=tid)
+        elif step < task.release:
+            why = f"{tid} released before its release step {task.release}"
+            self.report(step, "release", tid, None, why)
+
     def _role(self, ev: Event, step: int) -> None:
         if not self.fields_ok(ev, step, "role"):
             return
@@ -615,6 +635,9 @@ class _Checker:
             return
         held = (role, tid)
         if op == "begin":
+            if step < self.tasks[tid].release:
+                why = f"{robot} begins {role} of {tid} before its release at step"
+                self.report(step, "release", tid, robot, f"{why} {self.tasks[tid].release}")
             if robot in self.dead:
                 why = f"{robot} begins {role} of {tid} after its kill"
                 self.report(step, "dead_robot", tid, robot, why)

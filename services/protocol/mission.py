@@ -22,6 +22,8 @@ Rules:
   `*`, `$`, `?`, `#` and spaces would break things.
 - `reqno` (robots that must execute together) >= 1; `work` (steps executed while at least
   `reqno` coalition members execute together) >= 1; `deadline`, when given, >= 0 (a step).
+- `release` (default 0) is the step from which the team knows of the task (it arrives
+  then); no task depends (hard or soft) on one released later than itself.
 - Task ids are unique; robot ids are unique.
 - Every dependency (hard: must be completed before the task may start; soft: must have
   started, i.e. be under execution or completed) names a task of the mission.
@@ -128,6 +130,8 @@ class Task(BaseModel):
     work: Annotated[int, Field(strict=True, json_schema_extra={"minimum": 1})]
     deadline: Annotated[int | None, Field(strict=True, json_schema_extra={"minimum": 0})] = None
     priority: Annotated[int, Field(strict=True)] = 0
+    # the step the task arrives at: the team knows of it only from then on
+    release: Annotated[int, Field(strict=True, json_schema_extra={"minimum": 0})] = 0
     # skills the coalition must hold jointly (each by at least one member); optional
     jointcap: list[Name] = Field(default_factory=list)
 
@@ -141,6 +145,12 @@ class Task(BaseModel):
     @classmethod
     def _work_positive(cls, v: int, info: ValidationInfo) -> int:
         _at_least(v, 1, info, "steps of joint execution")
+        return v
+
+    @field_validator("release")
+    @classmethod
+    def _release_not_negative(cls, v: int, info: ValidationInfo) -> int:
+        _at_least(v, 0, info, "a step number")
         return v
 
     @field_validator("deadline")
@@ -162,6 +172,7 @@ class Task(BaseModel):
             deadline=self.deadline,
             priority=self.priority,
             jointcap=frozenset(self.jointcap),
+            release=self.release,
         )
 
 
@@ -291,6 +302,14 @@ def _graph_errors(tasks: Sequence[Task]) -> list[InitErrorDetails]:
             for j, dep in enumerate(deps):
                 if dep in index:
                     edges[t.id].append(dep)
+                    released = tasks[index[dep]].release
+                    if released > t.release:
+                        kind = field.removesuffix("_deps")
+                        msg = (
+                            f"task {t.id!r} (released at step {t.release}) has {kind}"
+                            f" dependency {dep!r} released later (step {released})"
+                        )
+                        errors.append(_error("released_later", ("tasks", i, field, j), dep, msg))
                 else:
                     if errors.full:
                         return errors.items

@@ -28,6 +28,9 @@ Rules:
   steps past its window while it has not: a lost bid is sent again at the next Offer
   instead of the auction being cancelled and backed off (an exponential back-off that
   breaks the symmetry of rival auctioneers, which a plan's single opener does not have).
+- Revisions (`revise`): tasks that arrive or are cancelled, and changed deadlines or
+  priorities, are planned as a repair is, from the same facts, over the mission's tasks
+  as they now are.
 - Delays need no repair: the plan fixes orders and coalitions, not times; a late task
   delays its planned successors, which wait for it as the plan says.
 - Off plan: a role held off plan must be seen `grace` checks in a row before the robot
@@ -157,6 +160,15 @@ class TeamPlanner(MrtaPlanner):
             if (mine and not core.healthy) or (not mine and self._why_gone(core, r)):
                 gone.add(r)
         return frozenset(gone)
+
+    def revise(self, core: CoreView) -> None:
+        """The mission changed (tasks arrived or were cancelled, a deadline or priority
+        moved): plan what is not known achieved, as a repair does, over the new tasks.
+        Every robot takes the same revision, so they plan alike (module rules)."""
+        self.all_tasks = tuple(core.tasks.values())
+        if self.fallback is not None:
+            return  # the paper's cost reads the tasks from the core
+        self._repair(core, self.gone)
 
     def _repair(self, core: CoreView, gone: frozenset[str], stalled: bool = False) -> None:
         """Plan the tasks not known achieved for the robots not gone (module rules)."""
