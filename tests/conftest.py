@@ -66,6 +66,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_infra_faults": (INTEGRATION, True),
     "test_pauses": (INTEGRATION, True),
     "test_agent_hold": (UNIT, False),
+    "test_arrivals": (UNIT, False),
     "test_large_team": (UNIT, False),
     "test_launcher": (INTEGRATION, True),
     "test_layers": (INTEGRATION, False),  # runs lint-imports
