@@ -188,3 +188,17 @@ def test_experiment_records_its_strategy(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert json.loads((out / "results.json").read_text())["strategy"] == "paper"
     assert "strategy paper" in proc.stdout
+
+
+def test_status_shows_the_newest_mission() -> None:
+    """GET /missions lists the newest first: `mrcf status` shows the one that runs, else the
+    newest (it once showed the oldest ended mission after a second upload)."""
+    from services.devtools.cli_client import _current
+
+    older = {"id": "a", "state": "completed"}
+    newer = {"id": "b", "state": "completed"}
+    running = {"id": "c", "state": "running"}
+    assert _current([newer, older]) == newer
+    assert _current([running, newer, older]) == running
+    assert _current([newer, running]) == running
+    assert _current([]) is None

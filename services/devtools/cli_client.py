@@ -238,10 +238,11 @@ def cmd_mission_abort(args: argparse.Namespace) -> int:
 
 
 def _current(missions: Sequence[Mapping[str, Any]]) -> Mapping[str, Any] | None:
-    """The last mission not yet finished, else the last one."""
+    """The newest mission not yet finished, else the newest one (GET /missions lists the
+    newest first)."""
     live = [m for m in missions if str(m.get("state")) not in ENDED_MISSION_STATES]
     pick = live or list(missions)
-    return pick[-1] if pick else None
+    return pick[0] if pick else None
 
 
 def cmd_status(args: argparse.Namespace) -> int:
