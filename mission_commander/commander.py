@@ -87,6 +87,39 @@ class Commander:
         self.observer = FleetObserver(
             settings, session, self._inbox, self.missions, self.views, self.stream
         )
+        self.missions.lagging = self._lagging
+        self.missions.started = self._started
+
+    def _lagging(self, rec: MissionRecord) -> list[str]:
+        """The live holders of `rec` whose echo is older than its version: the world,
+        and team robots alive (not dead in the world's view)."""
+        out: list[str] = []
+        world = self.fleet.worlds.get(rec.id)
+        if world is None or world.mission_version < rec.version:
+            out.append("world")
+        dead = set(world.dead) if world is not None else set()
+        for rid in rec.team:
+            view = self.fleet.robots.get(rid)
+            if view is None or not view.alive or rid in dead:
+                continue
+            st = view.state
+            if st is None or st.mission != rec.id or st.mission_version < rec.version:
+                out.append(rid)
+        return out
+
+    def _started(self, rec: MissionRecord) -> set[str]:
+        """The tasks of `rec` that have started: work done or achieved (the world), or a
+        coalition on it (a live robot leads or is a member of it)."""
+        world = self.fleet.worlds.get(rec.id)
+        out: set[str] = set()
+        if world is not None:
+            out |= set(world.achieved) | {t for t, p in world.progress.items() if p > 0}
+        for st in self.fleet.mission_states(rec.id):
+            out |= set(st.achieved)
+        for st in self.fleet.live_states(rec.id):
+            if st.role in ("leader", "member") and st.task is not None:
+                out.add(st.task)
+        return out
 
     # ------------------------------------------------------------------ life
 
@@ -228,6 +261,16 @@ class Commander:
     def abort(self, mission_id: str) -> MissionRecord:
         """Abort an active mission (UnknownMission, or MissionConflict once it ended)."""
         return self.missions.abort(mission_id)
+
+    def add_tasks(self, mission_id: str, request: Any) -> MissionRecord:
+        """Add tasks to an active mission (mission_commander/revisions.py)."""
+        return self.missions.add_tasks(mission_id, request)
+
+    def cancel_task(self, mission_id: str, task_id: str) -> MissionRecord:
+        return self.missions.cancel_task(mission_id, task_id)
+
+    def patch_task(self, mission_id: str, task_id: str, request: Any) -> MissionRecord:
+        return self.missions.patch_task(mission_id, task_id, request)
 
 
 def _log_failure(fut: Future[None]) -> None:

@@ -1,7 +1,7 @@
 """The commander's domain errors; mission_commander/main.py turns each into its HTTP answer.
 
 Rules: routes and the commander raise these and never build an HTTP error for them; the
-app's handlers answer `{"detail": ...}` with 404 (UnknownMission, UnknownRobot), 409
+app's handlers answer `{"detail": ...}` with 404 (UnknownMission, UnknownTask, UnknownRobot), 409
 (MissionConflict) or 422 (UploadRejected, whose detail is FastAPI's list of `loc`, `msg`,
 `type`). Every route still documents the codes it may answer (http_limits.error_responses).
 """
@@ -20,6 +20,13 @@ class UnknownMission(KeyError):
 
     def __str__(self) -> str:
         return f"no mission {self.args[0]!r}; GET /api/v1/missions lists the known ones"
+
+
+class UnknownTask(KeyError):
+    """No task with that id in the mission (HTTP 404)."""
+
+    def __str__(self) -> str:
+        return f"no task {self.args[0]!r} in the mission; GET /api/v1/missions/{{id}} lists them"
 
 
 class UnknownRobot(KeyError):

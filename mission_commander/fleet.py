@@ -28,7 +28,7 @@ Rules:
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -48,7 +48,13 @@ from services.protocol.wire import (
     decode,
 )
 
-_RANK: dict[FleetTaskState, int] = {"free": 0, "auctioned": 1, "executing": 2, "achieved": 3}
+_RANK: dict[FleetTaskState, int] = {
+    "free": 0,
+    "auctioned": 1,
+    "executing": 2,
+    "achieved": 3,
+    "cancelled": 4,
+}
 _FROM_ROBOT: dict[str, FleetTaskState] = {
     "auctioned": "auctioned",
     "selected": "auctioned",
@@ -258,6 +264,7 @@ def task_views(
     world: WorldState | None,
     reported: Iterable[RobotState],
     live: Iterable[RobotState],
+    cancelled: Collection[str] = (),
 ) -> list[TaskOut]:
     """Each task's coarse state, coalition and progress (see the module rules).
 
@@ -282,6 +289,8 @@ def task_views(
     views = []
     for t in mission.tasks:
         state: FleetTaskState = "achieved" if t.id in done else best.get(t.id, "free")
+        if t.id in cancelled:
+            state = "cancelled"
         leaders = [st for st in live if st.role == "leader" and st.task == t.id]
         workers = [st.robot for st in live if st.role in ("leader", "member") and st.task == t.id]
         leader: str | None = None

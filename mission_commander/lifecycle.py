@@ -28,9 +28,10 @@ Rules:
 
 from __future__ import annotations
 
+import math
 import re
 import secrets
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -89,6 +90,9 @@ class MissionRecord:
     finished_at: float | None = None
     reason: str = ""
     summary: dict[str, Any] = field(default_factory=dict)
+    # revisions (revisions.py): one more per change; the tasks cancelled so far
+    version: int = 0
+    cancelled: set[str] = field(default_factory=set)
 
     @classmethod
     def of_row(cls, row: MissionRow) -> MissionRecord:
@@ -109,6 +113,8 @@ class MissionRecord:
             finished_at=row.finished_at,
             reason=row.reason,
             summary=row.summary,
+            version=int(pkg.get("version", 0)),
+            cancelled=set(pkg.get("cancelled", [])),
         )
 
     @property
@@ -117,25 +123,56 @@ class MissionRecord:
 
     @property
     def task_ids(self) -> list[str]:
-        return [t.id for t in self.mission.tasks]
+        """The tasks the mission needs done: all but the cancelled."""
+        return [t.id for t in self.mission.tasks if t.id not in self.cancelled]
 
     def package_fields(self) -> dict[str, Any]:
         return {
             "roster": [r.model_dump(exclude={"v"}) for r in self.roster],
             "seed": self.seed,
             "tick_s": self.tick_s,
+            "version": self.version,
+            "cancelled": sorted(self.cancelled),
         }
 
     def distributed_mission(self) -> dict[str, Any]:
         """The mission JSON sent in the MissionPackage: the upload with the roster as team,
-        so it validates on its own (`parse_mission(...).to_spec()` gives the roster)."""
-        return distributed_mission(self.mission, self.roster)
+        so it validates on its own (`parse_mission(...).to_spec()` gives the roster), and
+        without the cancelled tasks."""
+        return distributed_mission(self.mission, self.roster, self.cancelled)
+
+    def package(self) -> MissionPackage:
+        """The package of the mission's current version."""
+        return MissionPackage(
+            mission_id=self.id,
+            mission=self.distributed_mission(),
+            roster=self.roster,
+            tick_s=self.tick_s,
+            seed=self.seed,
+            version=self.version,
+            cancelled=sorted(self.cancelled),
+        )
+
+    def step_now(self, now: float) -> int:
+        """The mission's step at epoch `now` (0 before its start)."""
+        if self.start_at is None:
+            return 0
+        return max(0, math.floor((now - self.start_at) / self.tick_s))
 
 
-def distributed_mission(mission: Mission, roster: Sequence[RosterEntry]) -> dict[str, Any]:
+def distributed_mission(
+    mission: Mission, roster: Sequence[RosterEntry], cancelled: Collection[str] = ()
+) -> dict[str, Any]:
     """`mission` as JSON with `roster` as its team (see MissionRecord.distributed_mission)."""
     out = mission.model_dump(mode="json", exclude_none=True)
     out["team"] = [r.model_dump(exclude={"v"}) for r in roster]
+    if cancelled:
+        gone = set(cancelled)
+        out["tasks"] = [
+            t | {"soft_deps": [d for d in t.get("soft_deps", []) if d not in gone]}
+            for t in out["tasks"]
+            if t["id"] not in gone
+        ]
     return out
 
 

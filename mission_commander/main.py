@@ -31,7 +31,13 @@ from fastapi.responses import JSONResponse
 
 from mission_commander.commander import Commander
 from mission_commander.config import CommanderSettings
-from mission_commander.errors import MissionConflict, UnknownMission, UnknownRobot, UploadRejected
+from mission_commander.errors import (
+    MissionConflict,
+    UnknownMission,
+    UnknownRobot,
+    UnknownTask,
+    UploadRejected,
+)
 from mission_commander.routes import coalitions, dashboard, events, health, missions, robots
 from mission_commander.store import Store
 from services.protocol import http_limits
@@ -90,6 +96,7 @@ async def _rejected(_request: Request, exc: Exception) -> JSONResponse:
 def install_error_handlers(app: FastAPI) -> None:
     """The domain errors' HTTP answers (see the module docstring)."""
     app.add_exception_handler(UnknownMission, _not_found)
+    app.add_exception_handler(UnknownTask, _not_found)
     app.add_exception_handler(UnknownRobot, _not_found)
     app.add_exception_handler(MissionConflict, _conflict)
     app.add_exception_handler(UploadRejected, _rejected)

@@ -14,6 +14,13 @@ Rules:
   that do not hold it are in `not_holding` and cannot staff it; when none of the team
   does (the deployment was restarted under the mission), it fails at once, and the next
   upload is accepted.
+- Revisions (revisions.py: tasks added, cancelled, changed) of an active mission are
+  saved before the request is answered (so an accepted change survives a commander
+  restart), raise its `version` by one, and are logged (`revision`). Once it runs, a
+  keeper (`_keep_revised`) compares every RobotState's and the world's echoed
+  `mission_version` with the mission's every REVISE_PERIOD_S and sends the current
+  package again to each live holder that lags (a robot cut off, or one that restarted
+  under a running mission, catches up so), until the mission ends.
 - Every state change is checked against lifecycle.TRANSITIONS, saved (an ended mission
   with its frozen summary), logged, streamed, and announced: MissionAnnounce on
   `mrcf/mission/current` (the observer also repeats it every `announce_period_s`).
@@ -31,6 +38,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from mission_commander import revisions
 from mission_commander.config import CommanderSettings
 from mission_commander.distribution import Delivery, Distributor, Op, Target
 from mission_commander.errors import MissionConflict, UnknownMission
@@ -48,9 +56,12 @@ from mission_commander.stream import EventStream
 from mission_commander.views import Views
 from services.protocol import keys
 from services.protocol.states import ACTIVE_MISSION_STATES, ENDED_MISSION_STATES, MissionState
-from services.protocol.wire import Control, MissionAnnounce, MissionPackage, encode
+from services.protocol.wire import Control, MissionAnnounce, encode
 
 log = logging.getLogger("mrcf.commander")
+
+REVISE_PERIOD_S = 1.0  # how often lagging holders of a revised mission are sent it again
+REVISE_DEADLINE_S = 5.0  # one resend's delivery deadline
 
 Spawn = Callable[[Coroutine[Any, Any, None], str], "asyncio.Task[None]"]
 Publish = Callable[[str, bytes], None]  # one publication, off the event loop
@@ -82,6 +93,12 @@ class Missions:
         self._spawn = spawn
         self._publish = publish
         self._distributing: dict[str, asyncio.Task[None]] = {}
+        self._keepers: dict[str, asyncio.Task[None]] = {}
+        # (mission) -> the holders that lag: world and robot states' echoes (set by the
+        # commander: it reads the fleet view, which this module does not know)
+        self.lagging: Callable[[MissionRecord], list[str]] = lambda _rec: []
+        # (mission) -> the tasks that have started (work done, achieved, a coalition)
+        self.started: Callable[[MissionRecord], set[str]] = lambda _rec: set()
 
     # ------------------------------------------------------------------ queries
 
@@ -131,6 +148,7 @@ class Missions:
             elif rec.state == "running":
                 self.stream.log(rec.id, "reloaded", {"source": "commander", "state": rec.state})
                 self._spawn(self._check_holders(rec), f"holders {rec.id}")
+                self._keep(rec)
 
     def save_summaries(self, now: float) -> None:
         for rec in self.records.values():
@@ -206,6 +224,77 @@ class Missions:
         self.transition(rec, "failed", reason)
         self._send_abort(rec)
 
+    # ------------------------------------------------------------------ revisions
+
+    def add_tasks(self, mission_id: str, request: Any) -> MissionRecord:
+        rec = self._revisable(mission_id)
+        step = rec.step_now(time.time())
+        body, mission = revisions.add_tasks(rec.body, rec.roster, rec.cancelled, request, step)
+        added = [t.id for t in mission.tasks[len(rec.mission.tasks) :]]
+        return self._revise(rec, body, mission, rec.cancelled, {"added": added})
+
+    def cancel_task(self, mission_id: str, task_id: str) -> MissionRecord:
+        rec = self._revisable(mission_id)
+        cancelled = revisions.cancel(rec.mission, rec.cancelled, task_id, self.started(rec))
+        return self._revise(rec, rec.body, rec.mission, cancelled, {"cancelled": [task_id]})
+
+    def patch_task(self, mission_id: str, task_id: str, request: Any) -> MissionRecord:
+        rec = self._revisable(mission_id)
+        body, mission = revisions.patch(rec.body, rec.roster, rec.cancelled, task_id, request)
+        change = {k: request[k] for k in ("priority", "deadline") if k in request}
+        return self._revise(rec, body, mission, rec.cancelled, {"changed": {task_id: change}})
+
+    def _revisable(self, mission_id: str) -> MissionRecord:
+        rec = self.get(mission_id)
+        if rec.state not in ACTIVE_MISSION_STATES:
+            raise MissionConflict(f"mission {rec.id!r} is {rec.state}: it can no longer change")
+        return rec
+
+    def _revise(
+        self,
+        rec: MissionRecord,
+        body: dict[str, Any],
+        mission: Any,
+        cancelled: set[str],
+        what: dict[str, Any],
+    ) -> MissionRecord:
+        """Save the revision, then make it the mission's (module rules)."""
+        version = rec.version + 1
+        fields = rec.package_fields() | {"version": version, "cancelled": sorted(cancelled)}
+        self.store.update_mission(rec.id, body=body, package=fields)
+        rec.body, rec.mission, rec.cancelled, rec.version = body, mission, set(cancelled), version
+        data = {"source": "commander", "mission": rec.id, "version": version} | what
+        self.stream.log(rec.id, "revision", data)
+        self.stream.publish("event", data | {"ev": "revision"})
+        self.stream.flush()
+        log.info("mission %s: version %d (%s)", rec.id, version, what)
+        self.changed(rec)
+        if rec.state == "running":
+            self._keep(rec)
+        return rec
+
+    def _keep(self, rec: MissionRecord) -> None:
+        if rec.version > 0 and rec.id not in self._keepers:
+            task = self._spawn(self._keep_revised(rec), f"revisions {rec.id}")
+            self._keepers[rec.id] = task
+            task.add_done_callback(lambda _t: self._keepers.pop(rec.id, None))
+
+    async def _keep_revised(self, rec: MissionRecord) -> None:
+        """Send the current package to every live holder that lags, until the mission
+        ends (module rules)."""
+        while rec.state == "running" and not self.closing:
+            lagging = self.lagging(rec)
+            targets = [t for t in _targets(rec, control=False) if t.name in lagging]
+            if targets:
+                package = encode(rec.package())
+                deadline = time.monotonic() + REVISE_DEADLINE_S
+                result = await self.distributor.deliver_all(
+                    targets, package, rec.id, "mission", rec.seed + rec.version, deadline
+                )
+                if not result.ok:
+                    log.info("mission %s: version %d not acknowledged yet", rec.id, rec.version)
+            await asyncio.sleep(REVISE_PERIOD_S)
+
     # ------------------------------------------------------------------ distribution
 
     def _start_distribution(self, rec: MissionRecord) -> None:
@@ -241,15 +330,7 @@ class Missions:
 
     async def _distribute(self, rec: MissionRecord) -> None:
         s = self.settings
-        package = encode(
-            MissionPackage(
-                mission_id=rec.id,
-                mission=rec.distributed_mission(),
-                roster=rec.roster,
-                tick_s=rec.tick_s,
-                seed=rec.seed,
-            )
-        )
+        package = encode(rec.package())
         targets = _targets(rec, control=False)
         deadline = time.monotonic() + s.distribution_deadline_s
         # The world first (it must know the mission before any robot can act on it).
@@ -282,6 +363,7 @@ class Missions:
             self.fail(rec, result.failure("start order", s.distribution_deadline_s))
             return
         self.transition(rec, "running")
+        self._keep(rec)  # a revision made while it was distributing
 
     def _send_abort(self, rec: MissionRecord) -> None:
         if self.closing:

@@ -41,6 +41,14 @@ class Submitted(BaseModel):
     seed: int = 0
 
 
+class Revised(BaseModel):
+    """A mission revision accepted (POST/DELETE/PATCH /missions/{id}/tasks...)."""
+
+    id: str
+    state: MissionState
+    version: int  # the mission's version with this revision
+
+
 class _Task(Protocol):
     @property
     def id(self) -> str: ...
@@ -102,6 +110,7 @@ class MissionOut(BaseModel):
     seed: int
     tick_s: float
     team: list[str]
+    version: int = 0  # one more per revision (tasks added, cancelled, changed)
     tasks: list[TaskOut]
     achieved: int  # tasks achieved
     steps: int  # steps run: the world's step + 1, frozen at completion

@@ -61,8 +61,8 @@ CREATE TABLE IF NOT EXISTS events (
 """
 
 _COLUMNS = "id, name, body, state, created_at, start_at, finished_at, summary, package, reason"
-_UPDATABLE = frozenset({"state", "start_at", "finished_at", "summary", "package", "reason"})
-_JSON_COLUMNS = frozenset({"summary", "package"})
+_UPDATABLE = frozenset({"body", "state", "start_at", "finished_at", "summary", "package", "reason"})
+_JSON_COLUMNS = frozenset({"body", "summary", "package"})
 
 
 class StoreError(RuntimeError):
@@ -149,7 +149,8 @@ class Store:
             raise StoreError(f"mission id {row.id!r} exists already") from None
 
     def update_mission(self, mission_id: str, **fields: Any) -> None:
-        """Set some of state, start_at, finished_at, summary, package, reason."""
+        """Set some of body (a revised mission), state, start_at, finished_at, summary,
+        package, reason."""
         unknown = set(fields) - _UPDATABLE
         if unknown:
             raise ValueError(f"not updatable mission fields: {sorted(unknown)}")

@@ -36,7 +36,7 @@ class Views:
         measures = rec.summary if ended and rec.summary else self.measures(rec, now)
         stalled = self.stalled.get(rec.id, "") if rec.state == "running" else ""
         tasks = measures.get("tasks") or [
-            t.model_dump() for t in task_views(rec.mission, None, [], [])
+            t.model_dump() for t in task_views(rec.mission, None, [], [], rec.cancelled)
         ]
         return MissionOut.model_validate(
             {
@@ -52,6 +52,7 @@ class Views:
                 "seed": rec.seed,
                 "tick_s": rec.tick_s,
                 "team": rec.team,
+                "version": rec.version,
                 "tasks": tasks,
             }
             | {name: measures.get(name, 0) for name in MEASURES}
@@ -65,7 +66,8 @@ class Views:
         if world is None and not reported and saved.get("tasks"):
             tasks: list[dict[str, Any]] = saved["tasks"]
         else:
-            views = task_views(rec.mission, world, reported, self.fleet.live_states(rec.id))
+            live = self.fleet.live_states(rec.id)
+            views = task_views(rec.mission, world, reported, live, rec.cancelled)
             tasks = [v.model_dump() for v in views]
         tally = self.tallies.get(rec.id) or Tally(saved.get("tally"))
         end = rec.finished_at if rec.finished_at is not None else now

@@ -13,6 +13,13 @@ Duties, every tick (README "A driver's duties"):
    warnings; also appended to DATA_DIR/traces/{mission}/{robot}.jsonl).
 3. Sleep until the next tick boundary. A tick that starts late counts as an overrun.
 
+Missions that change (docs/design.md § "Missions that change"): a package of the running
+mission with a newer `version` replaces the one held (an older or equal one is acked and
+ignored); its RobotState echoes the version it holds, and the commander sends it again
+until it does. The core's tables follow what the team knows: whenever the package's
+version or the tasks released by the current step (`core/arrivals.py`) change, the step's
+inbox starts with a `Revision`.
+
 Presence is a liveliness token: a SIGKILL removes it within milliseconds and the others'
 precautions do the rest. A deletion is a death only while this agent's own session stays
 connected (services/protocol/presence.py): a router restart makes every token vanish and come back,
@@ -53,8 +60,9 @@ from typing import Any
 
 import zenoh
 
-from robot_agent.core.messages import Command, Message, PeerLost, Status
-from robot_agent.core.model import RobotSpec
+from robot_agent.core.arrivals import Arrivals
+from robot_agent.core.messages import Command, Message, PeerLost, Revision, Status
+from robot_agent.core.model import RobotSpec, Task
 from robot_agent.core.planning import Planner
 from robot_agent.core.robot import RobotCore
 from robot_agent.core.strategy import planner_factory, strategy_of
@@ -120,6 +128,16 @@ class _Run:
     # the counters of the cores of earlier incarnations (dropped, ignored, warnings):
     # a mission's figures go on across a rejoin
     earlier: tuple[int, int, int] = (0, 0, 0)
+    # what the core's tables hold: (package version, release epoch); None: none yet
+    known: tuple[int, int] | None = (0, 0)
+    revisions: int = 0  # Revisions handed to the core (its version)
+    # the package's tasks, each known from its release step on
+    arrivals: Arrivals = dataclasses.field(default_factory=lambda: Arrivals(()))
+
+    def take(self, package: MissionPackage, tasks: list[Task]) -> None:
+        """A newer package of this mission: the next tick revises the core."""
+        self.package = package
+        self.arrivals = Arrivals(tasks)
 
 
 @dataclass
@@ -263,7 +281,14 @@ class Agent:
         except WireError as exc:
             self.counters.malformed += 1
             return self._nack("unknown", "mission", str(exc))
-        if self.run is not None and self.run.package.mission_id == package.mission_id:
+        run = self.run
+        if run is not None and run.package.mission_id == package.mission_id:
+            if package.version > run.package.version:
+                try:
+                    revised = parse_mission(package.mission)
+                except MissionError as exc:
+                    return self._nack(package.mission_id, "mission", "; ".join(exc.errors))
+                run.take(package, [t.to_core() for t in revised.tasks])
             return Ack(robot=self.spec.id, mission_id=package.mission_id, op="mission")
         try:
             mission = parse_mission(package.mission)
@@ -277,6 +302,9 @@ class Agent:
         # The team's skills: joint-skill auctions and coalitions must know who holds what.
         roster = {r.id: frozenset(r.capabilities) for r in package.roster}
         tables = MissionTables(tasks)
+        arrivals = Arrivals(tasks)
+        if arrivals.dynamic:  # the tasks known at the start; the others arrive later
+            tables = arrivals.tables_at(0)
         # The mission's strategy (else the default), planned over the roster as the team.
         strategy = strategy_of(mission.params.strategy)
         team = [r.to_core() for r in package.roster]
@@ -305,6 +333,7 @@ class Agent:
             planner,
             trace=trace,
             hearing=hearing,
+            arrivals=arrivals,
         )
         return Ack(robot=self.spec.id, mission_id=package.mission_id, op="mission")
 
@@ -369,6 +398,11 @@ class Agent:
         progress = world.progress if world else {}
         achieved = set(world.achieved) if world else set()
         inbox: list[object] = [run.executor.observe(progress, achieved)]
+        known = (run.package.version, run.arrivals.epoch(step))
+        if known != run.known and step >= 0:
+            run.known = known
+            run.revisions += 1
+            inbox.insert(0, Revision(run.revisions, run.arrivals.tables_at(step)))
         inbox.extend(PeerLost(r) for r in self.lost)
         self.lost.clear()
         inbox.extend(self._coordination_in(coord, run, now))
@@ -459,6 +493,7 @@ class Agent:
             roster=run.roster,
         )
         run.executor.apply(Command())  # stand still until the world counts me again
+        run.known, run.revisions = None, 0  # its first step takes the tasks known now
         self.lost.clear()
         self._last_state = None
         print(
@@ -525,6 +560,7 @@ class Agent:
         return RobotState(
             robot=self.spec.id,
             mission=run.package.mission_id,
+            mission_version=run.package.version,
             step=step,
             role=core.role.value if core.role else None,
             task=core.task,

@@ -20,6 +20,11 @@ Rules (the same as the simulator's world, robot_agent/sim/runner.py):
   robot is alive again (`revive`) when its token is back and its Effort carries a later
   incarnation than the one that died (its agent dropped its roles and starts afresh:
   robot_agent/agent.py); the world's state lists the incarnation each dead robot died in.
+- Missions that change: a package of the same mission with a newer `version` revises the
+  model (`WorldModel.revise`): new tasks join it, and a cancelled task (`cancel` in the
+  trace, at the step the world learnt it) counts no more work and is not needed for
+  completion. A task with a `release` step gets its `release` event when the world's step
+  reaches it (at once if past). The state echoes the version it holds.
 - Restarts: the mission package and its start time are kept in DATA_DIR/world/mission.json
   until the mission is aborted or replaced; a restarted world reads them back and rebuilds
   its progress, achievements and deaths from its own trace (world.jsonl is the log; a
@@ -72,9 +77,13 @@ class WorldModel:
     def __init__(self, package: MissionPackage) -> None:
         mission = parse_mission(package.mission)
         self.mission_id = package.mission_id
+        self.version = package.version
         self.tasks: dict[str, Task] = {t.id: t.to_core() for t in mission.tasks}
         self.caps = {r.id: frozenset(r.capabilities) for r in package.roster}
         self.progress: dict[str, int] = dict.fromkeys(self.tasks, 0)
+        self.cancelled: set[str] = set(package.cancelled)  # learnt, `cancel` not yet logged
+        self.cancel_logged: set[str] = set()
+        self.released: set[str] = set()  # tasks whose `release` event is out
         self.achieved: list[str] = []
         self.efforts: dict[str, Effort] = {}
         self.dead: set[str] = set()
@@ -88,7 +97,20 @@ class WorldModel:
 
     @property
     def completed(self) -> bool:
-        return len(self.achieved) == len(self.tasks)
+        done = set(self.achieved)
+        return all(t in done or t in self.cancelled for t in self.tasks)
+
+    def revise(self, package: MissionPackage) -> bool:
+        """Take a newer version of the mission (module rules); False when not newer."""
+        if package.version <= self.version:
+            return False
+        mission = parse_mission(package.mission)
+        self.version = package.version
+        for t in mission.tasks:
+            self.tasks[t.id] = t.to_core()  # new, or changed (priority, deadline)
+            self.progress.setdefault(t.id, 0)
+        self.cancelled |= set(package.cancelled)
+        return True
 
     def effort(self, e: Effort, step: int, present: bool = True) -> list[Event]:
         """Take a robot's Effort; `present`: its liveliness token is there. Returns the
@@ -141,6 +163,11 @@ class WorldModel:
                 life = int(e.get("incarnation", 0))
                 self.dead_incarnations[robot] = life
                 self.incarnations[robot] = life
+            elif ev == "release":
+                self.released.add(task)
+            elif ev == "cancel":
+                self.cancelled.add(task)
+                self.cancel_logged.add(task)
             elif ev == "revive":
                 self.dead.discard(robot)
                 self.dead_incarnations.pop(robot, None)
@@ -152,6 +179,13 @@ class WorldModel:
         """The world's step `step`: count executing robots, progress, achievements."""
         self.step = step
         events: list[Event] = []
+        for tid in sorted(self.cancelled - self.cancel_logged):
+            self.cancel_logged.add(tid)
+            events.append({"ev": "cancel", "step": step, "task": tid})
+        for tid, t in self.tasks.items():
+            if 0 < t.release <= step and tid not in self.released and tid not in self.cancelled:
+                self.released.add(tid)
+                events.append({"ev": "release", "step": step, "task": tid})
         for robot in sorted(self.efforts):
             pos = self.efforts[robot].position
             if robot not in self.dead and self.poses.get(robot) != pos:
@@ -166,6 +200,8 @@ class WorldModel:
             e = self.efforts[robot]
             if robot in self.dead or not e.executing or e.task not in self.tasks:
                 continue
+            if e.task in self.cancelled or self.tasks[e.task].release > step:
+                continue  # nobody knows of it: no work counts
             if step - e.step > FRESH_STEPS or e.task in self.achieved:
                 continue
             loc = self.tasks[e.task].location
@@ -199,6 +235,7 @@ class WorldModel:
         return WorldState(
             malformed=malformed,
             mission=self.mission_id,
+            mission_version=self.version,
             step=self.step,
             progress=self.progress,
             achieved=self.achieved,
@@ -301,7 +338,11 @@ class WorldService:
 
     def _mission(self, payload: bytes) -> Ack:
         package = decode(MissionPackage, payload)
-        if self.package is None or self.package.mission_id != package.mission_id:
+        same = self.package is not None and self.package.mission_id == package.mission_id
+        if same and self.model is not None and self.model.revise(package):
+            self.package = package  # what a restarted world takes up
+            self._save()
+        if not same:
             self.package = package
             self.model = WorldModel(package)
             self.start_at = None

@@ -91,3 +91,32 @@ def test_a_mission_the_planner_cannot_plan_is_refused_not_a_crash(tmp_path: Path
         pytest.fail(f"the agent raised {exc!r}")
     if not ack.ok:  # the planner could not plan it (an overflow): a nack naming the strategy
         assert "plan strategy cannot plan it" in ack.detail and agent.run is None
+
+
+def test_a_newer_package_of_the_running_mission_revises_the_core(tmp_path: Path) -> None:
+    """docs/design.md § "Missions that change": a newer version is taken at the next
+    tick (an older or equal one is acked and ignored) and echoed in the RobotState."""
+    from robot_agent.core.messages import Revision
+
+    team = list(load_mission(MISSION).to_spec().team)
+    agent = _agent(team[0], tmp_path)
+    assert agent._mission(_package({"strategy": "paper"}, team)).ok
+    run = agent.run
+    assert run is not None
+    doc = json.loads(MISSION.read_text())
+    doc.pop("team")
+    doc["params"] = {"strategy": "paper"}
+    extra = {"id": "extra", "kind": "push", "reqcap": ["push"], "reqno": 1}
+    doc["tasks"].append(extra | {"location": [1, 1], "work": 2, "release": 7})
+    entries = [RosterEntry.of(r) for r in team]
+    newer = MissionPackage(mission_id="m-1", mission=doc, roster=entries, tick_s=0.1, version=2)
+    assert agent._mission(encode(newer)).ok and run.package.version == 2
+    older = newer.model_copy(update={"version": 1})
+    assert agent._mission(encode(older)).ok and run.package.version == 2  # ignored
+    assert agent._state(run, [], 0).mission_version == 2
+    # the arrival is known from step 7: the core's revisions follow the release epoch
+    epochs = [run.arrivals.epoch(s) for s in (0, 6, 7, 100)]
+    assert epochs == [0, 0, 1, 1]
+    tables = run.arrivals.tables_at(7)
+    run.core.step(7, [Revision(1, tables)])
+    assert "extra" in run.core.tasks and run.core.version == 1

@@ -12,6 +12,13 @@ Rules:
   before it is read), needs `application/json` (415) and the token before it is parsed
   (401); `after` is bounded to SQLite's integers (0 .. 2**63-1) and `limit` to 1 .. 10,000,
   so a query parameter is a 422 naming it, never a 500.
+- A running (or distributing) mission changes by revisions (mission_commander/
+  revisions.py): POST /{id}/tasks adds tasks, DELETE /{id}/tasks/{task} cancels one not
+  started, PATCH /{id}/tasks/{task} changes its priority or deadline. Each answers 202
+  with the mission's new version once it is saved; the robots get it in the background
+  (the commander resends until each live robot echoes it). 422 names the bad task and
+  field (nothing of the request is applied), 409 a task that has started or that others
+  depend on, or a mission that ended; 404 an unknown mission or task.
 - Validation stays off the event loop: a mission of more than MAX_TASKS tasks is refused
   at once (the fabric's limit, checked before the per-task checks, whose cost grows faster
   than the tasks), and the upload is first validated in a worker thread against a
@@ -25,19 +32,20 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Query, status
+from fastapi import APIRouter, Body, Path, Query, status
 
 from mission_commander.commander import Commander
 from mission_commander.deps import CommanderDep, MissionId, TokenDep
 from mission_commander.errors import UploadRejected
 from mission_commander.lifecycle import validate_upload
-from mission_commander.schemas import EventOut, MissionOut, Submitted
+from mission_commander.schemas import EventOut, MissionOut, Revised, Submitted
 from services.protocol.http_limits import GuardedRoute, error_responses
 from services.protocol.wire import MAX_TASKS, fabric_limits
 
 router = APIRouter(prefix="/missions", tags=["missions"], route_class=GuardedRoute)
 
 SQLITE_MAX_INT = 2**63 - 1
+TaskId = Annotated[str, Path(min_length=1, max_length=64, description="A task's id.")]
 
 MISSION_EXAMPLE: dict[str, Any] = {
     "name": "push-one",
@@ -128,6 +136,62 @@ async def mission_events(
     rec = commander.get(mission_id)
     rows = commander.store.events(rec.id, after=after, limit=limit)
     return [EventOut(seq=r.seq, ts=r.ts, kind=r.kind, data=r.data) for r in rows]
+
+
+@router.post(
+    "/{mission_id}/tasks",
+    status_code=status.HTTP_202_ACCEPTED,
+    dependencies=[TokenDep],
+    responses=error_responses(401, 404, 409, 413, 415, 503),
+)
+async def add_tasks(
+    commander: CommanderDep,
+    mission_id: MissionId,
+    request: Annotated[
+        dict[str, Any],
+        Body(
+            description='{"tasks": [TASK, ...]}: tasks of the mission file\'s schema; they may'
+            " depend on existing tasks and on each other.",
+            examples=[{"tasks": [MISSION_EXAMPLE["tasks"][0] | {"id": "find_more"}]}],
+        ),
+    ],
+) -> Revised:
+    rec = commander.add_tasks(mission_id, request)
+    return Revised(id=rec.id, state=rec.state, version=rec.version)
+
+
+@router.delete(
+    "/{mission_id}/tasks/{task_id}",
+    status_code=status.HTTP_202_ACCEPTED,
+    dependencies=[TokenDep],
+    responses=error_responses(401, 404, 409, 503),
+)
+async def cancel_task(commander: CommanderDep, mission_id: MissionId, task_id: TaskId) -> Revised:
+    """Cancel a task that has not started; it stays in the status as `cancelled`."""
+    rec = commander.cancel_task(mission_id, task_id)
+    return Revised(id=rec.id, state=rec.state, version=rec.version)
+
+
+@router.patch(
+    "/{mission_id}/tasks/{task_id}",
+    status_code=status.HTTP_202_ACCEPTED,
+    dependencies=[TokenDep],
+    responses=error_responses(401, 404, 409, 413, 415, 503),
+)
+async def patch_task(
+    commander: CommanderDep,
+    mission_id: MissionId,
+    task_id: TaskId,
+    request: Annotated[
+        dict[str, Any],
+        Body(
+            description='{"priority": int} and/or {"deadline": step | null}',
+            examples=[{"priority": 5, "deadline": 120}],
+        ),
+    ],
+) -> Revised:
+    rec = commander.patch_task(mission_id, task_id, request)
+    return Revised(id=rec.id, state=rec.state, version=rec.version)
 
 
 @router.post(

@@ -210,18 +210,64 @@ FAULT_FIELDS = {
 }
 
 
-def cmd_mission_upload(args: argparse.Namespace) -> int:
-    path = Path(args.file)
+def _json_file(name: str) -> Any:
+    path = Path(name)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         _fail(f"{path}: cannot read: {exc.strerror}")
     except ValueError as exc:
         _fail(f"{path}: not valid JSON: {exc}")
+
+
+def cmd_mission_upload(args: argparse.Namespace) -> int:
+    data = _json_file(args.file)
     body = _commander(args).call("POST", "/api/v1/missions", data)
     body = body if isinstance(body, dict) else {}
     print(f"mission {body.get('id')}: {body.get('state')}")
     return 0
+
+
+def _revised(mission_id: str, body: object, what: str) -> int:
+    version = body.get("version") if isinstance(body, dict) else None
+    print(f"mission {mission_id}: {what}, version {version}")
+    return 0
+
+
+def cmd_mission_add_tasks(args: argparse.Namespace) -> int:
+    """FILE holds {"tasks": [...]}, or a list of tasks, or a whole mission file (its tasks)."""
+    data = _json_file(args.file)
+    tasks = data.get("tasks") if isinstance(data, dict) else data
+    body = _commander(args).call("POST", f"/api/v1/missions/{args.id}/tasks", {"tasks": tasks})
+    n = len(tasks) if isinstance(tasks, list) else 0
+    return _revised(args.id, body, f"{n} task{'s' if n != 1 else ''} added")
+
+
+def cmd_mission_cancel(args: argparse.Namespace) -> int:
+    body = _commander(args).call("DELETE", f"/api/v1/missions/{args.id}/tasks/{args.task}")
+    return _revised(args.id, body, f"{args.task} cancelled")
+
+
+def cmd_mission_change(args: argparse.Namespace) -> int:
+    change: dict[str, Any] = {}
+    if args.priority is not None:
+        change["priority"] = args.priority
+    if args.deadline is not None:
+        change["deadline"] = None if args.deadline == "none" else _step(args.deadline)
+    if not change:
+        _fail("give --priority N and/or --deadline STEP (or none)")
+    body = _commander(args).call("PATCH", f"/api/v1/missions/{args.id}/tasks/{args.task}", change)
+    return _revised(args.id, body, f"{args.task} changed ({', '.join(sorted(change))})")
+
+
+def _step(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        _fail(f"--deadline expects a step (an integer >= 0) or none, got {text!r}")
+    if value < 0:
+        _fail(f"--deadline expects a step >= 0, got {value}")
+    return value
 
 
 def cmd_mission_list(args: argparse.Namespace) -> int:
@@ -369,9 +415,34 @@ def _command(
 def add_client_parsers(sub: Any) -> None:
     """The `mission`, `status` and `faults` subcommands."""
     client = [_client_options()]
-    m = sub.add_parser("mission", help="upload, list and abort missions")
+    m = sub.add_parser("mission", help="upload, change, list and abort missions")
     msub = m.add_subparsers(dest="mission_command", required=True)
     _command(msub, "upload", cmd_mission_upload, "upload a mission file", client, ("file", {}))
+    _command(
+        msub,
+        "add-tasks",
+        cmd_mission_add_tasks,
+        'add the tasks of FILE ({"tasks": [...]}) to a running mission',
+        client,
+        ("id", {}),
+        ("file", {}),
+    )
+    _command(
+        msub, "cancel", cmd_mission_cancel, "cancel a task not started", client, ("id", {}),
+        ("task", {}),
+    )  # fmt: skip
+    change = argparse.ArgumentParser(add_help=False)
+    change.add_argument("--priority", type=int, help="the task's new priority")
+    change.add_argument("--deadline", help="the task's new deadline (a step), or none")
+    _command(
+        msub,
+        "change",
+        cmd_mission_change,
+        "change a task's priority or deadline",
+        [*client, change],
+        ("id", {}),
+        ("task", {}),
+    )
     _command(msub, "list", cmd_mission_list, "list missions", client)
     _command(msub, "abort", cmd_mission_abort, "abort a mission", client, ("id", {}))
 

@@ -34,6 +34,9 @@ Rules (the `rule` of each `Violation`):
 - release: a task that arrives (its `release` step, `core/arrivals.py`) is unknown
   before it: no role on it begins and no work on it happens at an earlier step, and its
   `release` event is not earlier either.
+- cancelled: a task cancelled (the world's `cancel` event) is never worked on after that
+  event, and need not be achieved. (A robot may still begin a role on it until its own
+  copy of the revision arrives: it ends the role then, and the world counts no work.)
 - complete: the trace must end with an `end` event saying completed=true, and then every
   task must have an `achieved` event. Otherwise one violation: "mission not complete: N
   tasks not achieved: ...".
@@ -76,6 +79,7 @@ RULES: Final = (
     "role",
     "dead_robot",
     "release",
+    "cancelled",
     "complete",
     "format",
     "progress",
@@ -164,6 +168,7 @@ _SCHEMA: Final[dict[str, tuple[_Field, ...]]] = {
     ),
     "achieved": (("task", _is_str, "a string"),),
     "release": (("task", _is_str, "a string"),),
+    "cancel": (("task", _is_str, "a string"),),
     "kill": (("robot", _is_str, "a string"),),
     "revive": (("robot", _is_str, "a string"),),
     "malfunction": (("robot", _is_str, "a string"),),
@@ -221,6 +226,7 @@ class _Checker:
         self.members: dict[str, tuple[list[str], list[str]]] = {}  # last clean lists, per task
         self.pending_soft: list[tuple[str, str, int]] = []  # (task, soft dep, task start)
         self.pending_achieved: dict[str, int] = {}  # task -> step its progress reached work
+        self.cancelled: set[str] = set()
         # robots
         self.dead: set[str] = set()
         self.broken: set[str] = set()  # dead or malfunctioning
@@ -238,6 +244,7 @@ class _Checker:
             "work": self._work,
             "achieved": self._achieved,
             "release": self._release,
+            "cancel": self._cancel,
             "kill": self._kill,
             "revive": self._revive,
             "malfunction": self._malfunction,
@@ -341,7 +348,11 @@ class _Checker:
     def finish(self) -> None:
         if not self.first_seen:
             self.bad_format(self.step, "the trace is empty")
-        missing = [t.id for t in self.mission.tasks if t.id not in self.achieved]
+        missing = [
+            t.id
+            for t in self.mission.tasks
+            if t.id not in self.achieved and t.id not in self.cancelled
+        ]
         if self.end_completed is True and not missing:
             return
         if not self.seen_end:
@@ -410,6 +421,10 @@ class _Checker:
             return
         self.work_step[tid] = step
 
+        if tid in self.cancelled:
+            self.report_once(
+                step, "cancelled", tid, "", "cancelled", f"{tid} worked on after its cancel"
+            )
         if tid not in self.started:
             self.started[tid] = step
             self.check_deps(task, step)
@@ -613,6 +628,15 @@ class _Checker:
         elif step < task.release:
             why = f"{tid} released before its release step {task.release}"
             self.report(step, "release", tid, None, why)
+
+    def _cancel(self, ev: Event, step: int) -> None:
+        if not self.fields_ok(ev, step, "cancel"):
+            return
+        tid: str = ev["task"]
+        if tid not in self.tasks:
+            self.bad_format(step, f"cancel of unknown task {tid!r}", task=tid)
+        else:
+            self.cancelled.add(tid)
 
     def _role(self, ev: Event, step: int) -> None:
         if not self.fields_ok(ev, step, "role"):

@@ -22,7 +22,7 @@ MISSION_STATES: tuple[MissionState, ...] = get_args(MissionState)
 ACTIVE_MISSION_STATES: frozenset[MissionState] = frozenset({"distributing", "running"})
 ENDED_MISSION_STATES: frozenset[MissionState] = frozenset(MISSION_STATES) - ACTIVE_MISSION_STATES
 
-FleetTaskState = Literal["free", "auctioned", "executing", "achieved"]
+FleetTaskState = Literal["free", "auctioned", "executing", "achieved", "cancelled"]
 FLEET_TASK_STATES: tuple[FleetTaskState, ...] = get_args(FleetTaskState)
 
 RoleName = Literal["auctioneer", "leader", "member"]

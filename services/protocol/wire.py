@@ -397,6 +397,7 @@ class RobotState(WireModel):
 
     robot: Id
     mission: Id | None
+    mission_version: Count = 0  # the version of the mission package it holds (the echo)
     step: Step
     role: RoleName | None
     task: Id | None
@@ -469,15 +470,21 @@ class RosterEntry(WireModel):
 
 
 class MissionPackage(WireModel):
-    """What the commander distributes to every robot before the start."""
+    """What the commander distributes to every robot before the start, and again, whole,
+    at each revision of the mission (docs/design.md § "Missions that change")."""
 
-    max_bytes: ClassVar[int] = MAX_PACKAGE  # sent once per mission, to each robot and the world
+    max_bytes: ClassVar[int] = MAX_PACKAGE  # sent once per version, to each robot and the world
 
     mission_id: Id
     mission: dict[str, Any]  # the mission JSON (services.protocol.mission.Mission)
     roster: list[RosterEntry]
     tick_s: TickS
     seed: int = 0
+    # 0 as uploaded, one more per revision (tasks added, cancelled, changed); a holder
+    # takes a package only when its version is newer than the one it holds
+    version: Count = 0
+    # the tasks cancelled so far: not in `mission` (a task never comes back)
+    cancelled: Ids = []
 
 
 class Control(WireModel):
@@ -528,6 +535,7 @@ class Effort(WireModel):
 
 class WorldState(WireModel):
     mission: Id
+    mission_version: Count = 0  # the version of the mission package it holds (the echo)
     step: Step
     progress: dict[Id, int]
     achieved: Ids
