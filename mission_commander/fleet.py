@@ -120,6 +120,7 @@ class RobotView:
             capabilities=self.capabilities,
             alive=self.alive,
             mission=s.mission if s else None,
+            mission_version=s.mission_version if s else 0,
             step=s.step if s else None,
             role=s.role if s and self.alive else None,
             task=s.task if s and self.alive else None,

@@ -128,6 +128,7 @@ class RobotOut(BaseModel):
     capabilities: list[str]
     alive: bool
     mission: str | None
+    mission_version: int = 0  # the version of its mission it echoes (revisions)
     step: int | None
     role: RoleName | None
     task: str | None

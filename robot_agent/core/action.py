@@ -63,7 +63,9 @@ def best_candidate(core: RobotCore) -> Candidate | None:
     best: Candidate | None = None
     best_key: tuple[float, int, int, int, int, str] | None = None
     x, y = core.position
-    speed = core.spec.speed
+    # the cheapest a task of a farther group can be: its travel time, half of it when a
+    # deadline may discount it (`cost.urgent`)
+    speed = core.spec.speed * (2.0 if core.tables.has_deadlines else 1.0)
     for bound, group in grid.nearby(x, y):
         if best is not None and bound / speed > best.cost:
             break

@@ -31,7 +31,7 @@ from functools import lru_cache, partial
 from typing import Any, Protocol
 
 from robot_agent.core import action, auctioneer, bidding, knowledge, leader, member, status
-from robot_agent.core.cost import CostFn, construction_cost
+from robot_agent.core.cost import CostFn, construction_cost, urgent
 from robot_agent.core.duty import Auctioneering, Duty, Leading, Membership, RoleDriver
 from robot_agent.core.effects import Effects
 from robot_agent.core.gossip import Gossip
@@ -364,7 +364,8 @@ class RobotCore:
     def cost(self, task: Task) -> float:
         if self.planner is not None:
             return self.planner.cost(self, task)
-        return self.cost_fn(self.spec, self.position, task, self.progress.get(task.id, 0))
+        cost = self.cost_fn(self.spec, self.position, task, self.progress.get(task.id, 0))
+        return cost if task.deadline is None else urgent(cost, task, self.now)
 
     def caps(self, robot: str) -> frozenset[str]:
         return self.roster.get(robot, frozenset())

@@ -33,6 +33,8 @@ class MissionTables:
         self.tasks: dict[str, Task] = {t.id: t for t in tasks}
         # whether anything waits for a task to have *started* (a soft dependency)
         self.has_soft_deps = any(t.soft_deps for t in self.tasks.values())
+        # whether a deadline may make a task cheaper than its travel (`cost.urgent`)
+        self.has_deadlines = any(t.deadline is not None for t in self.tasks.values())
         # task id -> the tasks that depend on it (hard or soft), in mission order
         deps: dict[str, list[Task]] = {}
         for task in self.tasks.values():

@@ -31,6 +31,9 @@ Rules:
 - Revisions (`revise`): tasks that arrive or are cancelled, and changed deadlines or
   priorities, are planned as a repair is, from the same facts, over the mission's tasks
   as they now are.
+- Deadlines (`schedule.py`: lateness first, then the makespan) are mission steps; a
+  repair counts them from its step rounded down to DEADLINE_CLOCK steps, a fact robots
+  share even when they repair a few steps apart.
 - Delays need no repair: the plan fixes orders and coalitions, not times; a late task
   delays its planned successors, which wait for it as the plan says.
 - Off plan: a role held off plan must be seen `grace` checks in a row before the robot
@@ -62,14 +65,16 @@ def _plan(
     overhead: float,
     budget: int,
     keep: tuple[tuple[str, tuple[str, ...]], ...] = (),
+    now: int = 0,
 ) -> TeamPlan | None:
-    return plan_team(robots, tasks, overhead, budget, dict(keep))
+    return plan_team(robots, tasks, overhead, budget, dict(keep), now)
 
 
 REPAIR_BUDGET = 50_000  # a repair's search (`schedule.DEFAULT_BUDGET`): a mission is
 # repaired in many states, planned first in one
 MAX_RESYNC = 3  # replans after a stall, per robot
 RESYNC_AFTER = 20  # steps of a stall after a repair before the robot replans
+DEADLINE_CLOCK = 20  # steps: the grain of the clock a repair's deadlines count from
 
 
 class TeamPlanner(MrtaPlanner):
@@ -192,7 +197,12 @@ class TeamPlanner(MrtaPlanner):
             if stalled:  # nobody moves: every robot knows the same positions
                 at = core.position if spec.id == self.me else core.positions.get(spec.id, at)
             alive.append(RobotSpec(spec.id, spec.capabilities, spec.speed, at))
-        new = _plan(tuple(alive), left, self.overhead, REPAIR_BUDGET, keep) if alive else None
+        # Deadlines count from the step the repaired plan starts at, rounded down to
+        # DEADLINE_CLOCK steps: robots that repair a few steps apart still plan alike.
+        # Without deadlines it is always 0 (the same plan, cached, as before).
+        dated = any(t.deadline is not None for t in left)
+        now = core.now - core.now % DEADLINE_CLOCK if dated else 0
+        new = _plan(tuple(alive), left, self.overhead, REPAIR_BUDGET, keep, now) if alive else None
         if new is None and left:
             self._fall_back(core, f"no plan without {', '.join(sorted(gone))}")
             return

@@ -24,7 +24,13 @@ Rules (the mission's semantics, as the simulator executes them):
   grow. Its moves come from a xorshift seeded from the inputs only, and its budget is a
   count of candidate robots scanned (`budget`), never a clock, so every robot computes
   the same schedule. More budget never gives a worse schedule (anytime: the search only
-  keeps improvements). `priority` only breaks ties: the objective is the makespan.
+  keeps improvements). `priority` only breaks ties.
+- Objective: deadlines first, then the makespan. A task's lateness is how far its end
+  passes its `deadline` (deadlines are mission steps; `now` is the step the plan starts
+  at, its time 0); an order is valued `makespan + LATE_WEIGHT * total lateness`, so a
+  schedule that is later in all is never preferred for being shorter. With a deadline
+  in the mission, an earliest-deadline-first order is tried as a start too. A mission
+  without deadlines is planned exactly as before.
 - Cost: one evaluation is O(tasks x qualified robots); distances are computed when
   needed, never as a full table, so 2,000 tasks and 200 robots plan in well under a second
   (`docs/quality.md`).
@@ -52,6 +58,7 @@ MAX_COMBOS = 64  # coalitions tried per joint-skill task
 DEFAULT_BUDGET = 400_000
 MAX_WORK = 10**15  # steps of work a plan can count (a float's exact integers)
 GREEDY_MAX = 4_000  # tasks x robots up to which the greedy orders are tried too
+LATE_WEIGHT = 1e6  # a step of lateness outweighs any makespan a plan can have here
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,6 +77,9 @@ class Problem:
     keep: tuple[tuple[int, ...], ...]
     topo: tuple[int, ...]  # a topological order (empty: the dependencies have a cycle)
     tail: tuple[float, ...]  # longest remaining path from each task's start to the end
+    # per task: its deadline in plan time (inf: none); `dated`: some task has one
+    due: tuple[float, ...] = ()
+    dated: bool = False
 
     @classmethod
     def of(
@@ -78,8 +88,10 @@ class Problem:
         tasks: Sequence[Task],
         overhead: float,
         keep: Mapping[str, Sequence[str]] | None = None,
+        now: int = 0,
     ) -> Problem:
-        """`keep`: task id -> robot ids its coalition must include."""
+        """`keep`: task id -> robot ids its coalition must include; `now`: the mission step
+        that is the plan's time 0 (deadlines are mission steps)."""
         rs = tuple(sorted(robots, key=lambda r: r.id))
         kept = keep or {}
         ts = tuple(tasks)
@@ -99,7 +111,11 @@ class Problem:
         capable = tuple(tuple(k for k in rank if rs[k].can_do(t)) for t in ts)
         topo = _topological(preds, succ)
         tail = _tails(ts, hard, succ, topo, overhead)
-        return cls(rs, ts, overhead, hard, soft, preds, succ, capable, keep_t, topo, tail)
+        due = tuple(math.inf if t.deadline is None else float(t.deadline - now) for t in ts)
+        dated = any(t.deadline is not None for t in ts)
+        return cls(
+            rs, ts, overhead, hard, soft, preds, succ, capable, keep_t, topo, tail, due, dated
+        )
 
     @property
     def n(self) -> int:
@@ -119,17 +135,20 @@ class Problem:
                 return False
         return True
 
-    def priority_order(self) -> list[int]:
-        """Dependencies first; among the ready tasks the longest remaining path first, then
-        the higher `priority`."""
+    def priority_order(self, by_due: bool = False) -> list[int]:
+        """Dependencies first; among the ready tasks the longest remaining path first (the
+        earliest deadline first, `by_due`), then the higher `priority`."""
         n = self.n
         indeg = [len(p) for p in self.preds]
-        key = [(-self.tail[i], -self.tasks[i].priority, i) for i in range(n)]
+        key = [
+            (self.due[i] if by_due else 0.0, -self.tail[i], -self.tasks[i].priority, i)
+            for i in range(n)
+        ]
         heap = [key[i] for i in range(n) if indeg[i] == 0]
         heapq.heapify(heap)
         out: list[int] = []
         while heap:
-            i = heapq.heappop(heap)[2]
+            i = heapq.heappop(heap)[3]
             out.append(i)
             for s in self.succ[i]:
                 indeg[s] -= 1
@@ -140,13 +159,14 @@ class Problem:
     # ------------------------------------------------------------------ the scheme
 
     def sgs(self, order: Sequence[int]) -> tuple[float, list[tuple[int, ...]], list[float]]:
-        """Makespan, coalitions (per task index) and starts of a task order (inf when a
-        task finds no coalition)."""
+        """The objective's value (the makespan, plus LATE_WEIGHT per step of lateness),
+        coalitions (per task index) and starts of a task order (inf when a task finds no
+        coalition)."""
         state = _State(self)
         for i in order:
             if not state.place(i):
                 return math.inf, state.chosen, state.start
-        return state.span, state.chosen, state.start
+        return state.span + LATE_WEIGHT * state.late, state.chosen, state.start
 
     def dispatch(self, by_finish: bool, by_tail: bool) -> list[int]:
         """The greedy order: repeatedly the ready task that starts (or finishes) first
@@ -198,7 +218,8 @@ class Problem:
         scheduled: tuple[float, list[tuple[int, ...]], list[float]] | None = None,
     ) -> TeamPlan:
         """The plan of this order (`scheduled`: its `sgs` result, if at hand)."""
-        span, chosen, start = scheduled if scheduled is not None else self.sgs(order)
+        _, chosen, start = scheduled if scheduled is not None else self.sgs(order)
+        span = max((start[i] + self.tasks[i].work for i in order), default=0.0)
         routes: dict[str, list[str]] = {r.id: [] for r in self.robots}
         for i in order:
             for k in chosen[i]:
@@ -217,7 +238,7 @@ class Problem:
 class _State:
     """A partial schedule: each robot's free time and place, each placed task's times."""
 
-    __slots__ = ("chosen", "fin", "free", "pos", "prob", "span", "speed", "start")
+    __slots__ = ("chosen", "fin", "free", "late", "pos", "prob", "span", "speed", "start")
 
     def __init__(self, prob: Problem) -> None:
         self.prob = prob
@@ -229,6 +250,7 @@ class _State:
         self.fin = [0.0] * n
         self.chosen: list[tuple[int, ...]] = [()] * n
         self.span = 0.0
+        self.late = 0.0  # total lateness (steps past deadlines)
 
     def earliest(self, i: int) -> tuple[float, tuple[int, ...]] | None:
         """Task i's earliest start and its coalition, in this partial schedule."""
@@ -265,6 +287,9 @@ class _State:
             self.free[k], self.pos[k] = f, loc
         if f > self.span:
             self.span = f
+        due = self.prob.due[i] if self.prob.dated else math.inf
+        if f > due:
+            self.late += f - due
         return True
 
 
@@ -371,14 +396,18 @@ def plan_team(
     overhead: float = 4.0,
     budget: int = DEFAULT_BUDGET,
     keep: Mapping[str, Sequence[str]] | None = None,
+    now: int = 0,
 ) -> TeamPlan | None:
     """The team schedule of the module rules, or None when the mission has none (a task no
     coalition of this team can do, or cyclic dependencies). `budget` bounds the local
-    search (`DEFAULT_BUDGET`). `keep`: robots a task's coalition must include."""
-    prob = Problem.of(robots, tasks, overhead, keep)
+    search (`DEFAULT_BUDGET`). `keep`: robots a task's coalition must include. `now`: the
+    mission step the plan starts at (its deadlines are mission steps)."""
+    prob = Problem.of(robots, tasks, overhead, keep, now)
     if not prob.robots or not prob.feasible():
         return None
     starts = [prob.priority_order()]
+    if prob.dated:
+        starts.append(prob.priority_order(by_due=True))
     if prob.n * len(prob.robots) <= GREEDY_MAX:
         starts += [prob.dispatch(f, t) for f in (True, False) for t in (True, False)]
     scored = [(prob.sgs(o), k, o) for k, o in enumerate(starts) if o]
