@@ -144,6 +144,8 @@ class RobotView:
 class Fleet:
     robots: dict[str, RobotView] = field(default_factory=dict)
     worlds: dict[str, WorldState] = field(default_factory=dict)
+    # mission -> task -> the world step of the first state that listed it achieved
+    achieved_at: dict[str, dict[str, int]] = field(default_factory=dict)
     world_seen: float | None = None
     malformed: int = 0
     presence: Presence = field(default_factory=Presence)
@@ -204,8 +206,13 @@ class Fleet:
             self.world_seen = now
             self.worlds.pop(ws.mission, None)
             self.worlds[ws.mission] = ws
+            when = self.achieved_at.setdefault(ws.mission, {})
+            for t in ws.achieved:
+                when.setdefault(t, ws.step)  # the first state that lists it achieved
             while len(self.worlds) > MAX_WORLDS:
-                del self.worlds[next(iter(self.worlds))]
+                gone = next(iter(self.worlds))
+                del self.worlds[gone]
+                self.achieved_at.pop(gone, None)
             return Update("world", None, ws.mission)
         if key == keys.WORLD_EVENTS:
             we = decode(WorldEvents, rx.payload)

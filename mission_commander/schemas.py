@@ -119,6 +119,8 @@ class MissionOut(BaseModel):
     warnings: int  # sum of the robots' precaution warnings
     messages: int | None  # sum of coordination messages sent
     dropped: int | None  # sum of deliveries dropped (fault injection)
+    deadline_misses: int = 0  # tasks with a deadline achieved after it, or late so far
+    lateness: int = 0  # steps past the deadlines, summed over those
 
 
 class RobotOut(BaseModel):

@@ -13,6 +13,7 @@ Rules:
 from __future__ import annotations
 
 import time
+from collections.abc import Collection, Iterable, Mapping
 from typing import Any
 
 from mission_commander.fleet import Fleet, Tally, coalitions, task_views
@@ -20,7 +21,35 @@ from mission_commander.lifecycle import MissionRecord
 from mission_commander.schemas import CoalitionOut, MissionOut, RobotOut
 from services.protocol.states import ENDED_MISSION_STATES
 
-MEASURES = ("achieved", "steps", "active_time", "elapsed_s", "warnings", "messages", "dropped")
+MEASURES = (
+    "achieved",
+    "steps",
+    "active_time",
+    "elapsed_s",
+    "warnings",
+    "messages",
+    "dropped",
+    "deadline_misses",
+    "lateness",
+)
+
+
+def deadline_misses(
+    tasks: Iterable[Any], cancelled: Collection[str], achieved_at: Mapping[str, int], step: int
+) -> tuple[int, int]:
+    """(misses, lateness) of the mission's tasks with a deadline, as the simulator counts
+    them (robot_agent/sim/runner.py): achieved after it, or not achieved and past it by the
+    world's `step` (late so far); cancelled tasks count nothing."""
+    misses = lateness = 0
+    for t in tasks:
+        if t.deadline is None or t.id in cancelled:
+            continue
+        done = achieved_at.get(t.id)
+        end = done if done is not None else step
+        if end > t.deadline:
+            misses += 1
+            lateness += end - t.deadline
+    return misses, lateness
 
 
 class Views:
@@ -72,9 +101,17 @@ class Views:
         tally = self.tallies.get(rec.id) or Tally(saved.get("tally"))
         end = rec.finished_at if rec.finished_at is not None else now
         elapsed = max(0.0, end - rec.start_at) if rec.start_at is not None else 0.0
+        step = world.step if world is not None else int(saved.get("steps", 1)) - 1
+        misses, lateness = deadline_misses(
+            rec.mission.tasks, rec.cancelled, self.fleet.achieved_at.get(rec.id, {}), step
+        )
+        if world is None and "deadline_misses" in saved:  # frozen, or the world not heard yet
+            misses, lateness = int(saved["deadline_misses"]), int(saved.get("lateness", 0))
         return {
             "tasks": tasks,
             "achieved": sum(1 for t in tasks if t["state"] == "achieved"),
+            "deadline_misses": misses,
+            "lateness": lateness,
             "steps": world.step + 1 if world is not None else int(saved.get("steps", 0)),
             "active_time": world.active_time
             if world is not None

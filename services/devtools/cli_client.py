@@ -31,8 +31,8 @@ from services.devtools.launcher import (
     launcher_running,
     read_state,
 )
+from services.devtools.launcher.follow import current
 from services.protocol.ports import DEFAULT_API_URL, DEFAULT_FAULTS_URL
-from services.protocol.states import ENDED_MISSION_STATES
 
 
 def default_data_dir() -> str:
@@ -283,12 +283,7 @@ def cmd_mission_abort(args: argparse.Namespace) -> int:
     return 0
 
 
-def _current(missions: Sequence[Mapping[str, Any]]) -> Mapping[str, Any] | None:
-    """The newest mission not yet finished, else the newest one (GET /missions lists the
-    newest first)."""
-    live = [m for m in missions if str(m.get("state")) not in ENDED_MISSION_STATES]
-    pick = live or list(missions)
-    return pick[0] if pick else None
+_current = current  # the newest mission not ended, else the newest (the launcher's rule)
 
 
 def cmd_status(args: argparse.Namespace) -> int:

@@ -23,6 +23,7 @@ from typing import IO, Any
 import httpx
 
 from services.devtools.launcher.compose import plan
+from services.devtools.launcher.follow import MissionFollower
 from services.devtools.launcher.options import PORT_FLAGS, Options
 from services.devtools.launcher.plans import ComposeError, Dependency, ServicePlan
 from services.devtools.launcher.probes import probe_passes
@@ -230,8 +231,11 @@ class Launcher:
             self.say("faults", f"{self.faults_url}/api/v1")
         if self.config.mission is not None:
             self._upload(self.config.mission)
+        follower = MissionFollower(self.api_url, self.say) if COMMANDER in self.children else None
         while not self.stop_event.is_set():
             self.supervise()
+            if follower is not None:
+                follower.poll()
             self.stop_event.wait(POLL_S)
         return 0
 
