@@ -232,3 +232,4 @@ class MissionDefinition(BaseModel):
 
     id: str
     mission: dict[str, Any]
+    version: int = 0  # the mission's version (revisions): reload when it changes

@@ -43,6 +43,7 @@ from fastapi.staticfiles import StaticFiles
 
 from mission_commander.config import CommanderSettings
 from mission_commander.deps import CommanderDep, MissionId, RuleId, SettingsDep, TokenDep
+from mission_commander.lifecycle import distributed_mission
 from mission_commander.schemas import DashboardConfig, MissionDefinition
 from services.protocol.http_limits import GuardedRoute, error_responses
 
@@ -77,9 +78,11 @@ async def config(settings: SettingsDep) -> DashboardConfig:
 
 @router.get(f"{DASHBOARD_API}/missions/{{mission_id}}", responses=error_responses(404, 503))
 async def mission_definition(commander: CommanderDep, mission_id: MissionId) -> MissionDefinition:
-    """The mission as distributed: tasks (locations, dependencies) and the roster."""
+    """The mission as distributed (tasks with locations and dependencies, the roster),
+    at its current version, with the cancelled tasks kept (shown as cancelled)."""
     rec = commander.get(mission_id)
-    return MissionDefinition(id=rec.id, mission=rec.distributed_mission())
+    mission = distributed_mission(rec.mission, rec.roster)
+    return MissionDefinition(id=rec.id, mission=mission, version=rec.version)
 
 
 async def _forward(

@@ -126,6 +126,11 @@ class Model {
     } else if (prev.state !== m.state) {
       this.note('mission', `mission ${m.name}: ${m.state}${m.reason ? ` (${m.reason})` : ''}`);
     }
+    if (!fresh && (m.version || 0) !== (prev.version || 0)) {
+      // tasks arrived, were cancelled or changed: the definition and the DAG follow
+      this.note('mission', `mission ${m.name}: version ${m.version}`);
+      loadDefinition(m.id);
+    }
     this.mission = m;
     this.missionRecv = performance.now();
     this.taskRows = new Map(m.tasks.map((t) => [t.id, t]));

@@ -194,7 +194,7 @@ export class DagView {
   }
 
   render(model) {
-    const defId = model.def ? model.def.id : null;
+    const defId = model.def ? `${model.def.id}@${model.def.version || 0}` : null;
     const size = `${this.width}x${this.height}`;
     if (defId !== this.defId || size !== this.size) this.layout(model);
     for (const [id, node] of this.nodes) {
