@@ -5,7 +5,9 @@
    uploaded through the page's file input; a coalition row with its leader shows up
    while the mission runs; a drop rate set through the controls is listed; a robot
    killed through the controls is greyed out on the map within 3 s; the mission reaches
-   "completed"; the page logged no console error (but the browser's own report of the
+   "completed"; a task added over REST and one cancelled show in the DAG and on the
+   map while it runs (the arrival as a new node, the cancelled one greyed); the page
+   logged no console error (but the browser's own report of the
    deliberately refused upload). Screenshots (running, completed) go to
    the test's directory; with MRCF_UPDATE_SCREENSHOT=1 the running one also replaces
    docs/figures/dashboard.png, the README's screenshot.
@@ -166,6 +168,26 @@ def test_dashboard_follows_a_live_mission_and_its_controls_act(
         expect(page.locator("#dag .node")).to_have_count(16)
         expect(page.locator("#map .task")).to_have_count(16)
 
+        # A task arrives over REST (after push_a1) and one is cancelled: both show live.
+        mission_id = dep.get("/api/v1/missions")[0]["id"]  # the newest: the one running
+        arrival = {"id": "extra_find", "kind": "find", "reqcap": ["sense"], "reqno": 1}
+        arrival |= {"location": [50, 50], "work": 3, "hard_deps": ["push_a1"]}
+        r = httpx.post(
+            f"{dep.api}/api/v1/missions/{mission_id}/tasks",
+            json={"tasks": [arrival]},
+            headers=dep.auth,
+            timeout=10,
+        )
+        assert r.status_code == 202, r.text
+        expect(page.locator("#dag .node")).to_have_count(17, timeout=10_000)
+        expect(page.locator("#map .task")).to_have_count(17, timeout=10_000)
+        expect(page.locator('#dag [data-testid="dag-extra_find"]')).to_have_count(1)
+        r = httpx.delete(
+            f"{dep.api}/api/v1/missions/{mission_id}/tasks/push_d3", headers=dep.auth, timeout=10
+        )
+        assert r.status_code == 202, r.text
+        expect(page.locator("#dag .node.st-cancelled")).to_have_count(1, timeout=10_000)
+
         # A drop rate through the controls (the commander proxies it to the injector).
         page.get_by_test_id("drop-rate").fill("0.1")
         page.get_by_test_id("drop-target").select_option("*")
@@ -201,7 +223,9 @@ def test_dashboard_follows_a_live_mission_and_its_controls_act(
         expect(page.get_by_test_id(f"robot-row-{victim}")).to_have_class(re.compile(r"\bdead\b"))
 
         expect(state).to_have_text("completed", timeout=200_000)
+        # 16 tasks, one arrived, one cancelled
         expect(page.locator("#dag .node.st-achieved")).to_have_count(16, timeout=10_000)
+        expect(page.locator("#dag .node.st-cancelled")).to_have_count(1)
         page.get_by_test_id("log-filter-kind").fill("failure")
         expect(page.get_by_test_id("event-log")).to_contain_text(victim, timeout=5_000)
         page.get_by_test_id("log-filter-kind").fill("")

@@ -141,7 +141,7 @@ export class DagView {
 
   layout(model) {
     const def = model.def;
-    this.defId = def ? def.id : null;
+    this.defId = def ? `${def.id}@${def.version || 0}` : null;
     this.nodes.clear();
     this.edges = [];
     this.gEdges.replaceChildren();

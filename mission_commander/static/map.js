@@ -29,7 +29,7 @@ export class MapView {
   /** Rebuild the task sites and the frame for a new mission definition. */
   layout(model) {
     const def = model.def;
-    this.defId = def ? def.id : null;
+    this.defId = def ? `${def.id}@${def.version || 0}` : null;
     this.bounds = null;
     for (const node of this.tasks.values()) node.g.remove();
     this.tasks.clear();
@@ -87,7 +87,7 @@ export class MapView {
   }
 
   render(model) {
-    const defId = model.def ? model.def.id : null;
+    const defId = model.def ? `${model.def.id}@${model.def.version || 0}` : null;
     if (defId !== this.defId || !this.bounds) this.layout(model);
     for (const r of model.robots.values()) {
       if (r.position && this.outside(r.position)) {
