@@ -165,3 +165,39 @@ def test_missing_events_are_appended_once_however_often_it_runs(tmp_path: Path) 
         ]  # fmt: skip
     finally:
         again.close()
+
+
+def test_a_revision_survives_reopening(tmp_path: Path) -> None:
+    """What `Missions._revise` saves before it answers (the body with the added task, the
+    version and the cancelled tasks in `package`) is what a restarted commander loads."""
+    from mission_commander.lifecycle import MissionRecord
+
+    path = tmp_path / "commander.sqlite"
+    store = Store(path)
+    revised = dict(BODY) | {"tasks": [*BODY["tasks"], BODY["tasks"][0] | {"id": "b"}]}
+    try:
+        store.insert_mission(
+            MissionRow(
+                id="m-1",
+                name="m",
+                body=BODY,
+                state="running",
+                created_at=1.0,
+                package={"roster": [], "seed": 7, "tick_s": 0.1},
+            )
+        )
+        package = {"roster": [], "seed": 7, "tick_s": 0.1, "version": 2, "cancelled": ["a"]}
+        store.update_mission("m-1", body=revised, package=package)
+    finally:
+        store.close()
+    again = Store(path)
+    try:
+        row = again.get_mission("m-1")
+        assert row is not None
+        rec = MissionRecord.of_row(row)
+    finally:
+        again.close()
+    assert rec.version == 2 and rec.cancelled == {"a"}
+    assert [t.id for t in rec.mission.tasks] == ["a", "b"] and rec.task_ids == ["b"]
+    assert rec.package().version == 2 and rec.package().cancelled == ["a"]
+    assert [t["id"] for t in rec.package().mission["tasks"]] == ["b"]
