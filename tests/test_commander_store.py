@@ -174,7 +174,11 @@ def test_a_revision_survives_reopening(tmp_path: Path) -> None:
 
     path = tmp_path / "commander.sqlite"
     store = Store(path)
-    revised = dict(BODY) | {"tasks": [*BODY["tasks"], BODY["tasks"][0] | {"id": "b"}]}
+    task: dict[str, Any] = {"id": "b", "kind": "k", "reqcap": [], "reqno": 1}
+    revised: dict[str, Any] = {
+        "name": "m",
+        "tasks": [*BODY["tasks"], task | {"location": [1, 1], "work": 1}],
+    }
     try:
         store.insert_mission(
             MissionRow(
