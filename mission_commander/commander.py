@@ -89,6 +89,7 @@ class Commander:
         )
         self.missions.lagging = self._lagging
         self.missions.started = self._started
+        self.missions.fleet_now = self.live_robots
 
     def _lagging(self, rec: MissionRecord) -> list[str]:
         """The live holders of `rec` whose echo is older than its version: the world,

@@ -1,9 +1,10 @@
 """A mission's life in the commander: its states, their transitions, and upload checks.
 
 Rules:
-- States: distributing -> running -> completed, and from distributing or running to failed
-  or aborted. Terminal states never change. TRANSITIONS is the whole table; any other
-  change raises MissionStateError (a commander bug, never user input).
+- States: queued -> distributing -> running -> completed, and from queued, distributing
+  or running to failed or aborted. Terminal states never change. TRANSITIONS is the
+  whole table; any other change raises MissionStateError (a commander bug, never user
+  input).
 - An upload is the mission JSON of services/protocol/mission.py. It is validated by that module
   (graph, ids, fields, and staffing by the file's team when one is given); every problem
   becomes one FastAPI-style error `{"loc": ["body", ...], "msg": ..., "type": ...}` whose
@@ -46,6 +47,9 @@ from services.protocol.wire import MissionPackage, RobotAnnounce, RosterEntry, e
 
 TRANSITIONS: frozenset[tuple[MissionState, MissionState]] = frozenset(
     {
+        ("queued", "distributing"),
+        ("queued", "failed"),
+        ("queued", "aborted"),
         ("distributing", "running"),
         ("distributing", "failed"),
         ("distributing", "aborted"),

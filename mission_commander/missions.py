@@ -3,8 +3,11 @@
 Rules:
 - Every mission is in `records` (oldest first) and in the store; the store is written
   before anything is published. At most one mission is active (distributing or running):
-  an upload while one is raises MissionConflict; a reload that finds several keeps the
-  newest and fails the others.
+  an upload while one is is *queued* (validated now, its position in the queue shown in
+  its status); when the active one ends, the oldest queued one is validated again against
+  the fleet of that moment (a mission without a team takes the live robots then) and
+  distributed, or fails with the reasons. A reload that finds several active keeps the
+  newest and fails the others, and starts the queue if none is active.
 - Distribution (see distribution.py): the MissionPackage to the world, then to every
   roster robot; once all have acknowledged, start_at = now + start_delay_s and
   Control(start) to the world and every robot. A phase that misses its deadline fails the
@@ -41,7 +44,7 @@ from pydantic import ValidationError
 from mission_commander import revisions
 from mission_commander.config import CommanderSettings
 from mission_commander.distribution import Delivery, Distributor, Op, Target
-from mission_commander.errors import MissionConflict, UnknownMission
+from mission_commander.errors import MissionConflict, UnknownMission, UploadRejected
 from mission_commander.fleet import Tally
 from mission_commander.holders import Ask, ask_holders
 from mission_commander.lifecycle import (
@@ -99,6 +102,10 @@ class Missions:
         self.lagging: Callable[[MissionRecord], list[str]] = lambda _rec: []
         # (mission) -> the tasks that have started (work done, achieved, a coalition)
         self.started: Callable[[MissionRecord], set[str]] = lambda _rec: set()
+        # the live fleet now, as upload validation sees it (a queued mission's turn)
+        self.fleet_now: Callable[[], dict[str, LiveRobot]] = dict
+        self._advancing = False
+        views.position_of = self.queue_position
 
     # ------------------------------------------------------------------ queries
 
@@ -109,6 +116,17 @@ class Missions:
             if rec.state in ACTIVE_MISSION_STATES:
                 return rec
         return None
+
+    @property
+    def queue(self) -> list[MissionRecord]:
+        """The queued missions, the next first."""
+        return [r for r in self.records.values() if r.state == "queued"]
+
+    def queue_position(self, rec: MissionRecord) -> int | None:
+        """1 for the next mission to run, ...; None for a mission not queued."""
+        if rec.state != "queued":
+            return None
+        return next(i for i, r in enumerate(self.queue, 1) if r is rec)
 
     @property
     def latest(self) -> MissionRecord | None:
@@ -138,9 +156,13 @@ class Missions:
         active = [r for r in self.records.values() if r.state in ACTIVE_MISSION_STATES]
         for rec in active[:-1]:  # never more than one; keep the newest
             self.transition(rec, "failed", "superseded by a newer mission at commander restart")
+        # (a queue with nothing active is started by `resume`)
 
     def resume(self) -> None:
-        """Distribute again a reloaded distributing mission; check a running one's holders."""
+        """Distribute again a reloaded distributing mission; check a running one's holders;
+        start the queue when nothing is active."""
+        if self.current is None:
+            self._next()
         for rec in self.records.values():
             if rec.state == "distributing":
                 log.info("resuming the distribution of %s", rec.id)
@@ -160,15 +182,10 @@ class Missions:
     def submit(self, data: Any, robots: dict[str, LiveRobot], seed: int | None) -> MissionRecord:
         """Validate an upload against `robots` (the live fleet) and start distributing it.
 
-        Raises UploadRejected (422) or MissionConflict (409)."""
+        Queued when another is active (module rules). Raises UploadRejected (422)."""
         mission, roster = validate_upload(data, robots)
         unannounced = sorted(r.id for r in robots.values() if r.alive and r.announce is None)
-        active = self.current
-        if active is not None:
-            raise MissionConflict(
-                f"mission {active.id!r} is {active.state}; wait until it ends or abort it"
-                f" (POST /api/v1/missions/{active.id}/abort)"
-            )
+        queued = self.current is not None  # it waits its turn (module rules)
         rec = MissionRecord(
             id=new_mission_id(mission.name),
             name=mission.name,
@@ -177,7 +194,7 @@ class Missions:
             roster=roster,
             seed=secrets.randbelow(2**31) if seed is None else seed,
             tick_s=self.settings.tick_s,
-            state="distributing",
+            state="queued" if queued else "distributing",
             created_at=time.time(),
         )
         self.store.insert_mission(
@@ -203,14 +220,45 @@ class Missions:
             )
         self.stream.flush()
         self.changed(rec)
-        self._start_distribution(rec)
+        if not queued:
+            self._start_distribution(rec)
         return rec
 
+    def _next(self) -> None:
+        """Nothing is active: the oldest queued mission goes, validated again against the
+        fleet now, or fails with the reasons (module rules); then the next."""
+        if self._advancing:
+            return  # a queued mission failing its turn: the loop below goes on
+        self._advancing = True
+        try:
+            self._advance()
+        finally:
+            self._advancing = False
+
+    def _advance(self) -> None:
+        while self.current is None and self.queue:
+            rec = self.queue[0]
+            try:
+                mission, roster = validate_upload(rec.body, self.fleet_now())
+            except UploadRejected as exc:
+                self.transition(rec, "failed", f"no longer valid when its turn came: {exc}")
+                continue
+            if rec.version == 0:  # a revised mission keeps what it became
+                rec.mission = mission
+            rec.roster = roster
+            self.store.update_mission(rec.id, package=rec.package_fields())
+            self.transition(rec, "distributing")
+            self._start_distribution(rec)
+
     def abort(self, mission_id: str) -> MissionRecord:
-        """Abort an active mission: state aborted now, Control(abort) to all in background."""
+        """Abort an active mission: state aborted now, Control(abort) to all in background;
+        a queued one leaves the queue."""
         rec = self.get(mission_id)
         if rec.state in ENDED_MISSION_STATES:
             raise MissionConflict(f"mission {rec.id!r} is already {rec.state}; nothing to abort")
+        if rec.state == "queued":
+            self.transition(rec, "aborted", "aborted by the operator while queued")
+            return rec
         task = self._distributing.pop(rec.id, None)
         if task is not None:
             task.cancel()
@@ -246,7 +294,7 @@ class Missions:
 
     def _revisable(self, mission_id: str) -> MissionRecord:
         rec = self.get(mission_id)
-        if rec.state not in ACTIVE_MISSION_STATES:
+        if rec.state in ENDED_MISSION_STATES:
             raise MissionConflict(f"mission {rec.id!r} is {rec.state}: it can no longer change")
         return rec
 
@@ -424,6 +472,8 @@ class Missions:
             self.not_holding.pop(rec.id, None)
             for listener in self.on_reset:
                 listener(rec)
+            if self.current is None and not self.closing:
+                self._next()
 
     def changed(self, rec: MissionRecord) -> None:
         """Tell the world and the dashboards now (state or start_at changed)."""

@@ -111,6 +111,7 @@ class MissionOut(BaseModel):
     tick_s: float
     team: list[str]
     version: int = 0  # one more per revision (tasks added, cancelled, changed)
+    queue_position: int | None = None  # queued: 1 runs next; None when not queued
     tasks: list[TaskOut]
     achieved: int  # tasks achieved
     steps: int  # steps run: the world's step + 1, frozen at completion

@@ -13,7 +13,7 @@ Rules:
 from __future__ import annotations
 
 import time
-from collections.abc import Collection, Iterable, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping
 from typing import Any
 
 from mission_commander.fleet import Fleet, Tally, coalitions, task_views
@@ -57,6 +57,8 @@ class Views:
         self.fleet = fleet
         self.tallies: dict[str, Tally] = {}  # per active mission
         self.stalled: dict[str, str] = {}  # running mission -> why it makes no progress
+        # a queued mission's place in the queue (set by missions.Missions)
+        self.position_of: Callable[[MissionRecord], int | None] = lambda _rec: None
 
     def status(self, rec: MissionRecord, now: float | None = None) -> MissionOut:
         """The mission as GET /missions/{id} shows it: frozen once it ended, live before."""
@@ -82,6 +84,7 @@ class Views:
                 "tick_s": rec.tick_s,
                 "team": rec.team,
                 "version": rec.version,
+                "queue_position": self.position_of(rec),
                 "tasks": tasks,
             }
             | {name: measures.get(name, 0) for name in MEASURES}

@@ -495,8 +495,14 @@ def test_distribute_run_complete_and_restart(
                 if event == "mission":
                     assert (data["id"], data["state"]) == (mid, "distributing")
                     break
-        busy = c.http.post("/missions", json=MISSION, headers=AUTH)
-        assert busy.status_code == 409 and mid in busy.json()["detail"]
+        # An upload while one is active waits its turn, and leaves the queue when aborted.
+        queued = c.http.post("/missions", json=MISSION, headers=AUTH)
+        assert queued.status_code == 202 and queued.json()["state"] == "queued", queued.text
+        qid = queued.json()["id"]
+        assert c.mission(qid)["queue_position"] == 1 and c.mission(mid)["queue_position"] is None
+        aborted = c.http.post(f"/missions/{qid}/abort", headers=AUTH)
+        assert aborted.status_code == 202 and aborted.json()["state"] == "aborted"
+        assert c.mission(qid)["queue_position"] is None
 
         m = c.wait_state(mid, "running")
         start_at = m["start_at"]
@@ -573,7 +579,8 @@ def test_distribute_run_complete_and_restart(
         again = c.mission(mid)
         assert again["state"] == "completed"
         assert (again["steps"], again["warnings"]) == (done["steps"], done["warnings"])
-        assert [m["id"] for m in c.http.get("/missions").json()] == [mid]
+        assert [m["id"] for m in c.http.get("/missions").json()] == [qid, mid]  # newest first
+        assert c.mission(qid)["state"] == "aborted"
 
 
 def test_abort_reaches_everyone(

@@ -28,7 +28,7 @@ from mission_commander.distribution import (
     Target,
     check_reply,
 )
-from mission_commander.errors import MissionConflict, UploadRejected
+from mission_commander.errors import UploadRejected
 from mission_commander.fleet import Fleet, Tally, Update, coalitions, task_views
 from mission_commander.lifecycle import (
     LiveRobot,
@@ -895,8 +895,8 @@ def test_a_mission_nobody_holds_any_more_fails_as_stalled(tmp_path: Path) -> Non
         t0 = time.monotonic()
         stalled = await _until("stalled", lambda: c.status(c.get("m-1")).stalled)
         said["stalled"] = (time.monotonic() - t0, stalled, c.status(c.get("m-1")))
-        with pytest.raises(MissionConflict):
-            c.submit(PAIR)
+        waiting = c.submit(PAIR)
+        assert waiting.state == "queued"  # it waits for the stalled one to end
         await _until("failed", lambda: c.get("m-1").state == "failed")
         said["failed"] = time.monotonic() - t0
 
@@ -910,7 +910,8 @@ def test_a_mission_nobody_holds_any_more_fails_as_stalled(tmp_path: Path) -> Non
         await _until(
             "the abort sent to all", lambda: aborted() == {"robot/r1", "robot/r2", "world"}
         )
-        assert c.submit(PAIR).state == "distributing"  # the next upload is accepted
+        # the queued upload took its turn when the stalled mission failed
+        assert waiting.state in ("distributing", "running"), waiting.state
 
     store = _scenario(tmp_path, body, start_at=time.time() - 60)
     try:

@@ -5,8 +5,10 @@ Rules:
   then validates. It answers 202 as soon as the mission is accepted; distribution runs in
   the background and GET shows its progress (distributing -> running -> completed | failed
   | aborted).
-- 422 lists every problem as FastAPI does (`loc`, `msg`, `type`); 409 when another mission
-  is active or the mission already ended; 404 for an unknown id. Routes raise the domain
+- An upload while another mission is active is queued (202, state `queued`; its status
+  says its `queue_position`): it runs when the ones before it have ended.
+- 422 lists every problem as FastAPI does (`loc`, `msg`, `type`); 409 when the mission
+  already ended; 404 for an unknown id. Routes raise the domain
   errors (mission_commander/errors.py); the app's handlers answer them.
 - Hostile input (services/protocol/http_limits.py): the upload is at most MRCF_MAX_BODY_BYTES (413
   before it is read), needs `application/json` (415) and the token before it is parsed

@@ -193,7 +193,10 @@ def _print_rows(title: str, rows: Sequence[Mapping[str, Any]], preferred: Sequen
         print(f"  {line}")
 
 
-MISSION_COLUMNS = ("id", "name", "state", "achieved", "steps", "elapsed_s", "reason")
+MISSION_COLUMNS = (
+    "id", "name", "state", "queue_position", "version", "achieved", "steps", "elapsed_s",
+    "deadline_misses", "reason",
+)  # fmt: skip
 TASK_COLUMNS = ("id", "kind", "state", "reqno", "leader", "members", "progress", "work")
 ROBOT_COLUMNS = (
     "id", "alive", "healthy", "role", "task", "leader", "position", "capabilities", "speed",
@@ -222,9 +225,15 @@ def _json_file(name: str) -> Any:
 
 def cmd_mission_upload(args: argparse.Namespace) -> int:
     data = _json_file(args.file)
-    body = _commander(args).call("POST", "/api/v1/missions", data)
+    client = _commander(args)
+    body = client.call("POST", "/api/v1/missions", data)
     body = body if isinstance(body, dict) else {}
-    print(f"mission {body.get('id')}: {body.get('state')}")
+    state = body.get("state")
+    if state == "queued":
+        status = client.call("GET", f"/api/v1/missions/{body.get('id')}")
+        where = status.get("queue_position") if isinstance(status, dict) else None
+        state = f"queued (position {where}): it runs when the missions before it end"
+    print(f"mission {body.get('id')}: {state}")
     return 0
 
 
@@ -319,6 +328,9 @@ def cmd_status(args: argparse.Namespace) -> int:
         tasks = _rows(detail.get("tasks"), "tasks")
         if tasks:
             _print_rows("tasks", tasks, TASK_COLUMNS)
+    queue = [m for m in reversed(missions) if m.get("state") == "queued"]  # the next first
+    if queue:
+        print("queue     " + ", ".join(f"{i}. {m.get('id')}" for i, m in enumerate(queue, 1)))
     robots = _rows(client.call("GET", "/api/v1/robots"), "robots")
     _print_rows("robots", robots, ROBOT_COLUMNS)
     return 0

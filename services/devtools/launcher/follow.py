@@ -3,7 +3,8 @@ outcome.
 
 Rules:
 - Every FOLLOW_S the launcher asks the commander for its missions (GET /api/v1/missions,
-  newest first) and follows the current one: the newest not ended, else the newest.
+  newest first) and follows the current one: the active one, else the next queued one,
+  else the newest.
 - A progress line (`MissionFollower.line`) says the state, tasks achieved of those the
   mission needs (cancelled ones left out), the version when it was revised, deadline
   misses when any, and warnings. It is printed when the state or the achieved count
@@ -23,23 +24,28 @@ from typing import Any
 
 import httpx
 
-from services.protocol.states import ENDED_MISSION_STATES
+from services.protocol.states import ACTIVE_MISSION_STATES, ENDED_MISSION_STATES
 
 FOLLOW_S = 1.0
 PROGRESS_S = 5.0
 
 
 def current(missions: Sequence[Mapping[str, Any]]) -> Mapping[str, Any] | None:
-    """The newest mission not ended, else the newest (the list is newest first)."""
-    live = [m for m in missions if str(m.get("state")) not in ENDED_MISSION_STATES]
-    pick = live or list(missions)
+    """The active mission (distributing or running), else the next queued one, else the
+    newest (the list is newest first)."""
+    active = [m for m in missions if str(m.get("state")) in ACTIVE_MISSION_STATES]
+    queued = [m for m in missions if m.get("state") == "queued"]
+    pick = active or queued[-1:] or list(missions)
     return pick[0] if pick else None
 
 
 def progress_line(m: Mapping[str, Any]) -> str:
     tasks = [t for t in m.get("tasks", []) if isinstance(t, dict)]
     needed = [t for t in tasks if t.get("state") != "cancelled"]
-    parts = [f"{m.get('state')}", f"{m.get('achieved', 0)} of {len(needed)} tasks achieved"]
+    state = f"{m.get('state')}"
+    if m.get("queue_position"):
+        state += f" (position {m.get('queue_position')} in the queue)"
+    parts = [state, f"{m.get('achieved', 0)} of {len(needed)} tasks achieved"]
     cancelled = len(tasks) - len(needed)
     if cancelled:
         parts.append(f"{cancelled} cancelled")
