@@ -44,7 +44,10 @@ def test_the_at_site_rule_is_defined_once() -> None:
 
 
 def test_mission_states_are_written_once() -> None:
-    assert _defined_in(r"Literal\[\s*\"distributing\"") == ["services/protocol/states.py"]
+    assert _defined_in(r"Literal\[\s*\"queued\",\s*\"distributing\"") == [
+        "services/protocol/states.py"
+    ]
+    assert _defined_in(r"Literal\[\s*\"distributing\"") == []  # no second list of them
     assert _defined_in(r"Literal\[\s*\"free\",\s*\"auctioned\"") == ["services/protocol/states.py"]
     assert _defined_in(r"Literal\[\s*\"auctioneer\"") == ["services/protocol/states.py"]
 

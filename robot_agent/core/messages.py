@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from robot_agent.core.model import RobotSpec
+
 
 @dataclass(frozen=True, slots=True)
 class Offer:
@@ -162,10 +164,18 @@ class Revision:
     """A new version of the mission (from the driver): its tasks now, arrivals added and
     cancelled tasks gone (`RobotCore` takes one only when `version` is newer than its
     own). `tasks` is the mission's read-only `tables.MissionTables` (typed loosely here:
-    messages know no tables)."""
+    messages know no tables).
+
+    A revision that changes the team gives it whole (`team`: every robot's RobotSpec,
+    joiners included), the robots that retire (`retiring`: they finish what they hold
+    and take nothing new), and what the world has achieved (`achieved`), so that a robot
+    that just joined plans from where the team is."""
 
     version: int
     tasks: object
+    team: tuple[RobotSpec, ...] | None = None
+    retiring: frozenset[str] = frozenset()
+    achieved: frozenset[str] = frozenset()
     kind: str = "revision"
 
 

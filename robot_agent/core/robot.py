@@ -97,6 +97,8 @@ _HANDLERS: dict[type, Callable[[RobotCore, Any], None]] = {
     Achieved: knowledge.on_achieved,
     Terminate: knowledge.on_terminate,
 }
+JOIN_LISTEN = 3  # steps a joining robot hears the team before it acts (a Status a step)
+
 # A duty on a task the mission cancelled ends as it ends when nobody wants it.
 _CANCELLED = {
     Role.AUCTIONEER: RoleEvent.CLOSE_AUCTION,
@@ -181,6 +183,11 @@ class RobotCore:
         self.dropped = 0
         self.ignored = 0
         self.fx = Effects()
+        # retiring (a revision said so): it finishes what it holds, then takes nothing new
+        self.retiring = False
+        # A robot that joins a running mission listens (Statuses: who auctions and leads
+        # what) until this step before it selects an action of its own (`join`).
+        self.listen_until = NEVER
         self._index(tables)
 
     def _take_tables(self, tables: MissionTables) -> None:
@@ -223,6 +230,27 @@ class RobotCore:
             if self.starts_matter:
                 self.hood.refresh_maybe_relevant(self)
 
+    def _retire(self) -> None:
+        """Take nothing new: an auction of its own is called off (its bidders hear the
+        cancel), bids and awards are dropped; a coalition role is kept to its end."""
+        self.retiring = True
+        self.pending_bids.clear()
+        self.awards.clear()
+        duty = self.duty
+        if isinstance(duty, Auctioneering):
+            self.fx.send(Cancel(self.id, duty.task))
+            self.change_role(RoleEvent.CLOSE_AUCTION, None)
+
+    def join(self, now: int) -> None:
+        """This core joins a mission under way at step `now` (driver API): it listens for
+        JOIN_LISTEN steps before it takes anything up."""
+        self.listen_until = now + JOIN_LISTEN
+
+    @property
+    def retired(self) -> bool:
+        """Retiring and holding no role any more: it may leave."""
+        return self.retiring and self.duty is None
+
     def _revise(self, r: Revision) -> None:
         """A newer mission (module rules): take its tables; what was cancelled is
         forgotten, and a duty on it ends without a word (every robot gets the revision)."""
@@ -231,7 +259,19 @@ class RobotCore:
             return
         self.version = r.version
         self._take_tables(r.tasks)
+        if r.team is not None:  # robots joined or retire: the team as it is now
+            roster = {s.id: s.capabilities for s in r.team}
+            roster[self.id] = self.spec.capabilities
+            self.roster = roster
+            self.team = _sorted_team(frozenset(roster))
+            for rid in self.team:  # a robot new to me counts as heard now, not at step 0
+                if rid != self.id and rid not in self.robots_last:
+                    self.robots_last[rid] = self.now
+        for t in sorted(r.achieved):  # the world's, so a newcomer starts where the team is
+            knowledge.learn_achieved(self, t, "revision")
         self._index(r.tasks)
+        if self.id in r.retiring and not self.retiring:
+            self._retire()
         gone = [t for t in sorted({*self.views, *self.awards, *self.pending_bids})]
         for t in gone:
             if t not in self.tasks:
@@ -244,7 +284,7 @@ class RobotCore:
             self.change_role(_CANCELLED[duty.role], None)
         revise = getattr(self.planner, "revise", None)
         if revise is not None:
-            revise(self)
+            revise(self, r)
 
     # ------------------------------------------------------------------ driver API
 
@@ -279,7 +319,7 @@ class RobotCore:
         if self.healthy and duty is not None:
             _DRIVERS[type(duty)].step(self, duty)
         knowledge.expire(self)
-        if self.duty is None and self.healthy:
+        if self.duty is None and self.healthy and not self.retiring and now >= self.listen_until:
             action.select_action(self)
         self.fx.messages.extend(status.statuses(self))
         return self.fx.outbox(status.command(self))

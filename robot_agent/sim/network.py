@@ -40,6 +40,12 @@ class Network:
         self._queue: dict[int, dict[str, list[Message]]] = defaultdict(lambda: defaultdict(list))
         self.blocked: set[tuple[str, str]] = set()
 
+    def join(self, robot: str) -> None:
+        """A robot that joined the team hears broadcasts from now on."""
+        if robot not in self.sent_by:
+            self.robots = sorted([*self.robots, robot])
+            self.sent_by[robot] = 0
+
     def block(self, src: str, dst: str) -> None:
         self.blocked.add((src, dst))
 

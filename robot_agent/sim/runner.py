@@ -21,6 +21,12 @@ Rules:
   before it. At that step, before anyone steps, every live core gets a `Revision` with
   the tasks known then (a `release` event per task in the trace). The world knows every
   task from the start; nobody can work on one before it is known.
+- Robots that join and retire (`SimConfig.joins`, `retires`): a joiner gets a core at
+  its step (the tasks known then), and every core, its own included, a `Revision` with the
+  team as it is now and what the world has achieved (`join` in the trace, with its spec).
+  A retire is a revision naming the robot retiring (`retire`): it finishes the coalition
+  role it holds and takes nothing new; once it holds none it leaves the world
+  (`retired`), which is not a death: nobody's precautions wait for it.
 - Deadlines: a task with a `deadline` achieved after it, or not achieved by the end, is
   a miss; `lateness` sums the steps by which misses were late (to the end of the run for
   one never achieved). A mission with no deadline reports 0 and 0.
@@ -54,6 +60,8 @@ class SimConfig:
     delay: int = 1
     kills: tuple[tuple[str, int], ...] = ()
     malfunctions: tuple[tuple[str, int], ...] = ()
+    joins: tuple[tuple[RobotSpec, int], ...] = ()  # (the robot, the step it joins at)
+    retires: tuple[tuple[str, int], ...] = ()
     max_steps: int = 5000
     record_trace: bool = True
     record_poses: bool = False  # pose events, for replays (`mrcf sim --trace` turns it on)
@@ -86,9 +94,15 @@ class Simulation:
         planner: PlannerFactory | None = None,
     ) -> None:
         ids = [r.id for r in mission.team]
-        for rid, _ in (*config.kills, *config.malfunctions):
-            if rid not in ids:
-                raise ValueError(f"unknown robot {rid!r} in kill/malfunction schedule")
+        joining = [r.id for r, _ in config.joins]
+        clash = sorted(set(joining) & set(ids)) or sorted(
+            {r for r in joining if joining.count(r) > 1}
+        )
+        if clash:
+            raise ValueError(f"robot {clash[0]!r} joins twice, or is in the team already")
+        for rid, _ in (*config.kills, *config.malfunctions, *config.retires):
+            if rid not in ids and rid not in joining:
+                raise ValueError(f"unknown robot {rid!r} in kill/malfunction/retire schedule")
         self.mission = mission
         self.config = config
         self.tasks = {t.id: t for t in mission.tasks}
@@ -100,6 +114,7 @@ class Simulation:
         tables = (
             self.arrivals.tables_at(0) if self.arrivals.dynamic else MissionTables(mission.tasks)
         )
+        self._tables = tables
         self.cores = {
             r.id: RobotCore(
                 r,
@@ -130,6 +145,15 @@ class Simulation:
         self.network = Network(
             self.order, config.loss, config.delay, random.Random(f"net:{config.seed}")
         )
+        self.planner = planner
+        self.params, self.cost_fn = params, cost_fn
+        self.joins: dict[int, list[RobotSpec]] = {}
+        for spec, s in config.joins:
+            self.joins.setdefault(s, []).append(spec)
+        self.retires: dict[int, list[str]] = {}
+        for rid, s in config.retires:
+            self.retires.setdefault(s, []).append(rid)
+        self.team_version = 0  # revisions of the team (joins and retires)
         self.kills: dict[int, list[str]] = {}
         for rid, s in config.kills:
             self.kills.setdefault(s, []).append(rid)
@@ -195,6 +219,7 @@ class Simulation:
                 self.healthy.discard(rid)
                 self._record({"ev": "malfunction", "step": s, "robot": rid})
         revision = self._arrivals(s)
+        revision = self._team_changes(s, revision)
         for rid in self.order:
             if rid not in self.alive:
                 continue
@@ -217,6 +242,10 @@ class Simulation:
                 self._record(event)
             self._send(s, rid, out.messages)
             self.commands[rid] = out.command
+        for rid in self.order:
+            if rid in self.alive and self.cores[rid].retired:
+                self.alive.discard(rid)  # it leaves: not a death
+                self._record({"ev": "retired", "step": s, "robot": rid})
         self.network.forget(s)
         if self._interest is not None:
             self._interest.rebuild(self.cores, self.alive)
@@ -234,7 +263,49 @@ class Simulation:
         if self._interest is not None:  # routing by the new tasks' regions
             self._interest = InterestIndex(tables)
             self._interest.rebuild(self.cores, self.alive)
-        return Revision(self.arrivals.epoch(s), tables)
+        return Revision(self.arrivals.epoch(s) + 1000 * self.team_version, tables)
+
+    def _team_changes(self, s: int, revision: Revision | None) -> Revision | None:
+        """Joins and retires due at step `s` (module rules): the revision every core takes
+        then (with the arrivals' tables, if any arrive too)."""
+        joining, retiring = self.joins.get(s, []), self.retires.get(s, [])
+        retiring = [r for r in retiring if r in self.alive]
+        if not joining and not retiring:
+            return revision
+        tables = self.arrivals.tables_at(s) if self.arrivals.dynamic else self._tables
+        for spec in joining:
+            self.specs[spec.id] = spec
+            self.caps[spec.id] = spec.capabilities
+            self.position[spec.id] = spec.start
+            self.commands[spec.id] = Command()
+            core = RobotCore(
+                spec,
+                tables,
+                random.Random(f"{self.config.seed}:{spec.id}"),
+                self.params,
+                self.cost_fn,
+                self.planner(spec) if self.planner is not None else None,
+                self.caps,
+            )
+            if self._interest is not None:
+                core.prefiltered = True
+            core.join(s)
+            self.cores[spec.id] = core
+            self.alive.add(spec.id)
+            self.healthy.add(spec.id)
+            self.order = sorted(self.cores)
+            self.network.join(spec.id)
+            x, y = spec.start
+            self._record(
+                {"ev": "join", "step": s, "robot": spec.id}
+                | {"capabilities": sorted(spec.capabilities), "speed": spec.speed, "x": x, "y": y}
+            )
+        for rid in sorted(retiring):
+            self._record({"ev": "retire", "step": s, "robot": rid})
+        self.team_version += 1
+        team = tuple(self.specs[r] for r in self.order if r in self.alive)
+        version = self.arrivals.epoch(s) + 1000 * self.team_version
+        return Revision(version, tables, team, frozenset(retiring), frozenset(self.achieved))
 
     def _send(self, s: int, rid: str, messages: list[Message]) -> None:
         self.network.send(s, rid, messages, self.alive, self._filter)

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES
+from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES, RobotSpec
 from services.devtools import launcher
 from services.devtools.argtypes import floats, ints, names, positive_seconds
 from services.devtools.cli_client import CliError, add_client_parsers, default_data_dir
@@ -37,6 +38,27 @@ def _schedule(items: Sequence[str], what: str) -> tuple[tuple[str, int], ...]:
             raise argparse.ArgumentTypeError(f"--{what} expects ID@STEP (e.g. r7@40), got {item!r}")
         out.append((robot, int(step)))
     return tuple(out)
+
+
+def _join(item: str) -> tuple[RobotSpec, int]:
+    """`--join ID:CAPS:SPEED:X,Y@STEP` (capabilities comma-separated)."""
+    spec, sep, step = item.rpartition("@")
+    parts = spec.split(":")
+    usage = (
+        f"--join expects ID:CAPS:SPEED:X,Y@STEP (e.g. r10:push,heavy:1.2:50,50@30), got {item!r}"
+    )
+    if not sep or not step.isdigit() or len(parts) != 4 or not parts[0]:
+        raise argparse.ArgumentTypeError(usage)
+    robot, caps, speed, start = parts
+    try:
+        x, y = (float(v) for v in start.split(","))
+        value = float(speed)
+    except ValueError:
+        raise argparse.ArgumentTypeError(usage) from None
+    if not value > 0 or not all(map(math.isfinite, (x, y, value))):
+        raise argparse.ArgumentTypeError(f"--join {item!r}: speed > 0 and a finite start")
+    names = [c for c in caps.split(",") if c]
+    return RobotSpec.of(robot, names, value, (x, y)), int(step)
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
@@ -62,7 +84,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
         strategy = strategy_of(spec.strategy, args.strategy)
         kills = _schedule(args.kill, "kill")
         malfunctions = _schedule(args.malfunction, "malfunction")
+        joins = tuple(_join(item) for item in args.join)
+        retires = _schedule(args.retire, "retire")
         config = SimConfig(
+            joins=joins,
+            retires=retires,
             seed=args.seed,
             loss=args.loss,
             delay=args.delay,
@@ -90,6 +116,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         "loss": args.loss,
         "kills": [f"{r}@{s}" for r, s in kills],
         "malfunctions": [f"{r}@{s}" for r, s in malfunctions],
+        "joins": [f"{r.id}@{s}" for r, s in joins],
+        "retires": [f"{r}@{s}" for r, s in retires],
         "completed": result.completed,
         "steps": result.steps,
         "active_time": result.active_time,
@@ -108,6 +136,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(f"strategy     {strategy}")
         if kills or malfunctions:
             print(f"failures     kills {summary['kills']} malfunctions {summary['malfunctions']}")
+        if joins or retires:
+            print(f"team         joins {summary['joins']} retires {summary['retires']}")
         print(f"completed    {result.completed}")
         print(f"steps        {result.steps}")
         print(f"active time  {result.active_time} robot-steps")
@@ -266,6 +296,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--delay", type=int, default=1, help="message delay in steps (>= 1)")
     s.add_argument("--kill", action="append", default=[], metavar="ID@STEP")
     s.add_argument("--malfunction", action="append", default=[], metavar="ID@STEP")
+    s.add_argument(
+        "--join",
+        action="append",
+        default=[],
+        metavar="ID:CAPS:SPEED:X,Y@STEP",
+        help="a robot joins at STEP, e.g. r10:push,heavy:1.2:50,50@30",
+    )
+    s.add_argument(
+        "--retire", action="append", default=[], metavar="ID@STEP", help="a robot retires"
+    )
     s.add_argument("--max-steps", type=int, default=5000)
     s.add_argument("--trace", help="write the run's trace (JSON lines) to this file")
     s.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -37,6 +37,9 @@ Rules (the `rule` of each `Violation`):
 - cancelled: a task cancelled (the world's `cancel` event) is never worked on after that
   event, and need not be achieved. (A robot may still begin a role on it until its own
   copy of the revision arrives: it ends the role then, and the world counts no work.)
+- retired: a robot that joined (`join`, with its capabilities) is in the team from then
+  on. One told to retire (`retire`) begins no role on a task other than the one it held
+  then; once it left (`retired`) it begins no role and does no work.
 - complete: the trace must end with an `end` event saying completed=true, and then every
   task must have an `achieved` event. Otherwise one violation: "mission not complete: N
   tasks not achieved: ...".
@@ -66,7 +69,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Final
 
-from robot_agent.core.model import MissionSpec, Task, covers
+from robot_agent.core.model import MissionSpec, RobotSpec, Task, covers
 from services.protocol.states import ROLE_NAMES
 from services.protocol.trace import Event
 
@@ -80,6 +83,7 @@ RULES: Final = (
     "dead_robot",
     "release",
     "cancelled",
+    "retired",
     "complete",
     "format",
     "progress",
@@ -169,6 +173,15 @@ _SCHEMA: Final[dict[str, tuple[_Field, ...]]] = {
     "achieved": (("task", _is_str, "a string"),),
     "release": (("task", _is_str, "a string"),),
     "cancel": (("task", _is_str, "a string"),),
+    "join": (
+        ("robot", _is_str, "a string"),
+        ("capabilities", _is_str_list, "a list of strings"),
+        ("speed", _is_num, "a number"),
+        ("x", _is_num, "a number"),
+        ("y", _is_num, "a number"),
+    ),
+    "retire": (("robot", _is_str, "a string"),),
+    "retired": (("robot", _is_str, "a string"),),
     "kill": (("robot", _is_str, "a string"),),
     "revive": (("robot", _is_str, "a string"),),
     "malfunction": (("robot", _is_str, "a string"),),
@@ -227,6 +240,8 @@ class _Checker:
         self.pending_soft: list[tuple[str, str, int]] = []  # (task, soft dep, task start)
         self.pending_achieved: dict[str, int] = {}  # task -> step its progress reached work
         self.cancelled: set[str] = set()
+        self.retiring: dict[str, str | None] = {}  # robot -> the task it held when told
+        self.left: set[str] = set()  # retired robots that left
         # robots
         self.dead: set[str] = set()
         self.broken: set[str] = set()  # dead or malfunctioning
@@ -245,6 +260,9 @@ class _Checker:
             "achieved": self._achieved,
             "release": self._release,
             "cancel": self._cancel,
+            "join": self._join,
+            "retire": self._retire,
+            "retired": self._retired,
             "kill": self._kill,
             "revive": self._revive,
             "malfunction": self._malfunction,
@@ -437,6 +455,10 @@ class _Checker:
                 if r in self.dead:
                     why = f"{r} works on {tid} after its kill"
                     self.report_once(step, "dead_robot", tid, r, "dead", why)
+        if self.left and not self.left.isdisjoint(robots):
+            for r in sorted(self.left.intersection(robots)):
+                why = f"{r} works on {tid} after it left"
+                self.report_once(step, "retired", tid, r, "left", why)
         if counted and self.broken and not self.broken.isdisjoint(counted):
             for r in counted:
                 if r in self.dead:
@@ -629,6 +651,34 @@ class _Checker:
             why = f"{tid} released before its release step {task.release}"
             self.report(step, "release", tid, None, why)
 
+    def _join(self, ev: Event, step: int) -> None:
+        if not self.fields_ok(ev, step, "join"):
+            return
+        robot: str = ev["robot"]
+        if robot in self.team:
+            self.bad_format(step, f"{robot} joins but is in the team already", robot=robot)
+            return
+        spec = RobotSpec.of(robot, ev["capabilities"], float(ev["speed"]), (ev["x"], ev["y"]))
+        self.team[robot] = spec.capabilities
+        for t in self.mission.tasks:
+            if spec.can_do(t):
+                self.qualified[t.id] = self.qualified[t.id] | {robot}
+
+    def _retire(self, ev: Event, step: int) -> None:
+        if not self.fields_ok(ev, step, "retire"):
+            return
+        robot = self.robot_ok(ev, step, "retire")
+        if robot is not None and robot not in self.retiring:
+            held = self.active.get(robot, [])
+            self.retiring[robot] = held[-1][1] if held else None
+
+    def _retired(self, ev: Event, step: int) -> None:
+        if not self.fields_ok(ev, step, "retired"):
+            return
+        robot = self.robot_ok(ev, step, "retired")
+        if robot is not None:
+            self.left.add(robot)
+
     def _cancel(self, ev: Event, step: int) -> None:
         if not self.fields_ok(ev, step, "cancel"):
             return
@@ -658,6 +708,10 @@ class _Checker:
             self.report(step, "role", tid, robot, f"{robot} {op}s unknown role {role!r} on {tid}")
             return
         held = (role, tid)
+        told = self.retiring.get(robot, tid) if robot in self.retiring else tid
+        if op == "begin" and (robot in self.left or told != tid):
+            why = "after it left" if robot in self.left else "after it was told to retire"
+            self.report(step, "retired", tid, robot, f"{robot} begins {role} of {tid} {why}")
         if op == "begin":
             if step < self.tasks[tid].release:
                 why = f"{robot} begins {role} of {tid} before its release at step"

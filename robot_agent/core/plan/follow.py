@@ -28,9 +28,11 @@ Rules:
   steps past its window while it has not: a lost bid is sent again at the next Offer
   instead of the auction being cancelled and backed off (an exponential back-off that
   breaks the symmetry of rival auctioneers, which a plan's single opener does not have).
-- Revisions (`revise`): tasks that arrive or are cancelled, and changed deadlines or
-  priorities, are planned as a repair is, from the same facts, over the mission's tasks
-  as they now are.
+- Revisions (`revise`): tasks that arrive or are cancelled, changed deadlines or
+  priorities, and robots that join or retire are planned as a repair is, from the same
+  facts, over the mission's tasks as they now are and the team without the retiring
+  robots (a joiner starts where it joined; a retiring robot finishes its coalition role,
+  planned or not, and its planned place in it may be planned for another robot).
 - Deadlines (`schedule.py`: lateness first, then the makespan) are mission steps; a
   repair counts them from its step rounded down to DEADLINE_CLOCK steps, a fact robots
   share even when they repair a few steps apart.
@@ -55,7 +57,12 @@ from robot_agent.core.model import RobotSpec, Task
 from robot_agent.core.plan.schedule import DEFAULT_BUDGET, plan_team
 
 if TYPE_CHECKING:
+    from robot_agent.core.messages import Revision
     from robot_agent.core.planning import CoreView
+
+
+def _id(spec: RobotSpec) -> str:
+    return spec.id
 
 
 @lru_cache(maxsize=256)
@@ -166,11 +173,16 @@ class TeamPlanner(MrtaPlanner):
                 gone.add(r)
         return frozenset(gone)
 
-    def revise(self, core: CoreView) -> None:
+    def revise(self, core: CoreView, revision: Revision) -> None:
         """The mission changed (tasks arrived or were cancelled, a deadline or priority
-        moved): plan what is not known achieved, as a repair does, over the new tasks.
-        Every robot takes the same revision, so they plan alike (module rules)."""
+        moved, robots joined or retire): plan what is not known achieved, as a repair
+        does, over the new tasks and the team without the retiring robots. Every robot
+        takes the same revision, so they plan alike (module rules)."""
         self.all_tasks = tuple(core.tasks.values())
+        if revision.team is not None:
+            self.robots = tuple(
+                sorted((s for s in revision.team if s.id not in revision.retiring), key=_id)
+            )
         if self.fallback is not None:
             return  # the paper's cost reads the tasks from the core
         self._repair(core, self.gone)
