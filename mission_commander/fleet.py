@@ -121,6 +121,15 @@ class RobotView:
             alive=self.alive,
             mission=s.mission if s else None,
             mission_version=s.mission_version if s else 0,
+            state=(
+                "dead"
+                if not self.alive
+                else "retired"
+                if s is not None and s.retired
+                else "retiring"
+                if s is not None and s.retiring
+                else "active"
+            ),
             step=s.step if s else None,
             role=s.role if s and self.alive else None,
             task=s.task if s and self.alive else None,

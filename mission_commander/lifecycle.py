@@ -97,6 +97,7 @@ class MissionRecord:
     # revisions (revisions.py): one more per change; the tasks cancelled so far
     version: int = 0
     cancelled: set[str] = field(default_factory=set)
+    retiring: set[str] = field(default_factory=set)  # roster robots told to retire
 
     @classmethod
     def of_row(cls, row: MissionRow) -> MissionRecord:
@@ -119,6 +120,7 @@ class MissionRecord:
             summary=row.summary,
             version=int(pkg.get("version", 0)),
             cancelled=set(pkg.get("cancelled", [])),
+            retiring=set(pkg.get("retiring", [])),
         )
 
     @property
@@ -137,6 +139,7 @@ class MissionRecord:
             "tick_s": self.tick_s,
             "version": self.version,
             "cancelled": sorted(self.cancelled),
+            "retiring": sorted(self.retiring),
         }
 
     def distributed_mission(self) -> dict[str, Any]:
@@ -155,6 +158,8 @@ class MissionRecord:
             seed=self.seed,
             version=self.version,
             cancelled=sorted(self.cancelled),
+            retiring=sorted(self.retiring),
+            start_at=self.start_at if self.state == "running" else None,
         )
 
     def step_now(self, now: float) -> int:

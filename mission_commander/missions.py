@@ -17,6 +17,9 @@ Rules:
   that do not hold it are in `not_holding` and cannot staff it; when none of the team
   does (the deployment was restarted under the mission), it fails at once, and the next
   upload is accepted.
+- Robots: a robot told to retire (`retire_robot`) and a live announced robot outside
+  the running mission's team (`join_robot`, called by the observer: it joins) are
+  revisions too: the package's `retiring` list and its roster.
 - Revisions (revisions.py: tasks added, cancelled, changed) of an active mission are
   saved before the request is answered (so an accepted change survives a commander
   restart), raise its `version` by one, and are logged (`revision`). Once it runs, a
@@ -59,7 +62,7 @@ from mission_commander.stream import EventStream
 from mission_commander.views import Views
 from services.protocol import keys
 from services.protocol.states import ACTIVE_MISSION_STATES, ENDED_MISSION_STATES, MissionState
-from services.protocol.wire import Control, MissionAnnounce, encode
+from services.protocol.wire import Control, MissionAnnounce, RosterEntry, encode
 
 log = logging.getLogger("mrcf.commander")
 
@@ -292,6 +295,29 @@ class Missions:
         change = {k: request[k] for k in ("priority", "deadline") if k in request}
         return self._revise(rec, body, mission, rec.cancelled, {"changed": {task_id: change}})
 
+    def retire_robot(self, robot_id: str) -> MissionRecord:
+        """Tell a robot of the running mission to retire (a revision: module rules)."""
+        rec = self.current
+        if rec is None or rec.state != "running" or robot_id not in rec.team:
+            where = f"mission {rec.id!r}" if rec is not None else "no mission"
+            raise MissionConflict(
+                f"robot {robot_id!r} is not in a running mission ({where} is current):"
+                " nothing to retire from"
+            )
+        if robot_id in rec.retiring:
+            raise MissionConflict(f"robot {robot_id!r} is retiring already")
+        retiring = rec.retiring | {robot_id}
+        return self._revise(rec, rec.body, rec.mission, rec.cancelled, {"retiring": [robot_id]},
+                            retiring=retiring)  # fmt: skip
+
+    def join_robot(self, rec: MissionRecord, entry: RosterEntry) -> None:
+        """A live robot outside the running mission's team joins it (module rules)."""
+        if rec.state != "running" or entry.id in rec.team:
+            return
+        roster = [*rec.roster, entry]
+        self._revise(rec, rec.body, rec.mission, rec.cancelled, {"joined": [entry.id]},
+                     roster=roster)  # fmt: skip
+
     def _revisable(self, mission_id: str) -> MissionRecord:
         rec = self.get(mission_id)
         if rec.state in ENDED_MISSION_STATES:
@@ -305,12 +331,21 @@ class Missions:
         mission: Any,
         cancelled: set[str],
         what: dict[str, Any],
+        retiring: set[str] | None = None,
+        roster: list[RosterEntry] | None = None,
     ) -> MissionRecord:
         """Save the revision, then make it the mission's (module rules)."""
         version = rec.version + 1
+        retiring = rec.retiring if retiring is None else retiring
+        roster = rec.roster if roster is None else roster
         fields = rec.package_fields() | {"version": version, "cancelled": sorted(cancelled)}
+        fields |= {
+            "retiring": sorted(retiring),
+            "roster": [r.model_dump(exclude={"v"}) for r in roster],
+        }
         self.store.update_mission(rec.id, body=body, package=fields)
         rec.body, rec.mission, rec.cancelled, rec.version = body, mission, set(cancelled), version
+        rec.retiring, rec.roster = set(retiring), list(roster)
         data = {"source": "commander", "mission": rec.id, "version": version} | what
         self.stream.log(rec.id, "revision", data)
         self.stream.publish("event", data | {"ev": "revision"})

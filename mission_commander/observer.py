@@ -21,6 +21,9 @@ Rules:
   that no team robot reports, for `stall_warn_s` is *stalled*: a `warning` of kind
   `stalled` in its log, the reason in its status; `stall_cleared` when it goes on again;
   failed with that reason once it lasts `stall_fail_s`.
+- Joins: a live robot that announces itself outside the running mission's team, when the
+  mission's file names no team (the live robots are its team), joins it
+  (`Missions.join_robot`: a revision; the keeper sends it the package with the start).
 - Trace syncs (stream.EventStream.sync_traces) of the active and the latest mission run
   when `resync_at` says: `startup_settle_s` after the start (what was in flight when the
   commander subscribed), RESYNC_AFTER_S after its session reconnects (what was
@@ -195,6 +198,8 @@ class FleetObserver:
         if u.kind in ("alive", "lost", "back") and u.robot is not None:
             self._robot_sent.pop(u.robot, None)  # goes out right away
             self._dirty_robots.add(u.robot)
+            if u.kind == "alive" and cur is not None:
+                self._maybe_join(cur, u.robot)
             if cur is not None and u.robot in cur.team:
                 stream.log(cur.id, "robot_" + u.kind, {"robot": u.robot})
                 if u.kind == "lost":
@@ -212,6 +217,8 @@ class FleetObserver:
                     )
         elif u.kind in ("announce", "state") and u.robot is not None:
             self._dirty_robots.add(u.robot)
+            if u.kind == "announce" and cur is not None:
+                self._maybe_join(cur, u.robot)
             if u.kind == "state" and u.mission is not None:
                 tally = self._views.tallies.get(u.mission)
                 state = self.fleet.robots[u.robot].state
@@ -236,6 +243,20 @@ class FleetObserver:
             self._malformed_warned_at = now
             stream.warn(None, "malformed", u.detail)
             log.warning("dropped a malformed sample: %s", u.detail)
+
+    def _maybe_join(self, rec: MissionRecord, robot: str) -> None:
+        """A live robot that announces itself outside the running mission's team joins it,
+        when the mission's team is the live robots (its file names none)."""
+        view = self.fleet.robots.get(robot)
+        if rec.state != "running" or rec.mission.team is not None or robot in rec.team:
+            return
+        if view is None or not view.alive or view.announce is None:
+            return
+        st = view.state
+        if st is not None and st.mission is not None and st.mission != rec.id:
+            return  # it holds another mission
+        log.info("robot %s joins mission %s", robot, rec.id)
+        self._missions.join_robot(rec, RosterEntry.of(view.announce))
 
     # ------------------------------------------------------------------ verdicts
 

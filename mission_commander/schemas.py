@@ -132,6 +132,9 @@ class RobotOut(BaseModel):
     alive: bool
     mission: str | None
     mission_version: int = 0  # the version of its mission it echoes (revisions)
+    # active, retiring (finishing its role, taking nothing new), retired, or dead (its
+    # liveliness token is gone), as the robot reports it
+    state: Literal["active", "retiring", "retired", "dead"] = "active"
     step: int | None
     role: RoleName | None
     task: str | None

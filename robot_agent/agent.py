@@ -131,6 +131,9 @@ class _Run:
     # what the core's tables hold: (package version, release epoch); None: none yet
     known: tuple[int, int] | None = (0, 0)
     revisions: int = 0  # Revisions handed to the core (its version)
+    # the team the core holds: (roster ids, retiring); None: give it the package's
+    team_key: tuple[tuple[str, ...], tuple[str, ...]] | None = None
+    joining: bool = False  # given a running mission: it joins at its first step
     # the package's tasks, each known from its release step on
     arrivals: Arrivals = dataclasses.field(default_factory=lambda: Arrivals(()))
 
@@ -138,6 +141,28 @@ class _Run:
         """A newer package of this mission: the next tick revises the core."""
         self.package = package
         self.arrivals = Arrivals(tasks)
+        self.roster = {r.id: frozenset(r.capabilities) for r in package.roster}
+
+    def revision(self, step: int, world: WorldState | None) -> Revision:
+        """The core's next revision: the tasks known at `step`, and the team when it
+        changed (joiners, retiring robots) with what the world has achieved."""
+        self.revisions += 1
+        tables = self.arrivals.tables_at(step)
+        key = (tuple(r.id for r in self.package.roster), tuple(self.package.retiring))
+        if key == self.team_key:
+            return Revision(self.revisions, tables)
+        self.team_key = key
+        return Revision(
+            self.revisions,
+            tables,
+            tuple(r.to_core() for r in self.package.roster),
+            frozenset(self.package.retiring),
+            frozenset(world.achieved) if world is not None else frozenset(),
+        )
+
+    @staticmethod
+    def key_of(package: MissionPackage) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        return (tuple(r.id for r in package.roster), tuple(package.retiring))
 
 
 @dataclass
@@ -283,6 +308,10 @@ class Agent:
             return self._nack("unknown", "mission", str(exc))
         run = self.run
         if run is not None and run.package.mission_id == package.mission_id:
+            if package.version > run.package.version and self.spec.id not in {
+                r.id for r in package.roster
+            }:
+                return self._nack(package.mission_id, "mission", "not in its roster any more")
             if package.version > run.package.version:
                 try:
                     revised = parse_mission(package.mission)
@@ -334,7 +363,12 @@ class Agent:
             trace=trace,
             hearing=hearing,
             arrivals=arrivals,
+            team_key=_Run.key_of(package),
         )
+        if package.start_at is not None:  # a running mission: this robot joins it now
+            self.run.start_at = package.start_at
+            self.run.joining = True
+            self.run.team_key = None  # its first revision gives it the team and the world
         return Ack(robot=self.spec.id, mission_id=package.mission_id, op="mission")
 
     def _nack(self, mission_id: str, op: str, detail: str) -> Ack:
@@ -401,8 +435,10 @@ class Agent:
         known = (run.package.version, run.arrivals.epoch(step))
         if known != run.known and step >= 0:
             run.known = known
-            run.revisions += 1
-            inbox.insert(0, Revision(run.revisions, run.arrivals.tables_at(step)))
+            inbox.insert(0, run.revision(step, world))
+        if run.joining and step >= 0:
+            run.joining = False
+            run.core.join(step)  # it listens first (its peers' roles, their progress)
         inbox.extend(PeerLost(r) for r in self.lost)
         self.lost.clear()
         inbox.extend(self._coordination_in(coord, run, now))
@@ -415,6 +451,11 @@ class Agent:
                 self._publish_effort(pubs, run, step, None)  # "I am back, incarnation n"
                 return
             run.rejoining = False  # the world counts this incarnation: coordinate again
+        if run.core.retired:  # out of the mission: it only says so
+            run.last_step = step
+            if step % self._state_every == 0:
+                pubs.put(keys.state(self.spec.id), encode(self._state(run, [], step)))
+            return
         out = run.core.step(step, inbox)
         run.last_step = step
         for msg in out.messages:
@@ -584,6 +625,8 @@ class Agent:
             achieved=sorted(core.achieved),
             # achieved tasks are in `achieved`, free ones nowhere
             task_states={t: s.value for t, s in core.task_states().items()},
+            retiring=core.retiring,
+            retired=core.retired,
         )
 
 

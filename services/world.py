@@ -106,6 +106,7 @@ class WorldModel:
             return False
         mission = parse_mission(package.mission)
         self.version = package.version
+        self.caps = {r.id: frozenset(r.capabilities) for r in package.roster}  # joiners too
         for t in mission.tasks:
             self.tasks[t.id] = t.to_core()  # new, or changed (priority, deadline)
             self.progress.setdefault(t.id, 0)

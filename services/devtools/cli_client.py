@@ -199,8 +199,8 @@ MISSION_COLUMNS = (
 )  # fmt: skip
 TASK_COLUMNS = ("id", "kind", "state", "reqno", "leader", "members", "progress", "work")
 ROBOT_COLUMNS = (
-    "id", "alive", "healthy", "role", "task", "leader", "position", "capabilities", "speed",
-    "warnings", "dropped", "pid",
+    "id", "alive", "state", "healthy", "role", "task", "leader", "position", "capabilities",
+    "speed", "warnings", "dropped", "pid",
 )  # fmt: skip
 FAULT_COLUMNS = ("id", "type", "targets", "rate", "kinds", "ms", "expires_at")
 KILL_COLUMNS = ("robot", "rule_id", "method", "pid", "host", "at")
@@ -277,6 +277,12 @@ def _step(text: str) -> int:
     if value < 0:
         _fail(f"--deadline expects a step >= 0, got {value}")
     return value
+
+
+def cmd_robot_retire(args: argparse.Namespace) -> int:
+    body = _commander(args).call("POST", f"/api/v1/robots/{args.id}/retire")
+    mission = body.get("id") if isinstance(body, dict) else None
+    return _revised(str(mission), body, f"{args.id} retires")
 
 
 def cmd_mission_list(args: argparse.Namespace) -> int:
@@ -454,6 +460,13 @@ def add_client_parsers(sub: Any) -> None:
     _command(msub, "abort", cmd_mission_abort, "abort a mission", client, ("id", {}))
 
     _command(sub, "status", cmd_status, "services, mission, tasks and robots", client)
+
+    rb = sub.add_parser("robot", help="robots of a running mission")
+    rsub = rb.add_subparsers(dest="robot_command", required=True)
+    _command(
+        rsub, "retire", cmd_robot_retire, "finish its role, take nothing new, leave", client,
+        ("id", {}),
+    )  # fmt: skip
 
     f = sub.add_parser("faults", help="inject and clear faults")
     fsub = f.add_subparsers(dest="faults_command", required=True)

@@ -422,6 +422,8 @@ class RobotState(WireModel):
     incarnation: Count = 0
     achieved: Ids = []
     task_states: dict[Id, str] = {}
+    retiring: bool = False  # told to retire: it finishes its role and takes nothing new
+    retired: bool = False  # retired and holding no role: out of the mission
 
 
 class AgentEvents(WireModel):
@@ -485,6 +487,11 @@ class MissionPackage(WireModel):
     version: Count = 0
     # the tasks cancelled so far: not in `mission` (a task never comes back)
     cancelled: Ids = []
+    # roster robots told to retire (they finish their role and take nothing new)
+    retiring: Ids = []
+    # the mission's step 0 once it runs: a robot given a running mission (it joins)
+    # starts at once, without waiting for a start order
+    start_at: Epoch | None = None
 
 
 class Control(WireModel):
