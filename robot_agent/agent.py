@@ -456,8 +456,13 @@ class Agent:
             if step % self._state_every == 0:
                 pubs.put(keys.state(self.spec.id), encode(self._state(run, [], step)))
             return
+        retiring = run.core.retiring
         out = run.core.step(step, inbox)
         run.last_step = step
+        if run.core.retiring and not retiring:  # the trace says when it was told, and left
+            self._record(pubs, run, [{"ev": "retire", "step": step, "robot": self.spec.id}])
+        if run.core.retired:
+            self._record(pubs, run, [{"ev": "retired", "step": step, "robot": self.spec.id}])
         for msg in out.messages:
             self._send(pubs, run, msg, now)
         if run.hearing is not None:

@@ -13,6 +13,10 @@ merged trace passes the validator with the mission as revised (`mrcf trace check
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -20,7 +24,7 @@ from typing import Any
 import httpx
 import pytest
 
-from services.devtools.testbed import wait_for
+from services.devtools.testbed import ROOT, wait_for
 from services.devtools.trace_check import check_dir
 from services.protocol.deploy_trace import merge
 from services.protocol.mission import Mission
@@ -120,3 +124,67 @@ def _revised_spec(dep: Deployment, mission_id: str) -> Any:
     team = [RosterEntry.model_validate(r) for r in row.package["roster"]]
     body = json.loads(json.dumps(row.body)) | {"team": [r.model_dump(exclude={"v"}) for r in team]}
     return Mission.model_validate(body).to_spec()
+
+
+def _environ(pid: int) -> tuple[dict[str, str], str]:
+    """The environment and working directory of a running process (Linux /proc)."""
+    raw = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    env = dict(item.decode().split("=", 1) for item in raw if b"=" in item)
+    return env, os.readlink(f"/proc/{pid}/cwd")
+
+
+def test_a_robot_joins_and_one_retires_while_the_mission_runs(dep: Deployment) -> None:
+    """r9 is down at the upload (the team is the live robots: r1..r8); mid-mission r5 is
+    told to retire and r9's agent starts again: it is given the running mission, joins
+    and works; r5 finishes its role, takes nothing new, leaves, and is `retired`."""
+    pid = dep.pid("r9")
+    env, cwd = _environ(pid)
+    os.kill(pid, signal.SIGKILL)
+    wait_for(
+        "r9 seen dead",
+        lambda: any(r["id"] == "r9" and not r["alive"] for r in dep.get("/api/v1/robots")),
+        15,
+    )
+    body = json.loads((ROOT / "missions" / "construction-9.json").read_text())
+    body.pop("team")
+    r = httpx.post(f"{dep.api}/api/v1/missions", json=body, headers=dep.auth, timeout=10)
+    assert r.status_code == 202, r.text
+    mission_id = r.json()["id"]
+    assert "r9" not in r.json()["team"]
+    wait_for("two tasks achieved", lambda: achieved_at_least(dep, mission_id, 2), 120)
+
+    retired = _call(dep, "POST", "/robots/r5/retire")
+    assert retired.status_code == 202 and retired.json()["id"] == mission_id, retired.text
+    assert _call(dep, "POST", "/robots/r5/retire").status_code == 409  # retiring already
+    assert _call(dep, "POST", "/robots/nope/retire").status_code == 404
+    command = [sys.executable, "-m", "robot_agent", "--id", "r9", "--capabilities"]
+    command += ["push,heavy", "--speed", "0.8", "--start", "95,45"]
+    with (dep.data / "logs" / "r9-joined.log").open("w") as log:
+        joiner = subprocess.Popen(command, env=env, cwd=cwd, stdout=log, stderr=subprocess.STDOUT)
+    try:
+
+        def joined() -> bool:
+            rows = {r["id"]: r for r in dep.get("/api/v1/robots")}
+            return bool(rows["r9"]["alive"] and rows["r9"]["mission"] == mission_id)
+
+        wait_for("r9 to join the mission", joined, 30, every=0.5)
+        done = completed(dep, mission_id)
+        assert "r9" in done["team"]
+        rows = {r["id"]: r for r in dep.get("/api/v1/robots")}
+        assert rows["r5"]["state"] in ("retiring", "retired")
+        wait_for(
+            "r5 retired",
+            lambda: {r["id"]: r for r in dep.get("/api/v1/robots")}["r5"]["state"] == "retired",
+            15,
+        )
+        assert rows["r9"]["state"] == "active"
+        check = check_dir(dep.data / "traces" / mission_id)
+        assert check.ok and check.completed, check.violations
+        trace = merge(_revised_spec(dep, mission_id), dep.data / "traces" / mission_id)
+        assert any(e["ev"] == "work" and "r9" in e["counted"] for e in trace)  # it worked
+        assert [e["ev"] for e in trace if e.get("robot") == "r5" and e["ev"].startswith("retire")][
+            :2
+        ] == ["retire", "retired"]
+    finally:
+        joiner.kill()
+        joiner.wait(10)
