@@ -28,7 +28,9 @@ Rules:
   when `resync_at` says: `startup_settle_s` after the start (what was in flight when the
   commander subscribed), RESYNC_AFTER_S after its session reconnects (what was
   published while the fabric was down), and RESYNC_AFTER_S after a team robot is back
-  (what that robot published while its own session was down: a paused process).
+  (what that robot published while its own session was down: a paused process), and
+  RESYNC_AFTER_S after the world's states resume from a silence of WORLD_GAP_S (what a
+  world killed mid-publication wrote to its trace but never sent).
 - A robot's row goes out when its alive/mission/role/task/leader/health changes, and
   otherwise at most every ROBOT_EVENT_PERIOD_S; the coalitions when their shape changes.
 """
@@ -64,6 +66,7 @@ DRAIN_BUDGET_S = 0.2  # and at most this long
 LINK_POLL_S = 0.1  # the session's connection state is read this often (well under confirm_s)
 LINK_STALE_S = 1.0  # a connection state older than this counts as disconnected
 RESYNC_AFTER_S = 3.0  # after a reconnection, everyone has reconnected too (presence rejoin_s)
+WORLD_GAP_S = 0.5  # the world's states (every tick) stopped this long: it was down
 ROBOT_SIG = ("alive", "mission", "role", "task", "leader", "healthy")
 
 
@@ -98,6 +101,7 @@ class FleetObserver:
         self._link_was_up = True
         self._resync: tuple[float, str] | None = None  # (monotonic) when to sync traces, why
         self._watch: StallWatch | None = None
+        self._world_heard: float | None = None  # (monotonic) the world's last state
         self._watch_id = ""
         missions.on_reset.append(self._reset)
 
@@ -228,6 +232,16 @@ class FleetObserver:
                     self._watch_of(cur, now).robot(now)
                     self._missions.not_holding.get(cur.id, set()).discard(u.robot)
         elif u.kind == "world" and u.mission is not None:
+            mono = time.monotonic()
+            if self._world_heard is not None and mono - self._world_heard > WORLD_GAP_S:
+                # The world was down (killed, restarted): what it wrote to its trace just
+                # before may never have been published.
+                gap = mono - self._world_heard
+                log.info(
+                    "the world is back after %.1f s; trace sync in %.0f s", gap, RESYNC_AFTER_S
+                )
+                self._resync = (mono + RESYNC_AFTER_S, "the world is back")
+            self._world_heard = mono
             world = self.fleet.worlds.get(u.mission)
             if _running(cur, u.mission) and cur is not None and world is not None:
                 self._watch_of(cur, now).world(world.step, now)
