@@ -72,8 +72,8 @@ def test_tasks_arrive_are_cancelled_and_change_while_the_mission_runs(dep: Deplo
     accepted_step = dep.get(f"/api/v1{base}")["steps"]
 
     assert _call(dep, "DELETE", f"{base}/tasks/find_a").status_code == 409  # started
-    refused = _call(dep, "DELETE", f"{base}/tasks/push_d2")  # push_d3 needs it
-    assert refused.status_code == 409 and "push_d3" in refused.text
+    refused = _call(dep, "DELETE", f"{base}/tasks/push_d1")  # push_a3 needs it (hard)
+    assert refused.status_code == 409 and "push_a3" in refused.text, refused.text
     assert _call(dep, "DELETE", f"{base}/tasks/nope").status_code == 404
     cancelled = _call(dep, "DELETE", f"{base}/tasks/push_d3")
     assert cancelled.status_code == 202, cancelled.text
