@@ -51,6 +51,17 @@ class TaskChange(BaseModel):
     deadline: Annotated[int, Field(strict=True, ge=0)] | None = None
 
 
+def _rejected(exc: ValidationError, request: Any) -> UploadRejected:
+    """A request body's validation errors as the API's 422, each at `body...`."""
+    lines = format_validation_error(exc, request)
+    return UploadRejected(
+        [
+            {"loc": ["body", *err["loc"]], "msg": line, "type": err["type"]}
+            for err, line in zip(exc.errors(include_url=False), lines, strict=True)
+        ]
+    )
+
+
 def _validated(body: dict[str, Any], roster: Sequence[RosterEntry]) -> Mission:
     full = dict(body)
     full["team"] = [r.model_dump(exclude={"v"}) for r in roster]
@@ -68,13 +79,7 @@ def add_tasks(
     try:
         added = AddTasks.model_validate(request).tasks
     except ValidationError as exc:
-        lines = format_validation_error(exc, request)
-        raise UploadRejected(
-            [
-                {"loc": ["body", *err["loc"]], "msg": line, "type": err["type"]}
-                for err, line in zip(exc.errors(include_url=False), lines, strict=True)
-            ]
-        ) from None
+        raise _rejected(exc, request) from None
     old = list(body.get("tasks", []))
     new_tasks = copy.deepcopy(added)
     for t in new_tasks:
@@ -156,13 +161,7 @@ def patch(
     try:
         change = TaskChange.model_validate(request)
     except ValidationError as exc:
-        lines = format_validation_error(exc, request)
-        raise UploadRejected(
-            [
-                {"loc": ["body", *err["loc"]], "msg": line, "type": err["type"]}
-                for err, line in zip(exc.errors(include_url=False), lines, strict=True)
-            ]
-        ) from None
+        raise _rejected(exc, request) from None
     tasks = [dict(t) for t in body.get("tasks", [])]
     index = next((i for i, t in enumerate(tasks) if t.get("id") == task_id), None)
     if index is None:
