@@ -194,7 +194,7 @@ class LiveRobot:
     announce: RobotAnnounce | None
 
 
-def _body_errors(exc: ValidationError, data: object, suffix: str = "") -> list[dict[str, Any]]:
+def body_errors(exc: ValidationError, data: object, suffix: str = "") -> list[dict[str, Any]]:
     lines = format_validation_error(exc, data)
     return [
         {"loc": ["body", *err["loc"]], "msg": line + suffix, "type": err["type"]}
@@ -232,7 +232,7 @@ def _mission_and_roster(
     try:
         mission = Mission.model_validate(data)
     except ValidationError as exc:
-        raise UploadRejected(_body_errors(exc, data)) from None
+        raise UploadRejected(body_errors(exc, data)) from None
     live = sorted(r.id for r in robots.values() if r.alive and r.announce is not None)
     live_text = ", ".join(live) or "none"
     if mission.team is not None:
@@ -296,7 +296,7 @@ def _mission_and_roster(
     try:
         Mission.model_validate(with_team)
     except ValidationError as exc:
-        raise UploadRejected(_body_errors(exc, with_team, f" (live team: {live_text})")) from None
+        raise UploadRejected(body_errors(exc, with_team, f" (live team: {live_text})")) from None
     return mission, roster
 
 

@@ -28,6 +28,7 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from mission_commander.errors import MissionConflict, UnknownTask, UploadRejected
+from mission_commander.lifecycle import body_errors
 from services.protocol.mission import Mission, format_validation_error
 from services.protocol.wire import RosterEntry
 
@@ -51,17 +52,6 @@ class TaskChange(BaseModel):
     deadline: Annotated[int, Field(strict=True, ge=0)] | None = None
 
 
-def _rejected(exc: ValidationError, request: Any) -> UploadRejected:
-    """A request body's validation errors as the API's 422, each at `body...`."""
-    lines = format_validation_error(exc, request)
-    return UploadRejected(
-        [
-            {"loc": ["body", *err["loc"]], "msg": line, "type": err["type"]}
-            for err, line in zip(exc.errors(include_url=False), lines, strict=True)
-        ]
-    )
-
-
 def _validated(body: dict[str, Any], roster: Sequence[RosterEntry]) -> Mission:
     full = dict(body)
     full["team"] = [r.model_dump(exclude={"v"}) for r in roster]
@@ -79,7 +69,7 @@ def add_tasks(
     try:
         added = AddTasks.model_validate(request).tasks
     except ValidationError as exc:
-        raise _rejected(exc, request) from None
+        raise UploadRejected(body_errors(exc, request)) from None
     old = list(body.get("tasks", []))
     new_tasks = copy.deepcopy(added)
     for t in new_tasks:
@@ -161,7 +151,7 @@ def patch(
     try:
         change = TaskChange.model_validate(request)
     except ValidationError as exc:
-        raise _rejected(exc, request) from None
+        raise UploadRejected(body_errors(exc, request)) from None
     tasks = [dict(t) for t in body.get("tasks", [])]
     index = next((i for i, t in enumerate(tasks) if t.get("id") == task_id), None)
     if index is None:
