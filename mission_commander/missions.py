@@ -36,6 +36,7 @@ Rules:
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import secrets
 import time
@@ -282,18 +283,18 @@ class Missions:
         step = rec.step_now(time.time())
         body, mission = revisions.add_tasks(rec.body, rec.roster, rec.cancelled, request, step)
         added = [t.id for t in mission.tasks[len(rec.mission.tasks) :]]
-        return self._revise(rec, body, mission, rec.cancelled, {"added": added})
+        return self._revise(rec, {"added": added}, body=body, mission=mission)
 
     def cancel_task(self, mission_id: str, task_id: str) -> MissionRecord:
         rec = self._revisable(mission_id)
         cancelled = revisions.cancel(rec.mission, rec.cancelled, task_id, self.started(rec))
-        return self._revise(rec, rec.body, rec.mission, cancelled, {"cancelled": [task_id]})
+        return self._revise(rec, {"cancelled": [task_id]}, cancelled=cancelled)
 
     def patch_task(self, mission_id: str, task_id: str, request: Any) -> MissionRecord:
         rec = self._revisable(mission_id)
         body, mission = revisions.patch(rec.body, rec.roster, rec.cancelled, task_id, request)
         change = {k: request[k] for k in ("priority", "deadline") if k in request}
-        return self._revise(rec, body, mission, rec.cancelled, {"changed": {task_id: change}})
+        return self._revise(rec, {"changed": {task_id: change}}, body=body, mission=mission)
 
     def retire_robot(self, robot_id: str) -> MissionRecord:
         """Tell a robot of the running mission to retire (a revision: module rules)."""
@@ -306,17 +307,13 @@ class Missions:
             )
         if robot_id in rec.retiring:
             raise MissionConflict(f"robot {robot_id!r} is retiring already")
-        retiring = rec.retiring | {robot_id}
-        return self._revise(rec, rec.body, rec.mission, rec.cancelled, {"retiring": [robot_id]},
-                            retiring=retiring)  # fmt: skip
+        return self._revise(rec, {"retiring": [robot_id]}, retiring=rec.retiring | {robot_id})
 
     def join_robot(self, rec: MissionRecord, entry: RosterEntry) -> None:
         """A live robot outside the running mission's team joins it (module rules)."""
         if rec.state != "running" or entry.id in rec.team:
             return
-        roster = [*rec.roster, entry]
-        self._revise(rec, rec.body, rec.mission, rec.cancelled, {"joined": [entry.id]},
-                     roster=roster)  # fmt: skip
+        self._revise(rec, {"joined": [entry.id]}, roster=[*rec.roster, entry])
 
     def _revisable(self, mission_id: str) -> MissionRecord:
         rec = self.get(mission_id)
@@ -324,28 +321,14 @@ class Missions:
             raise MissionConflict(f"mission {rec.id!r} is {rec.state}: it can no longer change")
         return rec
 
-    def _revise(
-        self,
-        rec: MissionRecord,
-        body: dict[str, Any],
-        mission: Any,
-        cancelled: set[str],
-        what: dict[str, Any],
-        retiring: set[str] | None = None,
-        roster: list[RosterEntry] | None = None,
-    ) -> MissionRecord:
-        """Save the revision, then make it the mission's (module rules)."""
-        version = rec.version + 1
-        retiring = rec.retiring if retiring is None else retiring
-        roster = rec.roster if roster is None else roster
-        fields = rec.package_fields() | {"version": version, "cancelled": sorted(cancelled)}
-        fields |= {
-            "retiring": sorted(retiring),
-            "roster": [r.model_dump(exclude={"v"}) for r in roster],
-        }
-        self.store.update_mission(rec.id, body=body, package=fields)
-        rec.body, rec.mission, rec.cancelled, rec.version = body, mission, set(cancelled), version
-        rec.retiring, rec.roster = set(retiring), list(roster)
+    def _revise(self, rec: MissionRecord, what: dict[str, Any], **changes: Any) -> MissionRecord:
+        """Save the revision (`changes`: the record's body, mission, cancelled, retiring or
+        roster as revised), then make it the mission's (module rules)."""
+        revised = dataclasses.replace(rec, version=rec.version + 1, **changes)
+        self.store.update_mission(rec.id, body=revised.body, package=revised.package_fields())
+        for name in ("version", *changes):
+            setattr(rec, name, getattr(revised, name))
+        version = rec.version
         data = {"source": "commander", "mission": rec.id, "version": version} | what
         self.stream.log(rec.id, "revision", data)
         self.stream.publish("event", data | {"ev": "revision"})
