@@ -13,10 +13,12 @@ merged trace passes the validator with the mission as revised (`mrcf trace check
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -66,10 +68,16 @@ def test_tasks_arrive_are_cancelled_and_change_while_the_mission_runs(dep: Deplo
     assert ["body", "tasks", 0, "reqno"] in [e["loc"] for e in bad.json()["detail"]]
     assert dep.get(f"/api/v1{base}")["version"] == 0  # nothing of it applied
 
+    status = dep.get(f"/api/v1{base}")
+
+    def step_now() -> int:  # the mission's step by the clock the commander uses
+        return math.floor((time.time() - float(status["start_at"])) / float(status["tick_s"]))
+
+    before = step_now()
     added = _call(dep, "POST", f"{base}/tasks", {"tasks": _extra()})
     assert added.status_code == 202, added.text
     assert added.json()["version"] == 1
-    accepted_step = dep.get(f"/api/v1{base}")["steps"]
+    after = step_now()
 
     assert _call(dep, "DELETE", f"{base}/tasks/find_a").status_code == 409  # started
     refused = _call(dep, "DELETE", f"{base}/tasks/push_d1")  # push_a3 needs it (hard)
@@ -108,7 +116,7 @@ def test_tasks_arrive_are_cancelled_and_change_while_the_mission_runs(dep: Deplo
     first = {e["task"]: e["step"] for e in reversed(trace) if e["ev"] == "work"}
     for tid in ("scout_e", "shove_e"):
         release = store_mission.task(tid).release
-        assert release >= accepted_step - 2  # the step it was accepted at (one poll before)
+        assert before <= release <= after  # the step it was accepted at
         assert first[tid] >= release
 
 
