@@ -148,7 +148,7 @@ class _Run:
         changed (joiners, retiring robots) with what the world has achieved."""
         self.revisions += 1
         tables = self.arrivals.tables_at(step)
-        key = (tuple(r.id for r in self.package.roster), tuple(self.package.retiring))
+        key = self.key_of(self.package)
         if key == self.team_key:
             return Revision(self.revisions, tables)
         self.team_key = key
@@ -308,11 +308,9 @@ class Agent:
             return self._nack("unknown", "mission", str(exc))
         run = self.run
         if run is not None and run.package.mission_id == package.mission_id:
-            if package.version > run.package.version and self.spec.id not in {
-                r.id for r in package.roster
-            }:
-                return self._nack(package.mission_id, "mission", "not in its roster any more")
             if package.version > run.package.version:
+                if self.spec.id not in {r.id for r in package.roster}:
+                    return self._nack(package.mission_id, "mission", "not in its roster any more")
                 try:
                     revised = parse_mission(package.mission)
                 except MissionError as exc:
@@ -330,10 +328,8 @@ class Agent:
             spec = dataclasses.replace(spec, start=me.to_core().start)  # the roster's start
         # The team's skills: joint-skill auctions and coalitions must know who holds what.
         roster = {r.id: frozenset(r.capabilities) for r in package.roster}
-        tables = MissionTables(tasks)
         arrivals = Arrivals(tasks)
-        if arrivals.dynamic:  # the tasks known at the start; the others arrive later
-            tables = arrivals.tables_at(0)
+        tables = arrivals.tables_at(0)  # the tasks known at the start; others arrive later
         # The mission's strategy (else the default), planned over the roster as the team.
         strategy = strategy_of(mission.params.strategy)
         team = [r.to_core() for r in package.roster]

@@ -44,7 +44,6 @@ from robot_agent.core.messages import Achieved, Command, Message, Observation, R
 from robot_agent.core.model import MissionSpec, RobotSpec, Task
 from robot_agent.core.params import CoreParams
 from robot_agent.core.robot import SCOPED_BROADCASTS, Planner, RobotCore
-from robot_agent.core.tables import MissionTables
 from robot_agent.sim.interest import InterestIndex
 from robot_agent.sim.network import Network
 from services.protocol.physics import reached, step_toward, tally_work
@@ -111,10 +110,7 @@ class Simulation:
         self.arrivals = Arrivals(mission.tasks)
         self.achieved_at: dict[str, int] = {}
         # read-only, shared by every core: the tasks known at the start
-        tables = (
-            self.arrivals.tables_at(0) if self.arrivals.dynamic else MissionTables(mission.tasks)
-        )
-        self._tables = tables
+        tables = self.arrivals.tables_at(0)
         self.cores = {
             r.id: RobotCore(
                 r,
@@ -272,7 +268,7 @@ class Simulation:
         retiring = [r for r in retiring if r in self.alive]
         if not joining and not retiring:
             return revision
-        tables = self.arrivals.tables_at(s) if self.arrivals.dynamic else self._tables
+        tables = self.arrivals.tables_at(s)
         for spec in joining:
             self.specs[spec.id] = spec
             self.caps[spec.id] = spec.capabilities
