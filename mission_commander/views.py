@@ -13,12 +13,13 @@ Rules:
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Collection, Iterable, Mapping
+from collections.abc import Callable
 from typing import Any
 
 from mission_commander.fleet import Fleet, Tally, coalitions, task_views
 from mission_commander.lifecycle import MissionRecord
 from mission_commander.schemas import CoalitionOut, MissionOut, RobotOut
+from services.protocol.physics import deadline_misses
 from services.protocol.states import ENDED_MISSION_STATES
 
 MEASURES = (
@@ -32,24 +33,6 @@ MEASURES = (
     "deadline_misses",
     "lateness",
 )
-
-
-def deadline_misses(
-    tasks: Iterable[Any], cancelled: Collection[str], achieved_at: Mapping[str, int], step: int
-) -> tuple[int, int]:
-    """(misses, lateness) of the mission's tasks with a deadline, as the simulator counts
-    them (robot_agent/sim/runner.py): achieved after it, or not achieved and past it by the
-    world's `step` (late so far); cancelled tasks count nothing."""
-    misses = lateness = 0
-    for t in tasks:
-        if t.deadline is None or t.id in cancelled:
-            continue
-        done = achieved_at.get(t.id)
-        end = done if done is not None else step
-        if end > t.deadline:
-            misses += 1
-            lateness += end - t.deadline
-    return misses, lateness
 
 
 class Views:
@@ -105,8 +88,9 @@ class Views:
         end = rec.finished_at if rec.finished_at is not None else now
         elapsed = max(0.0, end - rec.start_at) if rec.start_at is not None else 0.0
         step = world.step if world is not None else int(saved.get("steps", 1)) - 1
+        achieved_at = self.fleet.achieved_at.get(rec.id, {})
         misses, lateness = deadline_misses(
-            rec.mission.tasks, rec.cancelled, self.fleet.achieved_at.get(rec.id, {}), step
+            rec.mission.tasks, achieved_at, step, cancelled=rec.cancelled
         )
         if world is None and "deadline_misses" in saved:  # frozen, or the world not heard yet
             misses, lateness = int(saved["deadline_misses"]), int(saved.get("lateness", 0))

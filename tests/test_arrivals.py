@@ -26,9 +26,10 @@ from robot_agent.core.model import MissionSpec, RobotSpec, Task
 from robot_agent.core.robot import RobotCore
 from robot_agent.core.strategy import planner_factory
 from robot_agent.core.tables import MissionTables
-from robot_agent.sim.runner import SimConfig, deadline_misses, run_sim
+from robot_agent.sim.runner import SimConfig, run_sim
 from services.lab.validator import validate
 from services.protocol.mission import MissionError, parse_mission
+from services.protocol.physics import deadline_misses
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSION = ROOT / "missions" / "construction-9.json"
@@ -137,7 +138,7 @@ def test_deadline_misses_and_lateness() -> None:
 
     tasks = [task("on_time", 10), task("late", 10), task("never", 50), task("free", None)]
     achieved = {"on_time": 10, "late": 14, "free": 99}
-    assert deadline_misses(tasks, achieved, end=80) == (2, 4 + 30)
+    assert deadline_misses(tasks, achieved, 80, ended=True) == (2, 4 + 30)
     spec = parse_mission(json.loads(MISSION.read_text())).to_spec()
     assert isinstance(spec, MissionSpec)
     plain = run_sim(spec, SimConfig(seed=1), planner=planner_factory("plan", spec.team, spec.tasks))

@@ -27,26 +27,27 @@ Rules:
   A retire is a revision naming the robot retiring (`retire`): it finishes the coalition
   role it holds and takes nothing new; once it holds none it leaves the world
   (`retired`), which is not a death: nobody's precautions wait for it.
-- Deadlines: a task with a `deadline` achieved after it, or not achieved by the end, is
-  a miss; `lateness` sums the steps by which misses were late (to the end of the run for
-  one never achieved). A mission with no deadline reports 0 and 0.
+- Deadlines (`physics.deadline_misses`, at the run's end): a task with a `deadline`
+  achieved after it, or not achieved by the end, is a miss; `lateness` sums the steps by
+  which misses were late (to the end of the run for one never achieved). A mission with
+  no deadline reports 0 and 0.
 """
 
 from __future__ import annotations
 
 import random
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from robot_agent.core.arrivals import Arrivals
 from robot_agent.core.cost import CostFn, construction_cost
 from robot_agent.core.messages import Achieved, Command, Message, Observation, Revision
-from robot_agent.core.model import MissionSpec, RobotSpec, Task
+from robot_agent.core.model import MissionSpec, RobotSpec
 from robot_agent.core.params import CoreParams
 from robot_agent.core.robot import SCOPED_BROADCASTS, Planner, RobotCore
 from robot_agent.sim.interest import InterestIndex
 from robot_agent.sim.network import Network
-from services.protocol.physics import reached, step_toward, tally_work
+from services.protocol.physics import deadline_misses, reached, step_toward, tally_work
 from services.protocol.trace import Event, core_event_record
 
 PlannerFactory = Callable[[RobotSpec], Planner]
@@ -364,7 +365,9 @@ class Simulation:
                 "warnings": warnings,
             }
         )
-        misses, lateness = deadline_misses(self.mission.tasks, self.achieved_at, self.now)
+        misses, lateness = deadline_misses(
+            self.mission.tasks, self.achieved_at, self.now, ended=True
+        )
         return SimResult(
             deadline_misses=misses,
             lateness=lateness,
@@ -378,21 +381,6 @@ class Simulation:
             delivered=self.network.delivered,
             warnings_by_precaution=dict(sorted(self.warnings.items())),
         )
-
-
-def deadline_misses(
-    tasks: Iterable[Task], achieved_at: Mapping[str, int], end: int
-) -> tuple[int, int]:
-    """(misses, lateness) of the tasks with a deadline (module rules)."""
-    misses = lateness = 0
-    for t in tasks:
-        if t.deadline is None:
-            continue
-        done = achieved_at.get(t.id, end)
-        if done > t.deadline or t.id not in achieved_at:
-            misses += 1
-            lateness += max(0, done - t.deadline)
-    return misses, lateness
 
 
 def run_sim(

@@ -10,17 +10,32 @@ executing it at its site count — their work counts when they are healthy (not
 malfunctioning) and hold the task's reqcap — and, for a joint-skill task, the counted
 robots together hold every skill of its `jointcap`. At `work` the task is achieved. Every
 robot executing at the site adds one step of active time, counted or not.
+
+Deadlines (`deadline_misses`): a task with a `deadline` misses it when it is achieved
+after it, or not achieved and past it at the step counted to; a run that has `ended`
+counts every task with a deadline not achieved by then as a miss. Lateness sums the steps
+by which the misses are late (up to that step for one not achieved). Cancelled tasks
+count nothing.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Iterable, Mapping
+from typing import Protocol
 
 from robot_agent.core.model import Task, covers
 from services.protocol.trace import Event
 
-__all__ = ["AT_SITE_EPS", "Point", "Task", "reached", "step_toward", "tally_work"]
+__all__ = [
+    "AT_SITE_EPS",
+    "Point",
+    "Task",
+    "deadline_misses",
+    "reached",
+    "step_toward",
+    "tally_work",
+]
 
 Point = tuple[float, float]
 
@@ -80,3 +95,32 @@ def tally_work(
             achieved.append(tid)
             events.append({"ev": "achieved", "step": step, "task": tid})
     return events, achieved, active
+
+
+class Dated(Protocol):
+    """A task as `deadline_misses` reads it (the core's, or a mission file's)."""
+
+    @property
+    def id(self) -> str: ...
+    @property
+    def deadline(self) -> int | None: ...
+
+
+def deadline_misses(
+    tasks: Iterable[Dated],
+    achieved_at: Mapping[str, int],
+    step: int,
+    ended: bool = False,
+    cancelled: Collection[str] = (),
+) -> tuple[int, int]:
+    """(misses, lateness) of the tasks with a deadline at `step` (module rules)."""
+    misses = lateness = 0
+    for t in tasks:
+        if t.deadline is None or t.id in cancelled:
+            continue
+        done = achieved_at.get(t.id)
+        end = step if done is None else done
+        if end > t.deadline or (ended and done is None):
+            misses += 1
+            lateness += max(0, end - t.deadline)
+    return misses, lateness
