@@ -81,9 +81,10 @@ class WorldModel:
         self.tasks: dict[str, Task] = {t.id: t.to_core() for t in mission.tasks}
         self.caps = {r.id: frozenset(r.capabilities) for r in package.roster}
         self.progress: dict[str, int] = dict.fromkeys(self.tasks, 0)
-        self.cancelled: set[str] = set(package.cancelled)  # learnt, `cancel` not yet logged
-        self.cancel_logged: set[str] = set()
-        self.released: set[str] = set()  # tasks whose `release` event is out
+        self.cancelled: set[str] = set(package.cancelled)  # every task cancelled so far
+        self.cancel_logged: set[str] = set()  # ... whose `cancel` event is out
+        # tasks released after the start whose `release` event is not out yet
+        self.unreleased: set[str] = {t for t, task in self.tasks.items() if task.release > 0}
         self.achieved: list[str] = []
         self.efforts: dict[str, Effort] = {}
         self.dead: set[str] = set()
@@ -97,8 +98,10 @@ class WorldModel:
 
     @property
     def completed(self) -> bool:
-        done = set(self.achieved)
-        return all(t in done or t in self.cancelled for t in self.tasks)
+        left = len(self.tasks) - len(self.achieved)  # asked every step: O(1) but for cancels
+        return left == 0 or (
+            bool(self.cancelled) and left == len(self.cancelled.difference(self.achieved))
+        )
 
     def revise(self, package: MissionPackage) -> bool:
         """Take a newer version of the mission (module rules); False when not newer."""
@@ -108,6 +111,8 @@ class WorldModel:
         self.version = package.version
         self.caps = {r.id: frozenset(r.capabilities) for r in package.roster}  # joiners too
         for t in mission.tasks:
+            if t.id not in self.tasks and t.release > 0:
+                self.unreleased.add(t.id)
             self.tasks[t.id] = t.to_core()  # new, or changed (priority, deadline)
             self.progress.setdefault(t.id, 0)
         self.cancelled |= set(package.cancelled)
@@ -165,7 +170,7 @@ class WorldModel:
                 self.dead_incarnations[robot] = life
                 self.incarnations[robot] = life
             elif ev == "release":
-                self.released.add(task)
+                self.unreleased.discard(task)
             elif ev == "cancel":
                 self.cancelled.add(task)
                 self.cancel_logged.add(task)
@@ -183,10 +188,11 @@ class WorldModel:
         for tid in sorted(self.cancelled - self.cancel_logged):
             self.cancel_logged.add(tid)
             events.append({"ev": "cancel", "step": step, "task": tid})
-        for tid, t in self.tasks.items():
-            if 0 < t.release <= step and tid not in self.released and tid not in self.cancelled:
-                self.released.add(tid)
-                events.append({"ev": "release", "step": step, "task": tid})
+        for tid in sorted(self.unreleased):
+            if self.tasks[tid].release <= step:
+                self.unreleased.discard(tid)
+                if tid not in self.cancelled:
+                    events.append({"ev": "release", "step": step, "task": tid})
         for robot in sorted(self.efforts):
             pos = self.efforts[robot].position
             if robot not in self.dead and self.poses.get(robot) != pos:
