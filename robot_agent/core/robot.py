@@ -272,13 +272,11 @@ class RobotCore:
         self._index(r.tasks)
         if self.id in r.retiring and not self.retiring:
             self._retire()
-        gone = [t for t in sorted({*self.views, *self.awards, *self.pending_bids})]
-        for t in gone:
-            if t not in self.tasks:
-                self.views.pop(t, None)
-                self.awards.pop(t, None)
-                self.pending_bids.pop(t, None)
-                self.cooldown.pop(t, None)
+        for t in sorted({*self.views, *self.awards, *self.pending_bids} - self.tasks.keys()):
+            self.views.pop(t, None)  # what it knew of a cancelled task
+            self.awards.pop(t, None)
+            self.pending_bids.pop(t, None)
+            self.cooldown.pop(t, None)
         duty = self.duty
         if duty is not None and duty.task not in self.tasks:
             self.change_role(_CANCELLED[duty.role], None)

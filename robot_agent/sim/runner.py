@@ -150,7 +150,7 @@ class Simulation:
         self.retires: dict[int, list[str]] = {}
         for rid, s in config.retires:
             self.retires.setdefault(s, []).append(rid)
-        self.team_version = 0  # revisions of the team (joins and retires)
+        self.revisions = 0  # revisions handed to the cores (releases, joins, retires)
         self.kills: dict[int, list[str]] = {}
         for rid, s in config.kills:
             self.kills.setdefault(s, []).append(rid)
@@ -260,7 +260,7 @@ class Simulation:
         if self._interest is not None:  # routing by the new tasks' regions
             self._interest = InterestIndex(tables)
             self._interest.rebuild(self.cores, self.alive)
-        return Revision(self.arrivals.epoch(s) + 1000 * self.team_version, tables)
+        return Revision(self._version(s), tables)
 
     def _team_changes(self, s: int, revision: Revision | None) -> Revision | None:
         """Joins and retires due at step `s` (module rules): the revision every core takes
@@ -299,10 +299,14 @@ class Simulation:
             )
         for rid in sorted(retiring):
             self._record({"ev": "retire", "step": s, "robot": rid})
-        self.team_version += 1
         team = tuple(self.specs[r] for r in self.order if r in self.alive)
-        version = self.arrivals.epoch(s) + 1000 * self.team_version
-        return Revision(version, tables, team, frozenset(retiring), frozenset(self.achieved))
+        achieved = frozenset(self.achieved)
+        return Revision(self._version(s), tables, team, frozenset(retiring), achieved)
+
+    def _version(self, s: int) -> int:
+        """The next revision's version: one more for each (a core takes only newer ones)."""
+        self.revisions += 1
+        return self.revisions
 
     def _send(self, s: int, rid: str, messages: list[Message]) -> None:
         self.network.send(s, rid, messages, self.alive, self._filter)
