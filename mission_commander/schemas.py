@@ -15,11 +15,14 @@ live commander always knows it. State names come from services/protocol/states.p
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 from pydantic import BaseModel
 
 from services.protocol.states import FleetTaskState, MissionState, RoleName
+
+if TYPE_CHECKING:
+    from mission_commander.lifecycle import MissionRecord
 
 
 def payload(model: BaseModel) -> dict[str, Any]:
@@ -47,6 +50,11 @@ class Revised(BaseModel):
     id: str
     state: MissionState
     version: int  # the mission's version with this revision
+
+    @classmethod
+    def of(cls, rec: MissionRecord) -> Revised:
+        """The answer for a mission record just revised."""
+        return cls(id=rec.id, state=rec.state, version=rec.version)
 
 
 class _Task(Protocol):

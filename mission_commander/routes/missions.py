@@ -159,7 +159,7 @@ async def add_tasks(
     ],
 ) -> Revised:
     rec = commander.add_tasks(mission_id, request)
-    return Revised(id=rec.id, state=rec.state, version=rec.version)
+    return Revised.of(rec)
 
 
 @router.delete(
@@ -171,7 +171,7 @@ async def add_tasks(
 async def cancel_task(commander: CommanderDep, mission_id: MissionId, task_id: TaskId) -> Revised:
     """Cancel a task that has not started; it stays in the status as `cancelled`."""
     rec = commander.cancel_task(mission_id, task_id)
-    return Revised(id=rec.id, state=rec.state, version=rec.version)
+    return Revised.of(rec)
 
 
 @router.patch(
@@ -193,7 +193,7 @@ async def patch_task(
     ],
 ) -> Revised:
     rec = commander.patch_task(mission_id, task_id, request)
-    return Revised(id=rec.id, state=rec.state, version=rec.version)
+    return Revised.of(rec)
 
 
 @router.post(

@@ -32,7 +32,7 @@ async def retire_robot(commander: CommanderDep, robot_id: RobotId) -> Revised:
     if commander.views.robot(robot_id) is None:
         raise UnknownRobot(robot_id)
     rec = commander.missions.retire_robot(robot_id)
-    return Revised(id=rec.id, state=rec.state, version=rec.version)
+    return Revised.of(rec)
 
 
 @router.get("/{robot_id}", responses=error_responses(404, 503))
