@@ -74,10 +74,11 @@ services:
   # The fabric's credentials (services/credentials.py; docs/design.md § Who may talk on
   # the fabric), made at the first start and kept in ./data/credentials: one zenoh.json
   # per service and robot (mode 0600), and the router's users.txt and acl.json. A restart
-  # reuses them; a robot added here gets in the next time it runs.
+  # reuses them; a robot added here gets in the next time it runs. r10 is the joiner of
+  # the `join` profile (at the end): provisioned from the start, so the router knows it.
   credentials:
     <<: *mrcf-service
-    command: python -m services.credentials /credentials router world commander faults r1 r2 r3 r4 r5 r6 r7 r8 r9
+    command: python -m services.credentials /credentials router world commander faults r1 r2 r3 r4 r5 r6 r7 r8 r9 r10
     restart: "no"
     environment:
       <<: *mrcf-env
@@ -262,6 +263,23 @@ services:
     volumes:
       - mrcf-data:/data
       - ./data/credentials/r9:/run/mrcf/credentials:ro
+
+  # A robot that joins a running mission (docs/design.md § 5.2): not started by `up`
+  # (profile `join`). While a mission whose file names no team runs, start it with
+  #   docker compose --profile join up -d r10
+  # and the commander adds it to the roster and sends it the mission. Its credentials are
+  # made with everyone's (the credentials service lists r10), so the router admits it
+  # without a restart. Under `mrcf up` the same service is `mrcf robot add r10` (its
+  # command as is; flags override it); `mrcf robot add ID --capabilities ... --speed ...
+  # --start X,Y` adds any other robot, restarting the router to admit a new principal.
+  r10:
+    <<: *robot
+    profiles: ["join"]
+    labels: {mrcf.robot: r10}
+    command: python -m robot_agent --id r10 --capabilities sense,push,heavy --speed 1.2 --start 50,50
+    volumes:
+      - mrcf-data:/data
+      - ./data/credentials/r10:/run/mrcf/credentials:ro
 
 volumes:
   mrcf-data:

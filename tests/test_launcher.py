@@ -9,6 +9,7 @@ own services. They poll against deadlines and never assert on timing.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import shlex
@@ -76,7 +77,14 @@ def test_plan_is_compose_but_for_the_documented_remappings(
     )
     plans = plan(COMPOSE, opts)
     services = _compose()["services"]
-    assert sorted(p.name for p in plans) == sorted(services), "one process per compose service"
+    # One process per compose service that `docker compose up` starts: a service with
+    # `profiles` (the joiner r10) only when its profile is asked for, as compose does.
+    default = sorted(n for n, svc in services.items() if not svc.get("profiles"))
+    assert sorted(p.name for p in plans) == default, "one process per compose service"
+    joined = plan(COMPOSE, dataclasses.replace(opts, profiles=("join",)))
+    assert sorted(p.name for p in joined) == sorted(services)
+    assert [p.name for p in joined][-1] == "r10"
+    plans = joined  # every service, r10 too, is compose but for the remappings
     local = {"7447": str(zenoh), "8000": str(api), "8001": str(faults)}
 
     def expected(key: str, value: str) -> str:
@@ -201,15 +209,23 @@ def test_compose_services_and_shared_settings() -> None:
     assert shared["MRCF_API_TOKEN"] == "${MRCF_API_TOKEN:-}"
     services = doc["services"]
     team = [r["id"] for r in json.loads(MISSION.read_text())["team"]]
-    assert list(services) == ["credentials", "router", "world", "commander", "faults", *team]
+    joiners = ["r10"]  # the `join` profile: a robot started mid-mission
+    assert list(services) == [
+        "credentials", "router", "world", "commander", "faults", *team, *joiners
+    ]  # fmt: skip
     assert services["credentials"]["command"].split()[:3] == [
         "python",
         "-m",
         "services.credentials",
     ]
+    # The joiner's credentials are made with everyone's: the router knows it from its start.
     assert services["credentials"]["command"].split()[4:] == [
-        "router", "world", "commander", "faults", *team
+        "router", "world", "commander", "faults", *team, *joiners
     ]  # fmt: skip
+    assert [n for n, svc in services.items() if svc.get("profiles")] == joiners
+    assert services["r10"]["profiles"] == ["join"]
+    assert services["r10"]["restart"] == "no"
+    assert "--profile join up -d r10" in COMPOSE.read_text()  # how to use it, documented
     assert services["credentials"]["restart"] == "no"
     for name, svc in services.items():
         if name == "credentials":

@@ -320,8 +320,34 @@ def start_order(services: Mapping[str, ServicePlan]) -> list[str]:
     return order
 
 
+def _profiles(name: str, svc: Mapping[str, Any]) -> tuple[str, ...]:
+    raw = svc.get("profiles")
+    if raw is None:
+        return ()
+    if not isinstance(raw, list) or not all(isinstance(x, str) and x for x in raw):
+        raise ComposeError(f"service {name}: profiles must be a list of names")
+    return tuple(raw)
+
+
 def plan(compose_path: str | os.PathLike[str], options: Options) -> list[ServicePlan]:
-    """The launch plan of compose.yaml, in start order. Pure: starts nothing, writes nothing."""
+    """The launch plan of compose.yaml, in start order: every service without `profiles`
+    and those of a profile in `options.profiles` (compose's rule for `--profile`). Pure:
+    starts nothing, writes nothing."""
+    active, _ = plan_with_profiled(compose_path, options)
+    return active
+
+
+def profiled(compose_path: str | os.PathLike[str], options: Options) -> dict[str, ServicePlan]:
+    """The plans of the services that `plan()` leaves out (their profiles are not active),
+    by name: what `mrcf robot add` starts as is (compose.yaml's joiner `r10`)."""
+    _, inactive = plan_with_profiled(compose_path, options)
+    return inactive
+
+
+def plan_with_profiled(
+    compose_path: str | os.PathLike[str], options: Options
+) -> tuple[list[ServicePlan], dict[str, ServicePlan]]:
+    """`plan()` and `profiled()` in one reading of compose.yaml."""
     path = Path(compose_path)
     variables = {**read_dotenv(path.parent / ".env"), **options.environ}
     doc = load_compose(path, options.environ)
@@ -334,10 +360,14 @@ def plan(compose_path: str | os.PathLike[str], options: Options) -> list[Service
     data = options.data_path()
     cwd = Path(os.path.abspath(path.parent))
     plans: dict[str, ServicePlan] = {}
+    inactive: set[str] = set()
     for name, svc in services.items():
         name = str(name)
         if not isinstance(svc, dict):
             raise ComposeError(f"service {name}: expected a mapping")
+        profiles = _profiles(name, svc)
+        if profiles and not set(profiles) & set(options.profiles):
+            inactive.add(name)
         for unsupported in ("entrypoint", "env_file"):
             if unsupported in svc:
                 raise ComposeError(f"service {name}: the launcher does not support {unsupported}")
@@ -360,4 +390,12 @@ def plan(compose_path: str | os.PathLike[str], options: Options) -> list[Service
             cwd=cwd,
             log=data / "logs" / f"{name}.log",
         )
-    return [plans[n] for n in start_order(plans)]
+    active = {n: p for n, p in plans.items() if n not in inactive}
+    for p in active.values():
+        for d in p.depends_on:
+            if d.service in inactive:
+                raise ComposeError(
+                    f"service {p.name} depends on {d.service}, whose profiles are not active"
+                )
+    order = start_order(active)
+    return [active[n] for n in order], {n: plans[n] for n in plans if n in inactive}

@@ -35,6 +35,9 @@ class Options:
     token: str | None = None
     environ: Mapping[str, str] = field(default_factory=_default_environ)
     python: str = sys.executable
+    # Compose profiles to run as well (`docker compose --profile NAME`): a service with
+    # `profiles` runs only when one of them is here.
+    profiles: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         ports = {PORT_FLAGS[container]: local for container, local in self.port_map().items()}
