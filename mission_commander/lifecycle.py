@@ -128,6 +128,12 @@ class MissionRecord:
         return [r.id for r in self.roster]
 
     @property
+    def names_team(self) -> bool:
+        """Its file names a team. Asked of the body, not of `mission`: a revision validates
+        the mission against its roster, which then stands in as its team."""
+        return self.body.get("team") is not None
+
+    @property
     def task_ids(self) -> list[str]:
         """The tasks the mission needs done: all but the cancelled."""
         return [t.id for t in self.mission.tasks if t.id not in self.cancelled]

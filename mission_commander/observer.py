@@ -262,7 +262,7 @@ class FleetObserver:
         """A live robot that announces itself outside the running mission's team joins it,
         when the mission's team is the live robots (its file names none)."""
         view = self.fleet.robots.get(robot)
-        if rec.state != "running" or rec.mission.team is not None or robot in rec.team:
+        if rec.state != "running" or rec.names_team or robot in rec.team:
             return
         if view is None or not view.alive or view.announce is None:
             return

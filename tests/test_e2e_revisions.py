@@ -141,10 +141,19 @@ def _environ(pid: int) -> tuple[dict[str, str], str]:
     return env, os.readlink(f"/proc/{pid}/cwd")
 
 
-def test_a_robot_joins_and_one_retires_while_the_mission_runs(dep: Deployment) -> None:
-    """r9 is down at the upload (the team is the live robots: r1..r8); mid-mission r5 is
-    told to retire and r9's agent starts again: it is given the running mission, joins
-    and works; r5 finishes its role, takes nothing new, leaves, and is `retired`."""
+def test_everything_changes_at_once_under_a_20_percent_drop(dep: Deployment) -> None:
+    """Under a 20% drop rule, r9 is down at the upload (the team is the live robots:
+    r1..r8); mid-mission two tasks arrive (one depending on a task of the running
+    mission), push_d3 is cancelled, push_a3's priority changes, r5 is told to retire and
+    r9's agent starts again: it is given the running mission, joins and works; r5
+    finishes its role, takes nothing new, leaves, and is `retired`; every remaining task
+    completes and `mrcf trace check` passes on the merged trace."""
+    r = httpx.post(
+        f"{dep.faults}/api/v1/faults",
+        json={"type": "drop", "rate": 0.2, "targets": ["*"]},
+        headers=dep.auth,
+    )
+    assert r.status_code == 201, r.text
     pid = dep.pid("r9")
     env, cwd = _environ(pid)
     os.kill(pid, signal.SIGKILL)
@@ -160,6 +169,10 @@ def test_a_robot_joins_and_one_retires_while_the_mission_runs(dep: Deployment) -
     mission_id = r.json()["id"]
     assert "r9" not in r.json()["team"]
     wait_for("two tasks achieved", lambda: achieved_at_least(dep, mission_id, 2), 120)
+    base = f"/missions/{mission_id}"
+    assert _call(dep, "POST", f"{base}/tasks", {"tasks": _extra()}).status_code == 202
+    assert _call(dep, "DELETE", f"{base}/tasks/push_d3").status_code == 202
+    assert _call(dep, "PATCH", f"{base}/tasks/push_a3", {"priority": 7}).status_code == 202
 
     retired = _call(dep, "POST", "/robots/r5/retire")
     assert retired.status_code == 202 and retired.json()["id"] == mission_id, retired.text
@@ -177,7 +190,10 @@ def test_a_robot_joins_and_one_retires_while_the_mission_runs(dep: Deployment) -
 
         wait_for("r9 to join the mission", joined, 30, every=0.5)
         done = completed(dep, mission_id)
-        assert "r9" in done["team"]
+        assert "r9" in done["team"] and done["version"] >= 3
+        states = {t["id"]: t["state"] for t in done["tasks"]}
+        assert states.pop("push_d3") == "cancelled"
+        assert set(states.values()) == {"achieved"} and {"scout_e", "shove_e"} <= set(states)
         rows = {r["id"]: r for r in dep.get("/api/v1/robots")}
         assert rows["r5"]["state"] in ("retiring", "retired")
         wait_for(
@@ -186,9 +202,17 @@ def test_a_robot_joins_and_one_retires_while_the_mission_runs(dep: Deployment) -
             15,
         )
         assert rows["r9"]["state"] == "active"
-        check = check_dir(dep.data / "traces" / mission_id)
-        assert check.ok and check.completed, check.violations
+        check = subprocess.run(
+            [sys.executable, "-m", "services.devtools.cli", "trace", "check"]
+            + [str(dep.data / "traces" / mission_id)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert check.returncode == 0 and check.stdout.startswith("ok"), check.stdout + check.stderr
         trace = merge(_revised_spec(dep, mission_id), dep.data / "traces" / mission_id)
+        assert not [e for e in trace if e.get("task") == "push_d3" and e["ev"] == "work"]
         assert any(e["ev"] == "work" and "r9" in e["counted"] for e in trace)  # it worked
         assert [e["ev"] for e in trace if e.get("robot") == "r5" and e["ev"].startswith("retire")][
             :2

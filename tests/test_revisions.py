@@ -15,6 +15,7 @@ the validator's `cancel`), without a fabric:
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,7 @@ from typing import Any
 import pytest
 
 from mission_commander.errors import MissionConflict, UnknownTask, UploadRejected
-from mission_commander.lifecycle import distributed_mission
+from mission_commander.lifecycle import MissionRecord, distributed_mission
 from mission_commander.revisions import add_tasks, cancel, patch
 from services.lab.validator import validate
 from services.protocol.mission import Mission, parse_mission
@@ -59,6 +60,27 @@ def test_added_tasks_join_with_dependencies_on_old_and_new_ones() -> None:
     assert body == _body()[0]  # the body given is untouched
     later, _ = add_tasks(body, roster, set(), {"tasks": [_task("x3", release=90)]}, step=40)
     assert later["tasks"][-1]["release"] == 90  # a later release is kept
+
+
+def test_a_teamless_mission_stays_open_to_joiners_after_a_revision() -> None:
+    """A revision validates the mission against its roster (which then stands in as its
+    team); whether robots that come up may join is still the file's word."""
+    body, roster = _body()
+    revised, mission = add_tasks(body, roster, set(), {"tasks": [_task("x1")]}, step=40)
+    rec = MissionRecord(
+        id="m",
+        name="m",
+        body=revised,
+        mission=mission,
+        roster=roster,
+        seed=1,
+        tick_s=0.1,
+        state="running",
+        created_at=0.0,
+    )
+    assert mission.team is not None and not rec.names_team
+    named = dataclasses.replace(rec, body=json.loads(MISSION.read_text()))
+    assert named.names_team
 
 
 @pytest.mark.parametrize(
