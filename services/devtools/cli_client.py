@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -28,6 +29,7 @@ from services.devtools.launcher import (
     TOKEN_FILE,
     auth_headers,
     http_error_lines,
+    joiners,
     launcher_running,
     read_state,
 )
@@ -285,6 +287,104 @@ def cmd_robot_retire(args: argparse.Namespace) -> int:
     return _revised(str(mission), body, f"{args.id} retires")
 
 
+ADD_TIMEOUT_S = 30.0
+JOIN_WAIT_S = 5.0  # after it is seen: how long to wait for it to hold the running mission
+
+
+def _add_request(args: argparse.Namespace) -> joiners.JoinRequest:
+    """The flags as a request (ValueError with one line when one is bad)."""
+    return joiners.JoinRequest(
+        id=joiners.robot_id(args.id),
+        capabilities=None if args.capabilities is None else joiners.capabilities(args.capabilities),
+        speed=None if args.speed is None else joiners.speed(args.speed),
+        start=None if args.start is None else joiners.start(args.start),
+        at=time.time(),
+    )
+
+
+def _robot_row(client: Client, rid: str) -> dict[str, Any] | None:
+    rows = _rows(client.call("GET", "/api/v1/robots"), "robots")
+    return next((r for r in rows if r.get("id") == rid), None)
+
+
+def _running_mission(client: Client) -> str | None:
+    missions = _rows(client.call("GET", "/api/v1/missions"), "missions")
+    now = _current(missions)
+    return str(now["id"]) if now is not None and now.get("state") == "running" else None
+
+
+def cmd_robot_add(args: argparse.Namespace) -> int:
+    """Ask the running `mrcf up` to start a robot agent (services/devtools/launcher/
+    joiners.py), then wait for the commander to see it."""
+    try:
+        request = _add_request(args)
+    except ValueError as exc:
+        print(f"mrcf robot add: {exc}", file=sys.stderr)
+        return 2
+    rid = request.id
+    data = Path(args.data_dir)
+    state = _launcher_state(args)
+    if state is None:
+        _fail(
+            f"no `mrcf up` running on {data}: `mrcf robot add` asks it to start the agent "
+            "(under Docker: docker compose --profile join up -d r10)"
+        )
+    services = state.get("services")
+    entry = services.get(rid) if isinstance(services, dict) else None
+    if isinstance(entry, dict):
+        if entry.get("state") in ("running", "restarting"):
+            _fail(f"{rid} is already running (pid {entry.get('pid')})")
+        _fail(f"{rid} is a service of this deployment ({entry.get('state')}); choose a new id")
+    client = _commander(args)
+    row = _robot_row(client, rid)
+    if row is not None and row.get("alive"):
+        _fail(f"{rid} is already on the fabric (alive at the commander)")
+    deadline = time.monotonic() + args.timeout
+    joiners.submit(data, request)
+    result = None
+    while time.monotonic() < deadline:
+        result = joiners.read_result(data, rid)
+        if result is not None:
+            break
+        time.sleep(0.1)
+    if result is None:
+        taken = not joiners.withdraw(data, rid)
+        _fail(
+            f"{rid}: the launcher "
+            + ("took the request but did not answer" if taken else "did not take the request")
+            + f" within {args.timeout:g} s; see its terminal"
+        )
+    if not result.get("ok"):
+        _fail(f"{rid} not added: {result.get('error')}")
+    pid, log = result.get("pid"), result.get("log")
+    while True:
+        row = _robot_row(client, rid)
+        if row is not None and row.get("alive") and row.get("speed") is not None:
+            break
+        if time.monotonic() >= deadline:
+            _fail(
+                f"{rid} started (pid {pid}) but the commander did not see it within "
+                f"{args.timeout:g} s; see {log}"
+            )
+        time.sleep(0.2)
+    mission = _running_mission(client)
+    joined = ""
+    if mission is not None:
+        until = min(deadline, time.monotonic() + JOIN_WAIT_S)
+        while (row is None or row.get("mission") != mission) and time.monotonic() < until:
+            time.sleep(0.2)
+            row = _robot_row(client, rid)
+        held = row is not None and row.get("mission") == mission
+        joined = f"; joins mission {mission}" if held else f"; not in mission {mission} yet"
+    router = (
+        f"router restarted to admit it ({result.get('router_restart_s')} s)"
+        if result.get("router_restarted")
+        else "the router knew it"
+    )
+    print(f"{rid}  added (pid {pid}, log {log}); {router}{joined}")
+    return 0
+
+
 def cmd_mission_list(args: argparse.Namespace) -> int:
     rows = _rows(_commander(args).call("GET", "/api/v1/missions"), "missions")
     _print_rows("missions", rows, MISSION_COLUMNS)
@@ -465,6 +565,21 @@ def add_client_parsers(sub: Any) -> None:
     rsub = rb.add_subparsers(dest="robot_command", required=True)
     _command(
         rsub, "retire", cmd_robot_retire, "finish its role, take nothing new, leave", client,
+        ("id", {}),
+    )  # fmt: skip
+    spec = argparse.ArgumentParser(add_help=False)
+    spec.add_argument("--capabilities", metavar="A,B", help="its capabilities")
+    spec.add_argument("--speed", metavar="S", help="world units per step, > 0")
+    spec.add_argument("--start", metavar="X,Y", help="its start position")
+    spec.add_argument(
+        "--timeout", type=positive_seconds, default=ADD_TIMEOUT_S,
+        help=f"seconds to wait for it at the commander (default {ADD_TIMEOUT_S:g})",
+    )  # fmt: skip
+    _command(
+        rsub, "add",
+        cmd_robot_add,
+        "start a robot agent under the running `mrcf up` (compose's r10 if no flags)",
+        [*client, spec],
         ("id", {}),
     )  # fmt: skip
 

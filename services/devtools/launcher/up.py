@@ -15,14 +15,16 @@ import sys
 import threading
 import time
 import types
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import httpx
 
-from services.devtools.launcher.compose import plan
+from services import credentials
+from services.devtools.launcher import joiners
+from services.devtools.launcher.compose import plan_with_profiled
 from services.devtools.launcher.follow import MissionFollower
 from services.devtools.launcher.options import PORT_FLAGS, Options
 from services.devtools.launcher.plans import ComposeError, Dependency, ServicePlan
@@ -49,6 +51,7 @@ from services.protocol.ports import API_PORT, FAULTS_PORT
 COMMANDER = "commander"
 FAULTS = "faults"
 POLL_S = 0.1
+REQUESTS_POLL_S = 0.2  # how often the loop looks for `mrcf robot add` requests
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,8 +75,18 @@ class Launcher:
         token: str = "",
         token_generated: bool = False,
         out: IO[str] | None = None,
+        profiled: Mapping[str, ServicePlan] | None = None,
     ) -> None:
         self.plans = list(plans)
+        # compose's services not started (their profiles are not active): joiners that
+        # `mrcf robot add ID` starts (services/devtools/launcher/joiners.py).
+        self.profiled = dict(profiled or {})
+        router = joiners.router_auth_dir(self.plans)
+        self.router_name: str | None = router[0].name if router else None
+        self.auth_dir: Path | None = router[1] if router else None
+        # The principals the router knew when it last started (users.txt then).
+        self.router_users: frozenset[str] = frozenset()
+        self._next_requests = 0.0
         self.config = config
         self.options = config.options
         self.data = config.options.data_path()
@@ -112,6 +125,8 @@ class Launcher:
 
     def start(self, c: Child) -> None:
         name = c.plan.name
+        if name == self.router_name and self.auth_dir is not None:
+            self.router_users = joiners.known_principals(self.auth_dir)
         error = c.spawn(self._preexec)
         if error is not None or c.proc is None:
             self.say(name, f"cannot start: {error}")
@@ -234,10 +249,107 @@ class Launcher:
         follower = MissionFollower(self.api_url, self.say) if COMMANDER in self.children else None
         while not self.stop_event.is_set():
             self.supervise()
+            self.serve_requests()
             if follower is not None:
                 follower.poll()
             self.stop_event.wait(POLL_S)
         return 0
+
+    # -- `mrcf robot add` (services/devtools/launcher/joiners.py)
+
+    def serve_requests(self) -> None:
+        """Handle the `mrcf robot add` requests waiting in the data directory."""
+        now = time.monotonic()
+        if now < self._next_requests or self.stopping:
+            return
+        self._next_requests = now + REQUESTS_POLL_S
+        for rid, request in joiners.take_requests(self.data):
+            if isinstance(request, str):
+                result = joiners.answer(None, id=rid, ok=False, error=request)
+            else:
+                result = self.add_robot(request)
+            if not result.get("ok"):
+                self.say(rid, f"not added: {result.get('error')}")
+            joiners.write_result(self.data, rid, result)
+
+    def add_robot(self, request: joiners.JoinRequest) -> dict[str, Any]:
+        """Plan, provision and start the robot of `request`; the answer for the CLI."""
+        rid = request.id
+
+        def refused(why: str) -> dict[str, Any]:
+            return joiners.answer(request, ok=False, error=why)
+
+        known = self.children.get(rid)
+        if known is not None:
+            if known.state in ("running", "restarting", "pending"):
+                pid = f" (pid {known.proc.pid})" if known.proc is not None else ""
+                return refused(f"{rid} is already running{pid}")
+            return refused(
+                f"{rid} is a service of this deployment ({known.state}); a new robot needs a new id"
+            )
+        template = joiners.template_for(rid, self.plans, self.profiled)
+        if template is None:
+            return refused("compose.yaml has no robot service to copy")
+        try:
+            new = joiners.robot_plan(request, template)
+        except ValueError as exc:
+            return refused(str(exc))
+        root = joiners.credentials_root(new)
+        restart_s: float | None = None
+        if root is not None:
+            try:
+                credentials.ensure(root, [rid])
+            except (ValueError, OSError) as exc:
+                return refused(f"cannot make its credentials: {exc}")
+        router = self.children.get(self.router_name or "")
+        if router is not None and joiners.router_must_restart(
+            self.auth_dir, self.router_users, rid
+        ):
+            t0 = time.monotonic()
+            if not self.restart_router(router, rid):
+                return refused(f"the router did not come back healthy; see {router.plan.log}")
+            restart_s = round(time.monotonic() - t0, 3)
+        c = Child(new)
+        self.children[rid] = c
+        self.plans.append(new)
+        self.width = max(self.width, len(rid))
+        self.start(c)
+        if c.proc is None:
+            return refused(f"cannot start; see {new.log}")
+        return joiners.answer(
+            request,
+            ok=True,
+            pid=c.proc.pid,
+            log=str(new.log),
+            command=list(new.argv),
+            router_restarted=restart_s is not None,
+            router_restart_s=restart_s,
+        )
+
+    def restart_router(self, c: Child, rid: str) -> bool:
+        """Stop the router and start it again at once, so that it reads the credentials
+        with `rid` in them; whether it is healthy again within the health timeout."""
+        name = c.plan.name
+        self.say(name, f"restarting to admit {rid} (it reads its users only at start)")
+        if c.proc is not None and not c.group_gone:
+            signal_group(c.proc.pid, signal.SIGTERM)
+            deadline = time.monotonic() + self.config.grace_s
+            while not c.gone() and time.monotonic() < deadline:
+                time.sleep(0.02)
+            if not c.gone():
+                signal_group(c.proc.pid, signal.SIGKILL)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    c.proc.wait(timeout=5.0)
+                c.group_gone = True
+            c.returncode = c.proc.returncode
+            with contextlib.suppress(OSError), c.plan.log.open("ab") as log:
+                log.write(f"--- mrcf up: stopped to admit {rid}\n".encode())
+        c.restarts += 1
+        self.start(c)
+        return self.wait(
+            lambda: True if self.healthy(c) else (None if c.state == "exited" else False),
+            self.config.health_timeout_s,
+        )
 
     def _dependency_failed(self, p: ServicePlan, dep: Dependency) -> None:
         c = self.children[dep.service]
@@ -374,7 +486,7 @@ def up(config: UpConfig) -> int:
     token, generated = resolve_token(config.options)
     config = dataclasses.replace(config, options=dataclasses.replace(config.options, token=token))
     try:
-        plans = plan(config.compose, config.options)
+        plans, profiled = plan_with_profiled(config.compose, config.options)
     except ComposeError as exc:
         print(f"mrcf up: {exc}", file=sys.stderr)
         return 1
@@ -383,4 +495,4 @@ def up(config: UpConfig) -> int:
         print(f"mrcf up: {problem}", file=sys.stderr)
         return 1
     config.options.data_path().mkdir(parents=True, exist_ok=True)
-    return Launcher(plans, config, token=token, token_generated=generated).run()
+    return Launcher(plans, config, token=token, token_generated=generated, profiled=profiled).run()
