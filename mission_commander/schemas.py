@@ -66,6 +66,10 @@ class _Task(Protocol):
     def reqno(self) -> int: ...
     @property
     def work(self) -> int: ...
+    @property
+    def release(self) -> int: ...
+    @property
+    def deadline(self) -> int | None: ...
 
 
 class TaskOut(BaseModel):
@@ -79,6 +83,8 @@ class TaskOut(BaseModel):
     members: list[str]
     progress: int
     work: int
+    release: int = 0  # the step the team learns of it (an arrival: later than 0)
+    deadline: int | None = None
 
     @classmethod
     def of(
@@ -101,6 +107,8 @@ class TaskOut(BaseModel):
             members=[] if done else members,
             progress=task.work if done else max(0, min(task.work, progress)),
             work=task.work,
+            release=task.release,
+            deadline=task.deadline,
         )
 
 
@@ -130,6 +138,7 @@ class MissionOut(BaseModel):
     dropped: int | None  # sum of deliveries dropped (fault injection)
     deadline_misses: int = 0  # tasks with a deadline achieved after it, or late so far
     lateness: int = 0  # steps past the deadlines, summed over those
+    late_tasks: list[str] = []  # the ids of those tasks (the dashboard marks them)
 
 
 class RobotOut(BaseModel):

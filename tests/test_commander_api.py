@@ -549,7 +549,10 @@ def test_distribute_run_complete_and_restart(
             "members",
             "progress",
             "work",
+            "release",
+            "deadline",
         }
+        assert (tasks["lift"]["release"], tasks["lift"]["deadline"]) == (0, None)
         assert c.http.get("/health").json()["mission"] == mid
 
     # The commander restarts while the mission runs: it comes back observing it.

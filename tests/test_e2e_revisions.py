@@ -202,9 +202,9 @@ def test_everything_changes_at_once_under_a_20_percent_drop(dep: Deployment) -> 
             15,
         )
         assert rows["r9"]["state"] == "active"
+        trace_dir = dep.data / "traces" / mission_id
         check = subprocess.run(
-            [sys.executable, "-m", "services.devtools.cli", "trace", "check"]
-            + [str(dep.data / "traces" / mission_id)],
+            [sys.executable, "-m", "services.devtools.cli", "trace", "check", str(trace_dir)],
             cwd=ROOT,
             capture_output=True,
             text=True,

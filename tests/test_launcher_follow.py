@@ -50,3 +50,16 @@ def test_a_second_mission_is_followed_and_old_ones_are_not_reported() -> None:
         " 2 warnings",
         "b: failed after 40 steps (4.0 s), 1 tasks achieved: unstaffable",
     ]
+
+
+def test_arrivals_are_counted_as_they_come() -> None:
+    said: list[str] = []
+    f = MissionFollower("http://unused", lambda who, line: said.append(line))
+    tasks = _m("c", "running", 1)["tasks"]
+    tasks[2]["release"], tasks[3]["release"] = 30, 80
+    f.show([_m("c", "running", 1, tasks=tasks, steps=50)], 0.0)
+    f.show([_m("c", "running", 2, tasks=tasks, steps=81)], 1.0)
+    assert said == [
+        "c: running, 1 of 4 tasks achieved, 1 arrived, 1 to come, 2 warnings",
+        "c: running, 2 of 4 tasks achieved, 2 arrived, 2 warnings",
+    ]

@@ -6,8 +6,9 @@ Rules:
   newest first) and follows the current one: the active one, else the next queued one,
   else the newest.
 - A progress line (`MissionFollower.line`) says the state, tasks achieved of those the
-  mission needs (cancelled ones left out), the version when it was revised, deadline
-  misses when any, and warnings. It is printed when the state or the achieved count
+  mission needs (cancelled ones left out), the arrivals (tasks released after step 0:
+  how many arrived, how many are still to come), the version when it was revised,
+  deadline misses when any, and warnings. It is printed when the state or the achieved count
   changes, and otherwise at most every PROGRESS_S while something else changed.
 - Once a followed mission ends, one outcome line says how (completed, failed, aborted),
   with its steps, elapsed seconds and reason. Missions that had ended before the
@@ -46,6 +47,13 @@ def progress_line(m: Mapping[str, Any]) -> str:
     if m.get("queue_position"):
         state += f" (position {m.get('queue_position')} in the queue)"
     parts = [state, f"{m.get('achieved', 0)} of {len(needed)} tasks achieved"]
+    arrivals = [t for t in needed if int(t.get("release") or 0) > 0]
+    if arrivals:
+        step = int(m.get("steps") or 0)
+        due = sum(1 for t in arrivals if int(t.get("release") or 0) < step)
+        parts.append(
+            f"{due} arrived" + (f", {len(arrivals) - due} to come" if due < len(arrivals) else "")
+        )
     cancelled = len(tasks) - len(needed)
     if cancelled:
         parts.append(f"{cancelled} cancelled")
