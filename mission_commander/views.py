@@ -69,6 +69,7 @@ class Views:
                 "version": rec.version,
                 "queue_position": self.position_of(rec),
                 "tasks": tasks,
+                "late_tasks": measures.get("late_tasks", []),
             }
             | {name: measures.get(name, 0) for name in MEASURES}
         )
@@ -92,13 +93,21 @@ class Views:
         misses, lateness = deadline_misses(
             rec.mission.tasks, achieved_at, step, cancelled=rec.cancelled
         )
+        # the tasks that count as misses, by the same rule one at a time (the dashboard's)
+        late = [
+            t.id
+            for t in rec.mission.tasks
+            if deadline_misses([t], achieved_at, step, cancelled=rec.cancelled)[0]
+        ]
         if world is None and "deadline_misses" in saved:  # frozen, or the world not heard yet
             misses, lateness = int(saved["deadline_misses"]), int(saved.get("lateness", 0))
+            late = list(saved.get("late_tasks", late))
         return {
             "tasks": tasks,
             "achieved": sum(1 for t in tasks if t["state"] == "achieved"),
             "deadline_misses": misses,
             "lateness": lateness,
+            "late_tasks": late,
             "steps": world.step + 1 if world is not None else int(saved.get("steps", 0)),
             "active_time": world.active_time
             if world is not None

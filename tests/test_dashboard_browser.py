@@ -14,9 +14,17 @@
 2. Responsiveness: `mrcf replay` over a simulated 30-robot, 200-task run at x10 speed;
    the page keeps rendering (window.__mrcfRenderStats) and the mean / max render time per
    update is printed (no timing threshold is asserted: machines differ).
-3. The commander serves the page and every file of mission_commander/static/ (checked
-   in 1), which ships as package data, references nothing external and builds no markup
-   from strings.
+3. The commander serves the page and every file of mission_commander/static/ and its
+   vendor/ folder (checked in 1), which ship as package data, reference nothing external
+   and build no markup from strings.
+4. Layout, labels and the queue, on the deployment: a 40-task mission whose sites sit in
+   tight clusters runs, two more uploaded meanwhile are queued. The vendored layout
+   library is what the page loaded (window.dagre, its pinned version); the DAG's 40 node
+   boxes overlap nowhere, with every dependency drawn (soft ones dashed); the map's
+   visible labels (task sites and robots, read as the browser draws them at several
+   renders while the robots move) overlap nowhere and most task labels are shown; the
+   queue lists both queued missions with their positions, and moves up when the first is
+   aborted; the task with deadline 0 is marked late on the DAG and the map.
 
 Rules: Debian's /usr/bin/chromium only (never a downloaded browser), flags
 --headless --no-sandbox --disable-gpu --disable-background-networking, a fresh profile
@@ -26,6 +34,7 @@ process is stopped in a finally.
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
 import random
@@ -34,6 +43,7 @@ import shutil
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -53,6 +63,7 @@ MISSION = ROOT / "missions" / "construction-9.json"
 HEAVY = ("r6", "r7", "r8", "r9")
 FIGURE = ROOT / "docs" / "figures" / "dashboard.png"
 VIEWPORT = {"width": 1400, "height": 900}
+DAGRE_VERSION = "3.1.5"  # mission_commander/static/vendor/README.md
 
 BAD_MISSION = {
     "name": "bad",
@@ -357,14 +368,21 @@ def test_dashboard_stays_responsive_with_30_robots_and_200_tasks(tmp_path: Path)
 # --------------------------------------------------------------------------- 3. files
 
 
+def static_files() -> list[Path]:
+    """Every file of mission_commander/static/, its vendor/ folder included."""
+    return sorted(p for p in STATIC_DIR.rglob("*") if p.is_file() and "__pycache__" not in p.parts)
+
+
 def check_served_files(api: str) -> None:
     """The commander serves the page and every file of mission_commander/static/."""
     page = httpx.get(f"{api}/", timeout=5)
     assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
     assert 'src="static/app.js"' in page.text
-    for path in sorted(STATIC_DIR.iterdir()):
-        r = httpx.get(f"{api}/static/{path.name}", timeout=5)
-        assert r.status_code == 200 and r.content == path.read_bytes(), path.name
+    assert 'src="static/vendor/dagre.min.js"' in page.text
+    for path in static_files():
+        name = path.relative_to(STATIC_DIR).as_posix()
+        r = httpx.get(f"{api}/static/{name}", timeout=5)
+        assert r.status_code == 200 and r.content == path.read_bytes(), name
         if path.suffix in (".js", ".css"):
             kind = "javascript" if path.suffix == ".js" else "text/css"
             assert kind in r.headers["content-type"], (path.name, r.headers["content-type"])
@@ -374,15 +392,180 @@ def check_served_files(api: str) -> None:
     assert refused.status_code == 401  # the proxy checks the token too
 
 
+def shipped(path: str, patterns: list[str]) -> bool:
+    """Whether a package-data glob takes `path` (a `*` stays within one folder, `**` not)."""
+    folder, _, name = path.rpartition("/")
+    for pattern in patterns:
+        if "**" in pattern:
+            if fnmatch.fnmatch(path, pattern.replace("**/", "*")):
+                return True
+            continue
+        p_folder, _, p_name = pattern.rpartition("/")
+        if p_folder == folder and fnmatch.fnmatch(name, p_name):
+            return True
+    return False
+
+
 def test_page_files_ship_with_the_package_and_load_nothing_external() -> None:
-    pyproject = (ROOT / "pyproject.toml").read_text()
-    assert 'mission_commander = ["static/*"]' in pyproject
-    names = {p.name for p in STATIC_DIR.iterdir()}
-    assert {"index.html", "app.js", "style.css", "map.js", "dag.js"} <= names
-    for path in STATIC_DIR.iterdir():
+    patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"
+    ]["mission_commander"]
+    names = {p.relative_to(STATIC_DIR).as_posix() for p in static_files()}
+    assert {"index.html", "app.js", "style.css", "map.js", "dag.js", "labels.js"} <= names
+    assert {"vendor/dagre.min.js", "vendor/LICENSE.dagre", "vendor/README.md"} <= names
+    # setuptools' package-data globs do not descend into folders: each needs its pattern.
+    unshipped = [n for n in sorted(names) if not shipped(f"static/{n}", patterns)]
+    assert not unshipped, (
+        f"not package data (pyproject.toml [tool.setuptools.package-data] mission_commander"
+        f" = {patterns}): {unshipped}"
+    )
+    assert DAGRE_VERSION in (STATIC_DIR / "vendor" / "README.md").read_text()
+    for path in static_files():
         text = path.read_text(encoding="utf-8")
         # No URL but the SVG namespace; no markup built from strings.
         assert not re.search(r"https?://(?!www\.w3\.org/2000/svg)", text), path.name
         assert not re.search(r"innerHTML|outerHTML|insertAdjacentHTML|document\.write", text), (
             path.name
         )
+
+
+# --------------------------------------------------------------------------- 4. layout
+
+
+CLUSTER = [(0.0, 0.0), (3.0, 1.0), (1.0, 3.5), (4.0, 4.0), (-2.0, 2.5)]  # tight: labels collide
+
+
+def clustered_mission(tasks: int = 40, seed: int = 3) -> dict[str, Any]:
+    """`tasks` tasks (push, for any of construction-9's robots) in layers of 5, each layer's
+    sites in one tight cluster of the 100 x 100 world (a square's label would cover its
+    neighbours'), hard dependencies on the layer before, some soft ones; no team (the live
+    robots). t00 has deadline 0: it is late from the first step on."""
+    rng = random.Random(seed)
+    centres = [(15 + 23 * (i % 4), 25 + 45 * (i // 4)) for i in range(8)]
+    out: list[dict[str, Any]] = []
+    for j in range(tasks):
+        layer = j // 5
+        cx, cy = centres[layer % len(centres)]
+        dx, dy = CLUSTER[j % 5]
+        before = [f"t{k:02d}" for k in range(max(0, (layer - 1) * 5), layer * 5)]
+        hard = sorted(rng.sample(before, min(len(before), rng.randint(1, 2)))) if before else []
+        rest = [t for t in before if t not in hard]
+        soft = [rng.choice(rest)] if rest and rng.random() < 0.3 else []
+        task: dict[str, Any] = {
+            "id": f"t{j:02d}", "kind": "push", "reqcap": ["push"], "reqno": rng.choice([1, 2]),
+            "location": [cx + dx, cy + dy], "work": rng.randint(2, 4),
+            "hard_deps": hard, "soft_deps": soft,
+        }  # fmt: skip
+        if j == 0:
+            task["deadline"] = 0
+        out.append(task)
+    return {"name": "clustered-40", "tasks": out}
+
+
+BOXES = """(selector) => [...document.querySelectorAll(selector)].map((el) => {
+  const b = el.getBoundingClientRect();
+  const owner = el.closest('[data-task],[data-robot]');
+  return {id: owner ? (owner.dataset.task || owner.dataset.robot) : '', x0: b.left, y0: b.top,
+          x1: b.right, y1: b.bottom};
+}).filter((b) => b.x1 - b.x0 > 0 && b.y1 - b.y0 > 0)"""
+TOLERANCE_PX = 0.5
+
+
+def overlapping(boxes: list[dict[str, Any]]) -> list[tuple[str, str]]:
+    """The pairs of boxes that overlap by more than TOLERANCE_PX both ways."""
+    pairs = []
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            dx = min(a["x1"], b["x1"]) - max(a["x0"], b["x0"])
+            dy = min(a["y1"], b["y1"]) - max(a["y0"], b["y0"])
+            if dx > TOLERANCE_PX and dy > TOLERANCE_PX:
+                pairs.append((a["id"], b["id"]))
+    return pairs
+
+
+def submit(dep: Deployment, body: dict[str, Any]) -> dict[str, Any]:
+    r = httpx.post(f"{dep.api}/api/v1/missions", json=body, headers=dep.auth, timeout=10)
+    assert r.status_code == 202, r.text
+    answer: dict[str, Any] = r.json()
+    return answer
+
+
+def test_dashboard_dag_layout_map_labels_and_queue(deployment: Deployment, tmp_path: Path) -> None:
+    dep = deployment
+    mission = clustered_mission()
+    first = submit(dep, mission)
+    assert first["state"] == "distributing", first
+    queued = [
+        submit(dep, json.loads(MISSION.read_text())),
+        submit(dep, json.loads(MISSION.read_text()) | {"name": "construction-9-again"}),
+    ]
+    assert [q["state"] for q in queued] == ["queued", "queued"], queued
+    with browser(tmp_path / "profile") as (page, errors):
+        page.goto(f"{dep.api}/")
+        expect(page.get_by_test_id("conn")).to_have_text("live", timeout=20_000)
+        expect(page.get_by_test_id("mission-name")).to_have_text("clustered-40", timeout=20_000)
+
+        # The layout library is the vendored one, at its pinned version.
+        assert page.evaluate("() => typeof window.dagre") == "object"
+        assert page.evaluate("() => window.dagre.version") == DAGRE_VERSION
+
+        # The DAG: 40 nodes, no two boxes overlapping, every dependency an edge.
+        nodes = page.locator("#dag .node")
+        expect(nodes).to_have_count(40, timeout=30_000)
+        hard = sum(len(t["hard_deps"]) for t in mission["tasks"])
+        soft = sum(len(t["soft_deps"]) for t in mission["tasks"])
+        expect(page.locator("#dag .edge.hard")).to_have_count(hard)
+        expect(page.locator("#dag .edge.soft")).to_have_count(soft)
+        dag = page.evaluate(BOXES, "#dag .node rect.box")
+        assert len(dag) == 40, dag
+        assert not overlapping(dag), overlapping(dag)
+        widths = sorted(b["x1"] - b["x0"] for b in dag)
+        assert widths[0] >= 50, f"DAG nodes drawn {widths[0]:.0f} px wide: not readable"
+        # Ranks run left to right: each task right of its hard dependencies.
+        x = {b["id"]: b["x0"] for b in dag}
+        for t in mission["tasks"]:
+            for d in t["hard_deps"]:
+                assert x[d] < x[t["id"]], (d, t["id"])
+
+        # The map: the visible labels never overlap, at several renders while robots move.
+        expect(page.locator("#map .task")).to_have_count(40)
+        expect(page.get_by_test_id("mission-state")).to_have_text("running", timeout=60_000)
+        shown_tasks = 0
+        for _ in range(5):
+            count = page.evaluate("() => window.__mrcfRenderStats.count")
+            page.wait_for_function(
+                f"() => window.__mrcfRenderStats.count > {count + 3}", timeout=10_000
+            )
+            labels = page.evaluate(BOXES, "#map text.label")
+            bad = overlapping(labels)
+            assert not bad, f"overlapping map labels: {bad}"
+            tasks_shown = [b for b in labels if b["id"].startswith("t")]
+            shown_tasks = len(tasks_shown)
+            assert shown_tasks >= 36, f"only {shown_tasks} of 40 task labels placed"
+            assert len(labels) - shown_tasks >= 5, "robot labels missing"
+
+        # The queue: both queued missions with their positions; the first leaves, the
+        # second moves up.
+        queue = page.get_by_test_id("queue")
+        expect(queue).to_be_visible()
+        one = page.get_by_test_id(f"queue-item-{queued[0]['id']}")
+        two = page.get_by_test_id(f"queue-item-{queued[1]['id']}")
+        expect(one).to_have_text("#1 construction-9", timeout=10_000)
+        expect(two).to_have_text("#2 construction-9-again", timeout=10_000)
+        r = httpx.post(
+            f"{dep.api}/api/v1/missions/{queued[0]['id']}/abort", headers=dep.auth, timeout=10
+        )
+        assert r.status_code == 202, r.text
+        expect(one).to_have_count(0, timeout=10_000)
+        expect(two).to_have_text("#1 construction-9-again", timeout=10_000)
+        expect(page.get_by_test_id("mission-name")).to_have_text("clustered-40")
+
+        # The late task (deadline 0) is marked on the DAG and the map, counted in the header.
+        expect(page.locator('#dag .node.late[data-task="t00"]')).to_have_count(1, timeout=20_000)
+        expect(page.locator('#map .task.late[data-task="t00"]')).to_have_count(1)
+        expect(page.get_by_test_id("mission-facts")).to_contain_text("late")
+        page.screenshot(path=str(tmp_path / "dashboard-clustered-40.png"))
+        print(f"\nclustered-40: {shown_tasks} of 40 task labels placed; screenshot in {tmp_path}")
+        for mid in (queued[1]["id"], first["id"]):
+            httpx.post(f"{dep.api}/api/v1/missions/{mid}/abort", headers=dep.auth, timeout=10)
+        assert not errors, "\n".join(errors)

@@ -10,13 +10,20 @@
 //   replay bar. EventSource reconnects by itself and the next snapshot resets the view.
 // - GET api/v1/dashboard/missions/{id} gives the mission's geometry (task locations and
 //   dependencies, the roster), fetched once per mission, for the map and the DAG.
+// - The queue: a mission uploaded while another is active is "queued". Its status on the
+//   stream does not replace the mission shown; it goes to the header's queue list, with
+//   the positions of GET api/v1/missions (`queue_position`), read again whenever a
+//   mission's state changes (live only; a replay has no queue). A queued mission that
+//   starts (distributing) becomes the mission shown.
+// - Late tasks: the status's `late_tasks` (deadline misses so far) are outlined on the
+//   DAG and the map; the header counts them.
 //
 // Rendering: handlers only update the model and mark views dirty; one render per
 // animation frame, at most one every MIN_FRAME_MS, redraws the dirty views incrementally.
 // window.__mrcfRenderStats = {count, meanMs, maxMs, lastMs, messages} measures the time
 // each render takes (the browser test reads it). Text is never parsed as markup (dom.js).
 
-import { byId, clock, fmt, setText } from './dom.js';
+import { byId, clock, fmt, h, setText } from './dom.js';
 import { Charts } from './charts.js';
 import { Controls, ReplayBar } from './controls.js';
 import { DagView } from './dag.js';
@@ -29,6 +36,7 @@ const SAMPLE_S = 0.5;
 const MAX_SAMPLES = 4000;
 const DEF_RETRY_MS = 2000;
 const ACTIVE = ['distributing', 'running'];
+const ENDED = ['completed', 'failed', 'aborted'];
 
 class Model {
   constructor() {
@@ -36,6 +44,7 @@ class Model {
     this.robots = new Map();
     this.coalitions = [];
     this.mission = null;
+    this.queue = new Map(); // queued mission id -> {id, name, position, created_at}
     this.missionRecv = 0;
     this.def = null;
     this.taskDefs = new Map();
@@ -116,6 +125,21 @@ class Model {
       return;
     }
     const prev = this.mission;
+    if (prev && prev.id !== m.id && (m.state === 'queued' || (this.queue.has(m.id) && ENDED.includes(m.state)))) {
+      // a mission waiting its turn (or leaving the queue unrun): the queue, not the view
+      if (m.state === 'queued') {
+        if (!this.queue.has(m.id)) this.note('mission', `mission ${m.name} (${m.id}): queued`);
+        this.queue.set(m.id, { id: m.id, name: m.name, position: m.queue_position, created_at: m.created_at });
+      } else {
+        this.queue.delete(m.id);
+        this.note('mission', `mission ${m.name} (${m.id}): ${m.state}${m.reason ? ` (${m.reason})` : ''}`);
+      }
+      this.mark('queue');
+      refreshQueue();
+      return;
+    }
+    if (this.queue.delete(m.id)) this.mark('queue');
+    if (!prev || prev.id !== m.id || prev.state !== m.state) refreshQueue();
     const fresh = !prev || prev.id !== m.id;
     if (fresh) {
       this.series = history ? history.slice() : [];
@@ -161,6 +185,7 @@ class Model {
       this.series = d.history.slice();
     }
     this.setMission(d.mission || null, d.history);
+    refreshQueue();
     this.mark('all');
   }
 
@@ -288,6 +313,7 @@ function frame() {
     stats.views[name] = (stats.views[name] || 0) + performance.now() - a;
   };
   if (all || d.has('header')) timed('header', renderHeader);
+  if (all || d.has('queue')) timed('queue', renderQueue);
   if (all || d.has('map')) timed('map', () => views.map.render(model));
   if (all || d.has('dag')) timed('dag', () => views.dag.render(model));
   if (all || d.has('coalitions')) timed('coalitions', () => views.tables.renderCoalitions(model));
@@ -329,10 +355,58 @@ function renderHeader() {
   const alive = team.filter((r) => r.alive).length;
   // Achievements arrive as world events before the next status: count the task rows.
   const achieved = [...model.taskRows.values()].filter((t) => t.state === 'achieved').length;
+  const late = (m.late_tasks || []).length || m.deadline_misses || 0;
   setText(byId('mission-facts'),
-    `step ${m.steps} · ${achieved}/${m.tasks.length} achieved · ${fmt(m.elapsed_s, 1)} s · ` +
+    `step ${m.steps} · ${achieved}/${m.tasks.length} achieved · ${late ? `${late} late · ` : ''}` +
+    `${fmt(m.elapsed_s, 1)} s · ` +
     `${fmt(m.messages)} messages · ${fmt(m.dropped)} dropped · ${fmt(m.warnings)} warnings · ` +
     `${alive}/${team.length} robots alive`);
+}
+
+function renderQueue() {
+  const box = byId('queue');
+  const items = [...model.queue.values()].sort(
+    (a, b) => (a.position || 1e9) - (b.position || 1e9) || a.created_at - b.created_at);
+  box.hidden = items.length === 0;
+  const key = items.map((q) => `${q.id}:${q.position}`).join(',');
+  if (box.dataset.key === key) return;
+  box.dataset.key = key;
+  byId('queue-list').replaceChildren(...items.map((q, i) => h('li', {
+    'data-testid': `queue-item-${q.id}`, 'data-mission': q.id, 'data-position': q.position || i + 1,
+    title: `${q.id}: queued, position ${q.position || i + 1}; it runs when the ones before it end`,
+  }, h('b', {}, `#${q.position || i + 1}`), ` ${q.name}`)));
+}
+
+// The queue's positions, from GET api/v1/missions (one request at a time; one more if
+// something changed meanwhile).
+let queueBusy = false;
+let queueAgain = false;
+async function refreshQueue() {
+  if (model.config.mode === 'replay') return;
+  if (queueBusy) {
+    queueAgain = true;
+    return;
+  }
+  queueBusy = true;
+  try {
+    const r = await fetch('api/v1/missions');
+    if (r.ok) {
+      const rows = await r.json();
+      const shown = model.mission ? model.mission.id : null;
+      model.queue = new Map(rows.filter((m) => m.state === 'queued' && m.id !== shown).map(
+        (m) => [m.id, { id: m.id, name: m.name, position: m.queue_position, created_at: m.created_at }]));
+      model.mark('queue');
+      schedule();
+    }
+  } catch {
+    // the next state change asks again
+  } finally {
+    queueBusy = false;
+    if (queueAgain) {
+      queueAgain = false;
+      refreshQueue();
+    }
+  }
 }
 
 let defWanted = null;

@@ -1,105 +1,84 @@
-// The task DAG: a layered drawing of the mission's tasks. A task's layer is the length of
-// the longest dependency path (hard and soft together) leading to it; within a layer,
-// tasks are ordered by the mean position of their dependencies (a few barycentre sweeps,
-// fewer crossings). Hard dependencies are solid edges, soft ones dashed; an edge greys out
-// once its dependency is met (hard: achieved; soft: started), so the dark edges are what
-// the tasks still wait for, which a node's tooltip also lists. Each node shows its state
-// (colour), staffing (members / reqno), progress / work, and a progress bar.
+// The task DAG, laid out by dagre (static/vendor/dagre.min.js, the global `dagre`; see
+// static/vendor/README.md): ranks left to right, a task right of everything it depends on
+// (hard and soft together), node order and edge routes chosen by the layout, so nodes
+// never overlap and edges bend around them. Hard dependencies are solid edges, soft ones
+// dashed; an edge greys out once its dependency is met (hard: achieved; soft: started),
+// so the dark edges are what the tasks still wait for, which a node's tooltip also lists.
+// Each node shows its state (colour), staffing (members / reqno), progress / work, and a
+// progress bar; a late task (past its deadline unachieved, or achieved after it: the
+// mission status's `late_tasks`) is outlined red with its deadline on it.
 //
-// Layers run left to right or top to bottom, a long layer wrapped into several bands,
-// whichever lets the drawing fill the panel at the largest scale. The layout is computed
-// once per mission (and on a resize); updates only touch classes, texts and bar widths.
+// The layout is computed once per mission version (tasks arrived or cancelled); the
+// drawing then scales to the panel (viewBox), and updates only touch classes, texts and
+// bar widths.
 
-import { s, setAttr, setText } from './dom.js';
+import { s, setAttr, setText, toggleClass } from './dom.js';
 
 const NODE_W = 112;
 const NODE_H = 36;
-const SWEEPS = 4;
+const GRAPH = { rankdir: 'LR', nodesep: 14, edgesep: 8, ranksep: 44, marginx: 4, marginy: 4 };
 
-export function layers(tasks) {
-  const byId = new Map(tasks.map((t) => [t.id, t]));
-  const layer = new Map();
-  const visiting = new Set();
-  const depth = (id) => {
-    if (layer.has(id)) return layer.get(id);
-    const t = byId.get(id);
-    if (!t || visiting.has(id)) return 0; // unknown dependency or a cycle: validation's job
-    visiting.add(id);
-    let d = 0;
-    for (const dep of [...(t.hard_deps || []), ...(t.soft_deps || [])]) {
-      if (byId.has(dep)) d = Math.max(d, depth(dep) + 1);
-    }
-    visiting.delete(id);
-    layer.set(id, d);
-    return d;
-  };
-  for (const t of tasks) depth(t.id);
-  const rows = [];
-  for (const t of tasks) {
-    const d = layer.get(t.id);
-    (rows[d] = rows[d] || []).push(t.id);
-  }
-  const order = new Map();
-  rows.forEach((row) => row.forEach((id, i) => order.set(id, i)));
-  for (let sweep = 0; sweep < SWEEPS; sweep++) {
-    for (let d = 1; d < rows.length; d++) {
-      const key = new Map();
-      for (const id of rows[d]) {
-        const t = byId.get(id);
-        const deps = [...(t.hard_deps || []), ...(t.soft_deps || [])].filter((x) => order.has(x));
-        key.set(id, deps.length ? deps.reduce((a, x) => a + order.get(x), 0) / deps.length : order.get(id));
-      }
-      rows[d].sort((a, b) => key.get(a) - key.get(b) || order.get(a) - order.get(b));
-      rows[d].forEach((id, i) => order.set(id, i));
-    }
-  }
-  return { rows, layer };
+/** The layout library, vendored (undefined if its script did not load). */
+function library() {
+  return globalThis.dagre;
 }
 
 /**
- * Node positions for layers `rows`: layers left to right (horizontal) or top to bottom,
- * a long layer wrapped into bands of at most K nodes; the orientation and K that draw the
- * graph at the largest scale in a w x h panel win.
+ * Positions of `tasks` (id, hard_deps, soft_deps) and routes of their dependency edges:
+ * {nodes: Map id -> {x, y} (top left), edges: [{dep, task, kind, points}], width, height}.
  */
-export function arrange(rows, w, h) {
-  const widest = Math.max(1, ...rows.map((r) => r.length));
-  let best = null;
-  for (const horizontal of [true, false]) {
-    const main = horizontal ? NODE_W : NODE_H;
-    const cross = horizontal ? NODE_H : NODE_W;
-    const gapMain = horizontal ? 46 : 30;
-    const gapBand = horizontal ? 14 : 10;
-    const gapCross = horizontal ? 10 : 12;
-    for (let k = 1; k <= widest; k++) {
-      let extent = 0;
-      for (const row of rows) {
-        const bands = Math.ceil(row.length / k);
-        extent += bands * main + (bands - 1) * gapBand;
-      }
-      extent += (rows.length - 1) * gapMain;
-      const across = k * cross + (k - 1) * gapCross;
-      const W = horizontal ? extent : across;
-      const H = horizontal ? across : extent;
-      const scale = Math.min(w / W, h / H);
-      if (!best || scale > best.scale + 1e-9) best = { scale, horizontal, k, W, H, main, cross, gapMain, gapBand, gapCross };
+export function layoutGraph(tasks) {
+  const dagre = library();
+  if (!dagre) throw new Error('dashboard: the layout library (static/vendor/dagre.min.js) did not load');
+  const g = new dagre.graphlib.Graph();
+  g.setGraph({ ...GRAPH });
+  g.setDefaultEdgeLabel(() => ({}));
+  const ids = new Set(tasks.map((t) => t.id));
+  for (const t of tasks) g.setNode(t.id, { width: NODE_W, height: NODE_H });
+  const edges = [];
+  for (const t of tasks) {
+    const hard = new Set(t.hard_deps || []);
+    const deps = [...hard, ...(t.soft_deps || []).filter((x) => !hard.has(x))];
+    for (const dep of deps) {
+      if (!ids.has(dep) || dep === t.id) continue;
+      const kind = hard.has(dep) ? 'hard' : 'soft';
+      g.setEdge(dep, t.id, { weight: kind === 'hard' ? 2 : 1 });
+      edges.push({ dep, task: t.id, kind });
     }
   }
-  const b = best;
-  const place = new Map();
-  let at = 0;
-  for (const row of rows) {
-    const bands = Math.ceil(row.length / b.k);
-    row.forEach((id, i) => {
-      const band = Math.floor(i / b.k);
-      const inBand = Math.min(b.k, row.length - band * b.k);
-      const off = ((b.k - inBand) * (b.cross + b.gapCross)) / 2;
-      const m = at + band * (b.main + b.gapBand);
-      const c = off + (i % b.k) * (b.cross + b.gapCross);
-      place.set(id, b.horizontal ? { x: m, y: c } : { x: c, y: m });
-    });
-    at += bands * b.main + (bands - 1) * b.gapBand + b.gapMain;
+  dagre.layout(g);
+  const nodes = new Map();
+  for (const t of tasks) {
+    const n = g.node(t.id);
+    nodes.set(t.id, { x: n.x - NODE_W / 2, y: n.y - NODE_H / 2 });
   }
-  return { horizontal: b.horizontal, place, W: b.W, H: b.H };
+  for (const e of edges) e.points = (g.edge(e.dep, e.task) || {}).points || [];
+  const info = g.graph();
+  return { nodes, edges, width: info.width || NODE_W, height: info.height || NODE_H };
+}
+
+/** An SVG path through `points` as a uniform B-spline (what d3's curveBasis draws). */
+export function splinePath(points) {
+  const p = points.map((q) => [Math.round(q.x * 10) / 10, Math.round(q.y * 10) / 10]);
+  if (!p.length) return '';
+  if (p.length < 3) return `M${p[0][0]} ${p[0][1]}` + (p[1] ? `L${p[1][0]} ${p[1][1]}` : '');
+  const f = (v) => Math.round(v * 10) / 10;
+  let d = `M${p[0][0]} ${p[0][1]}`;
+  let [x0, y0] = p[0];
+  let [x1, y1] = p[1];
+  d += `L${f((5 * x0 + x1) / 6)} ${f((5 * y0 + y1) / 6)}`;
+  const curve = (x, y) => {
+    d += `C${f((2 * x0 + x1) / 3)} ${f((2 * y0 + y1) / 3)} ${f((x0 + 2 * x1) / 3)} ${f((y0 + 2 * y1) / 3)} ` +
+      `${f((x0 + 4 * x1 + x) / 6)} ${f((y0 + 4 * y1 + y) / 6)}`;
+  };
+  for (let i = 2; i < p.length; i++) {
+    const [x, y] = p[i];
+    curve(x, y);
+    [x0, y0, x1, y1] = [x1, y1, x, y];
+  }
+  curve(x1, y1);
+  d += `L${x1} ${y1}`;
+  return d;
 }
 
 /** What a task still waits for: hard deps not achieved, soft deps not started. */
@@ -117,26 +96,12 @@ export class DagView {
   constructor(svg) {
     this.svg = svg;
     this.defId = null;
-    this.size = '';
     this.nodes = new Map();
     this.edges = [];
     svg.setAttribute('preserveAspectRatio', 'xMidYMid meet');
     this.gEdges = s('g', { class: 'edges' });
     this.gNodes = s('g', { class: 'nodes' });
     svg.append(this.gEdges, this.gNodes);
-    // The panel's size comes from a ResizeObserver (never read while drawing: that would
-    // force a layout of the page on every frame).
-    this.width = 800;
-    this.height = 400;
-    if (typeof ResizeObserver !== 'undefined') {
-      new ResizeObserver((entries) => {
-        for (const e of entries) {
-          this.width = Math.max(100, Math.round(e.contentRect.width));
-          this.height = Math.max(60, Math.round(e.contentRect.height));
-        }
-        if (this.onResize) this.onResize();
-      }).observe(svg);
-    }
   }
 
   layout(model) {
@@ -146,57 +111,39 @@ export class DagView {
     this.edges = [];
     this.gEdges.replaceChildren();
     this.gNodes.replaceChildren();
-    const w = this.width;
-    const h = this.height;
-    this.size = `${w}x${h}`;
     if (!def) return;
     const tasks = def.mission.tasks;
-    const { rows } = layers(tasks);
-    const { horizontal, place, W, H } = arrange(rows, w, h);
-    const pad = 4;
-    this.svg.setAttribute('viewBox', `${-pad} ${-pad} ${W + 2 * pad} ${H + 2 * pad}`);
+    const { nodes, edges, width, height } = layoutGraph(tasks);
+    this.svg.setAttribute('viewBox', `0 0 ${Math.ceil(width)} ${Math.ceil(height)}`);
+    for (const e of edges) {
+      const path = s('path', { class: `edge ${e.kind}`, d: splinePath(e.points), 'data-edge': `${e.dep}>${e.task}` });
+      this.gEdges.append(path);
+      this.edges.push({ path, dep: e.dep, kind: e.kind, met: false });
+    }
     for (const t of tasks) {
-      const to = place.get(t.id);
-      const hard = new Set(t.hard_deps || []);
-      const deps = [...hard, ...(t.soft_deps || []).filter((x) => !hard.has(x))];
-      for (const dep of deps) {
-        const from = place.get(dep);
-        if (!from) continue;
-        let d;
-        if (horizontal) {
-          const x1 = from.x + NODE_W, y1 = from.y + NODE_H / 2, x2 = to.x, y2 = to.y + NODE_H / 2;
-          const mx = (x1 + x2) / 2;
-          d = `M${x1} ${y1}C${mx} ${y1} ${mx} ${y2} ${x2} ${y2}`;
-        } else {
-          const x1 = from.x + NODE_W / 2, y1 = from.y + NODE_H, x2 = to.x + NODE_W / 2, y2 = to.y;
-          const my = (y1 + y2) / 2;
-          d = `M${x1} ${y1}C${x1} ${my} ${x2} ${my} ${x2} ${y2}`;
-        }
-        const kind = hard.has(dep) ? 'hard' : 'soft';
-        const path = s('path', { class: `edge ${kind}`, d, 'data-edge': `${dep}>${t.id}` });
-        this.gEdges.append(path);
-        this.edges.push({ path, dep, kind, met: false });
-      }
+      const at = nodes.get(t.id);
       const title = s('title');
       const box = s('rect', { class: 'box', width: NODE_W, height: NODE_H, rx: 5 });
       const name = s('text', { x: 6, y: 13, 'font-size': 11, 'font-weight': 600 });
-      name.textContent = t.id.length > 17 ? `${t.id.slice(0, 16)}…` : t.id;
+      const room = t.deadline === null || t.deadline === undefined ? 17 : 11; // the deadline's room
+      name.textContent = t.id.length > room ? `${t.id.slice(0, room - 1)}…` : t.id;
       const sub = s('text', { class: 'sub', x: 6, y: 26, 'font-size': 9.5 });
+      const due = s('text', { class: 'due', x: NODE_W - 5, y: 13, 'font-size': 9, 'text-anchor': 'end' });
       const barBg = s('rect', { class: 'bar-bg', x: 4, y: NODE_H - 7, width: NODE_W - 8, height: 3.5, rx: 1.5 });
       const bar = s('rect', { class: 'bar', x: 4, y: NODE_H - 7, width: 0, height: 3.5, rx: 1.5 });
       const g = s('g', {
-        class: 'node st-free', transform: `translate(${to.x} ${to.y})`,
+        class: 'node st-free', transform: `translate(${at.x.toFixed(1)} ${at.y.toFixed(1)})`,
         'data-testid': `dag-${t.id}`, 'data-task': t.id,
-      }, title, box, name, sub, barBg, bar);
+      }, title, box, name, due, sub, barBg, bar);
       this.gNodes.append(g);
-      this.nodes.set(t.id, { g, title, sub, bar, state: 'free', tip: '' });
+      this.nodes.set(t.id, { g, title, sub, due, bar, state: 'free', tip: '', late: false });
     }
   }
 
   render(model) {
     const defId = model.def ? `${model.def.id}@${model.def.version || 0}` : null;
-    const size = `${this.width}x${this.height}`;
-    if (defId !== this.defId || size !== this.size) this.layout(model);
+    if (defId !== this.defId) this.layout(model);
+    const late = new Set((model.mission && model.mission.late_tasks) || []);
     for (const [id, node] of this.nodes) {
       const row = model.taskRows.get(id);
       const def = model.taskDefs.get(id);
@@ -205,8 +152,14 @@ export class DagView {
         node.g.classList.replace(`st-${node.state}`, `st-${state}`);
         node.state = state;
       }
+      const isLate = late.has(id);
+      if (isLate !== node.late) {
+        toggleClass(node.g, 'late', isLate);
+        node.late = isLate;
+      }
+      const deadline = def && def.deadline !== null && def.deadline !== undefined ? def.deadline : null;
       const waits = state === 'free' || state === 'auctioned' ? unmet(def, model.taskRows) : [];
-      const sig = `${row ? `${state}|${row.progress}|${row.leader}|${row.members.length}` : state}|${waits}`;
+      const sig = `${row ? `${state}|${row.progress}|${row.leader}|${row.members.length}` : state}|${waits}|${isLate}|${deadline}`;
       if (sig === node.sig) continue;
       node.sig = sig;
       const reqno = row ? row.reqno : def ? def.reqno : 1;
@@ -214,9 +167,11 @@ export class DagView {
       const progress = row ? row.progress : 0;
       const members = row && row.members ? row.members.length : 0;
       setText(node.sub, `${state} · ${members}/${reqno} · ${progress}/${work}`);
+      setText(node.due, deadline === null ? '' : `${isLate ? 'late ' : ''}≤${deadline}`);
       setAttr(node.bar, 'width', ((NODE_W - 8) * Math.min(1, progress / Math.max(1, work))).toFixed(1));
       const tip = `${id} (${def ? def.kind : ''}) ${state}; staffing ${members}/${reqno}` +
         `${row && row.leader ? `, leader ${row.leader}` : ''}; progress ${progress}/${work}` +
+        (deadline !== null ? `; deadline step ${deadline}${isLate ? ' (LATE)' : ''}` : '') +
         (def && def.hard_deps.length ? `; hard deps ${def.hard_deps.join(', ')}` : '') +
         (def && def.soft_deps.length ? `; soft deps ${def.soft_deps.join(', ')}` : '') +
         (waits.length ? `; waits for ${waits.join(', ')}` : '');

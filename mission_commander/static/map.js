@@ -5,8 +5,16 @@
 // World coordinates are drawn as they are, y up (the viewBox spans the task sites, the
 // team's starts and every position seen, padded). Elements are created once per task or
 // robot and then only their changed attributes are touched.
+//
+// Labels never overlap (labels.js): the task sites' labels are placed once per layout,
+// each beside its square where no other label is (a thin leader line when it had to go
+// further out); the robots' labels are placed at every render around their moving
+// markers, against the task labels and each other (live robots first, a robot keeps its
+// side while it is free); a label with no room left is hidden (the tooltip still names
+// it).
 
 import { s, setAttr, toggleClass } from './dom.js';
+import { ASCENT, BoxIndex, LINE, place } from './labels.js';
 
 const PAD = 6;
 
@@ -42,17 +50,45 @@ export class MapView {
     const u = this.unit;
     const size = tasks.length > 60 ? 2.2 * u : 3.2 * u;
     const font = tasks.length > 60 ? 1.3 * u : 1.9 * u;
+    const created = [];
     for (const t of tasks) {
       const [x, y] = t.location;
       const rect = s('rect', { x: x - size / 2, y: -y - size / 2, width: size, height: size, rx: 0.5 * u });
-      const label = s('text', { x: x + size / 2 + 0.4 * u, y: -y + font * 0.35, 'font-size': font });
+      const label = s('text', { class: 'label', 'font-size': font });
       label.textContent = t.id;
+      const leader = s('line', { class: 'leader', visibility: 'hidden' });
       const title = s('title');
       const g = s('g', { class: 'task st-free', 'data-testid': `task-${t.id}`, 'data-task': t.id },
-        title, rect, label);
+        title, rect, leader, label);
       this.gTasks.append(g);
       this.tasks.set(t.id, { g, title, state: 'free', tip: '' });
+      created.push({ x, y: -y, label, leader });
     }
+    // Measure every label first (one layout of the page), then place them all.
+    for (const c of created) c.w = textWidth(c.label, font);
+    this.markers = new BoxIndex(4 * u);
+    for (const c of created) {
+      this.markers.add({ x0: c.x - size / 2, y0: c.y - size / 2, x1: c.x + size / 2, y1: c.y + size / 2 });
+    }
+    this.taskLabels = new BoxIndex(4 * u);
+    this.gap = 0.25 * u;
+    const r = size / 2 + 0.35 * u;
+    const spots = place(
+      created.map((c) => ({ px: c.x, py: c.y, r, w: c.w, h: LINE * font })),
+      this.taskLabels, this.markers, this.gap);
+    created.forEach((c, i) => {
+      const spot = spots[i];
+      toggleClass(c.label, 'unplaced', !spot);
+      if (!spot) return;
+      c.label.setAttribute('x', spot.box.x0.toFixed(2));
+      c.label.setAttribute('y', (spot.box.y0 + ASCENT * font).toFixed(2));
+      if (spot.ring > 0) {
+        const [lx, ly] = nearest(spot.box, c.x, c.y);
+        for (const [k, v] of [['x1', c.x], ['y1', c.y], ['x2', lx], ['y2', ly]]) c.leader.setAttribute(k, v.toFixed(2));
+        c.leader.setAttribute('stroke-width', (0.15 * u).toFixed(3));
+        c.leader.removeAttribute('visibility');
+      }
+    });
     for (const node of this.robots.values()) node.g.remove();
     this.robots.clear();
   }
@@ -101,6 +137,7 @@ export class MapView {
   }
 
   renderTasks(model) {
+    const late = new Set((model.mission && model.mission.late_tasks) || []);
     for (const [id, node] of this.tasks) {
       const row = model.taskRows.get(id);
       const state = row ? row.state : 'free';
@@ -108,13 +145,16 @@ export class MapView {
         node.g.classList.replace(`st-${node.state}`, `st-${state}`);
         node.state = state;
       }
-      const sig = row ? `${state}|${row.progress}|${row.leader}|${row.members.length}` : state;
+      const isLate = late.has(id);
+      toggleClass(node.g, 'late', isLate);
+      const sig = (row ? `${state}|${row.progress}|${row.leader}|${row.members.length}` : state) + `|${isLate}`;
       if (sig === node.sig) continue;
       node.sig = sig;
       const def = model.taskDefs.get(id);
       const tip = row
         ? `${id} (${row.kind}) ${state} · ${row.members.length}/${row.reqno} robots · progress ${row.progress}/${row.work}` +
-          (row.leader ? ` · leader ${row.leader}` : '') + (def ? ` · at (${def.location.join(', ')})` : '')
+          (row.leader ? ` · leader ${row.leader}` : '') + (def ? ` · at (${def.location.join(', ')})` : '') +
+          (isLate ? ` · LATE (deadline step ${def ? def.deadline : '?'})` : '')
         : id;
       if (tip !== node.tip) {
         node.title.textContent = tip;
@@ -129,15 +169,65 @@ export class MapView {
     const u = this.unit;
     const halo = s('circle', { class: 'halo', r: 2.6 * u });
     const body = s('circle', { class: 'body', r: 1.7 * u });
-    const label = s('text', { x: 2.1 * u, y: -1.6 * u, 'font-size': 2.4 * u });
+    const font = 2.4 * u;
+    const label = s('text', { class: 'label', 'font-size': font });
     label.textContent = id;
+    const leader = s('line', { class: 'leader', visibility: 'hidden', 'stroke-width': (0.15 * u).toFixed(3) });
     const title = s('title');
     const g = s('g', { class: 'robot', 'data-testid': `robot-${id}`, 'data-robot': id },
-      title, halo, body, label);
+      title, halo, body, leader, label);
     this.gRobots.append(g);
-    node = { g, title, pos: '', cls: '', tip: '' };
+    node = { g, title, label, leader, font, w: textWidth(label, font), pos: '', cls: '', tip: '', spot: '' };
     this.robots.set(id, node);
     return node;
+  }
+
+  /** Place the robots' labels (see the module comment): live ones first, then the dead. */
+  placeRobotLabels(model) {
+    const u = this.unit;
+    const shown = [...model.robots.values()].filter((r) => r.position && this.robots.has(r.id));
+    shown.sort((a, b) => (b.alive - a.alive) || (a.id < b.id ? -1 : a.id > b.id ? 1 : 0));
+    const mine = new BoxIndex(4 * u);
+    const labels = {
+      hits: (b, gap) => (this.taskLabels ? this.taskLabels.hits(b, gap) : false) || mine.hits(b, gap),
+      add: (b) => mine.add(b),
+    };
+    const bodies = new BoxIndex(4 * u);
+    const rb = 1.7 * u;
+    for (const r of shown) {
+      const [x, y] = [r.position[0], -r.position[1]];
+      bodies.add({ x0: x - rb, y0: y - rb, x1: x + rb, y1: y + rb });
+    }
+    const markers = {
+      hits: (b, gap) => (this.markers ? this.markers.hits(b, gap) : false) || bodies.hits(b, gap),
+    };
+    const items = shown.map((r) => {
+      const node = this.robots.get(r.id);
+      return { px: r.position[0], py: -r.position[1], r: 2.2 * u, w: node.w, h: LINE * node.font, prefer: node.side };
+    });
+    const spots = place(items, labels, markers, this.gap || 0.25 * u);
+    shown.forEach((r, i) => {
+      const node = this.robots.get(r.id);
+      const spot = spots[i];
+      const it = items[i];
+      node.side = spot ? spot.side : null;
+      const key = spot ? `${spot.side}|${node.w}` : 'none';
+      toggleClass(node.label, 'unplaced', !spot);
+      if (!spot || key === node.spot) return;
+      node.spot = key;
+      // In the robot's own coordinates (its group is translated to its position).
+      const bx = spot.box.x0 - it.px;
+      const by = spot.box.y0 - it.py;
+      setAttr(node.label, 'x', bx.toFixed(2));
+      setAttr(node.label, 'y', (by + ASCENT * node.font).toFixed(2));
+      if (spot.ring > 0) {
+        const [lx, ly] = nearest({ x0: bx, y0: by, x1: bx + it.w, y1: by + it.h }, 0, 0);
+        for (const [k, v] of [['x1', 0], ['y1', 0], ['x2', lx], ['y2', ly]]) setAttr(node.leader, k, v.toFixed(2));
+        node.leader.removeAttribute('visibility');
+      } else {
+        setAttr(node.leader, 'visibility', 'hidden');
+      }
+    });
   }
 
   renderRobots(model) {
@@ -172,6 +262,7 @@ export class MapView {
         node.tip = tip;
       }
     }
+    this.placeRobotLabels(model);
   }
 
   renderLinks(model) {
@@ -206,6 +297,22 @@ export class MapView {
       toggleClass(line, 'lead', w.lead);
     }
   }
+}
+
+/** The width of an SVG text as drawn, or an estimate where it cannot be measured. */
+function textWidth(text, font) {
+  let w = 0;
+  try {
+    w = text.getComputedTextLength();
+  } catch {
+    w = 0;
+  }
+  return w > 0 ? w : 0.66 * font * text.textContent.length;
+}
+
+/** The point of box b nearest to (x, y). */
+function nearest(b, x, y) {
+  return [Math.min(Math.max(x, b.x0), b.x1), Math.min(Math.max(y, b.y0), b.y1)];
 }
 
 function niceStep(raw) {
