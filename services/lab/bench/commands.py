@@ -460,3 +460,6 @@ def add_parsers(bsub: Any) -> None:
         "--warmup", type=_count, default=30, help="steps of the shorter run, subtracted"
     )
     bc.set_defaults(func=cmd_bench)
+    from services.lab.bench.online.command import add_parser as add_online_parser
+
+    add_online_parser(bsub)  # `mrcf bench online` (services/lab/bench/online/command.py)

@@ -1,8 +1,8 @@
 """Seeded streams of arriving tasks: what every system of `mrcf bench online` is given.
 
 Rules:
-- One stream is fixed by (seed, rate, duration): `random.Random(f"online:{seed}:{rate}:
-  {duration}")` draws everything, in a fixed order, so the same arguments give the same
+- One stream is fixed by (seed, rate, duration): `random.Random(f"online:{seed}:
+  {float(rate)!r}:{duration}")` draws everything, in a fixed order, so the same arguments give the same
   stream.
 - The field is FIELD x FIELD; the team TEAM robots, each with 1 to 3 of SKILLS and a
   speed of SPEEDS, placed uniformly; every skill is held by at least three of them.
@@ -73,7 +73,7 @@ def generate_stream(seed: int, rate: float, duration: int = 300) -> Stream:
     """The stream of the module rules."""
     if rate <= 0 or duration < 3:
         raise ValueError("need a positive rate and a duration of at least 3 steps")
-    rng = random.Random(f"online:{seed}:{rate}:{duration}")
+    rng = random.Random(f"online:{seed}:{float(rate)!r}:{duration}")
     held = [set(rng.sample(SKILLS, rng.choice((1, 2, 2, 3)))) for _ in range(TEAM)]
     for s in SKILLS:  # every skill held by at least three robots
         while sum(s in h for h in held) < 3:
