@@ -18,8 +18,8 @@ here is killed, with its whole process group, in `ProcessSet.close()` (call it f
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
-import functools
 import json
 import os
 import queue
@@ -30,6 +30,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -38,6 +39,14 @@ import httpx
 import psutil
 import zenoh
 
+from mission_commander.distribution import (
+    Backoff,
+    Delivery,
+    Distributor,
+    Op,
+    Target,
+    zenoh_query,
+)
 from robot_agent.core.model import MissionSpec
 from services import credentials
 from services.protocol import keys
@@ -56,6 +65,13 @@ from services.protocol.wire import (
 
 ROOT = Path(__file__).resolve().parents[2]
 T = TypeVar("T")
+# From the last mission acknowledgement to step 0: time for every start to arrive (the
+# commander's own default, mission_commander/config.py).
+START_DELAY_S = 1.0
+
+
+class DistributionFailed(RuntimeError):
+    """A target never acknowledged a phase; the message names it, its attempts and why."""
 
 
 def free_port() -> int:
@@ -234,25 +250,58 @@ class Testbed:
         mission_id: str,
         tick_s: float,
         seed: int = 1,
+        deadline_s: float = 60.0,
+        progress: Callable[[str, int, int], None] | None = None,
     ) -> float:
-        """The commander's job, minimally: package to world and robots, then the start."""
+        """The commander's job, minimally, with the commander's own Distributor (every
+        target in parallel, bounded retries): the package to the world and every robot;
+        once all have acknowledged, start_at = now + START_DELAY_S and the start to all.
+        A target that never acknowledges within `deadline_s` is a DistributionFailed
+        naming it. `progress(op, acknowledged, targets)` is called at each acknowledgement."""
         roster = [RosterEntry.of(r) for r in spec.team]
         package = encode(
             MissionPackage(
                 mission_id=mission_id, mission=mission, roster=roster, tick_s=tick_s, seed=seed
             )
         )
-        for key in [keys.WORLD_MISSION, *(keys.mission_query(r.id) for r in spec.team)]:
-            wait_for(f"an ack from {key}", functools.partial(self._acked, key, package), 30)
-        start = Control(op="start", mission_id=mission_id, start_at=time.time() + 0.5)
-        payload = encode(start)
-        for key in [keys.WORLD_CONTROL, *(keys.control_query(r.id) for r in spec.team)]:
-            wait_for(f"a start ack from {key}", functools.partial(self._acked, key, payload), 30)
-        return start.start_at
+        targets = [Target("world", keys.WORLD_MISSION)]
+        targets += [Target(r.id, keys.mission_query(r.id)) for r in spec.team]
+        self._phase(targets, package, mission_id, "mission", seed, deadline_s, progress)
+        start_at = time.time() + START_DELAY_S
+        payload = encode(Control(op="start", mission_id=mission_id, start_at=start_at))
+        targets = [Target("world", keys.WORLD_CONTROL)]
+        targets += [Target(r.id, keys.control_query(r.id)) for r in spec.team]
+        self._phase(targets, payload, mission_id, "start", seed, deadline_s, progress)
+        return start_at
 
-    def _acked(self, key: str, payload: bytes) -> bool:
-        ack = self.query(key, payload)
-        return ack is not None and ack.ok
+    def _phase(
+        self,
+        targets: list[Target],
+        payload: bytes,
+        mission_id: str,
+        op: Op,
+        seed: int,
+        deadline_s: float,
+        progress: Callable[[str, int, int], None] | None,
+    ) -> None:
+        done: list[str] = []
+
+        def acked(_mission: str, d: Delivery) -> None:
+            if d.ok:
+                done.append(d.target)
+                if progress is not None:
+                    progress(op, len(done), len(targets))
+
+        with ThreadPoolExecutor(max_workers=32, thread_name_prefix="testbed-query") as pool:
+            distributor = Distributor(
+                zenoh_query(self.zsession), pool, Backoff(), query_timeout_s=1.0, on_result=acked
+            )
+            deadline = time.monotonic() + deadline_s
+            result = asyncio.run(
+                distributor.deliver_all(targets, payload, mission_id, op, seed, deadline)
+            )
+        if not result.ok:
+            raise DistributionFailed(result.failure(f"{op} of {mission_id}", deadline_s))
 
 
 class Watch:

@@ -10,7 +10,11 @@
   running mission a message also waits up to one tick for the receiver's next step.
 - `ticks`: N agents (default 30) on one machine run a generated mission; the tick overrun
   rate is overrun ticks / ticks over all agents (a tick overruns when it starts more than
-  half a tick late or a step is skipped).
+  half a tick late or a step is skipped); beside it each agent's CPU time per tick (its
+  process's user + system time, all threads, from /proc, over the run after its first
+  quarter) and each agent's resident memory at the end.
+- A deployment that cannot start (an agent that never came up or never acknowledged)
+  is one line on stderr and exit 1, no traceback.
 
 Numbers go to stdout as JSON; nothing here is a test (the machines are shared and noisy).
 """
@@ -18,6 +22,7 @@ Numbers go to stdout as JSON; nothing here is a test (the machines are shared an
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import queue
 import random
@@ -29,13 +34,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+import psutil
 import zenoh
 
 from robot_agent.core.messages import Status
 from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES
 from robot_agent.core.strategy import planner_factory
 from robot_agent.sim.runner import SimConfig, run_sim
-from services.devtools.testbed import ROOT, Testbed, Watch, wait_for
+from services.devtools.testbed import ROOT, DistributionFailed, Testbed, Watch, wait_for
 from services.lab.validator import validate
 from services.protocol import keys
 from services.protocol.deploy_trace import merge
@@ -194,6 +200,21 @@ def generated_mission(robots: int, tasks: int, seed: int, side: float = 100.0) -
     return {"name": f"generated-{robots}x{tasks}", "tasks": out, "team": team}
 
 
+def _progress(op: str, done: int, total: int) -> None:
+    if done == total or done % 10 == 0:
+        print(f"{op}: {done} of {total} acknowledged", file=sys.stderr, flush=True)
+
+
+def _cpu_s(procs: dict[str, psutil.Process]) -> dict[str, float]:
+    """Each agent's CPU time so far (user + system, all its threads), by robot id."""
+    out: dict[str, float] = {}
+    for robot, proc in procs.items():
+        with contextlib.suppress(psutil.Error):
+            t = proc.cpu_times()
+            out[robot] = t.user + t.system
+    return out
+
+
 def bench_ticks(
     robots: int,
     tasks: int,
@@ -202,6 +223,8 @@ def bench_ticks(
     auth: bool = False,
     strategy: str = DEFAULT_STRATEGY,
 ) -> dict[str, Any]:
+    """Tick overruns over the whole run; CPU per agent-tick and RSS over a window that
+    leaves out the first quarter (start-up, first plans): mid-mission."""
     mission = generated_mission(robots, tasks, seed=1)
     mission["params"] = {"strategy": strategy}  # the agents plan with the mission's
     spec = parse_mission(mission).to_spec()
@@ -209,13 +232,24 @@ def bench_ticks(
         bed = Testbed(Path(tmp), principals=[r.id for r in spec.team] if auth else None)
         try:
             bed.start_team(spec, timeout=180)
+            procs = {r.id: psutil.Process(bed.procs.procs[r.id].pid) for r in spec.team}
             watch = Watch(bed.zsession)
             try:
-                start_at = bed.distribute_and_start(mission, spec, "bench-ticks", tick)
+                start_at = bed.distribute_and_start(
+                    mission, spec, "bench-ticks", tick, progress=_progress
+                )
                 deadline = start_at + seconds
+                window_at = start_at + seconds / 4
+                while time.time() < window_at and not watch.completed():
+                    time.sleep(0.2)
+                watch.pump()
+                ticks0 = {r: s.ticks for r, s in watch.robots.items()}
+                cpu0 = _cpu_s(procs)
                 while time.time() < deadline and not watch.completed():
                     time.sleep(0.2)
                 watch.pump()
+                cpu1 = _cpu_s(procs)
+                rss = sorted(p.memory_info().rss for p in procs.values() if p.is_running())
                 states = dict(watch.robots)
                 world = watch.world
             finally:
@@ -226,6 +260,10 @@ def bench_ticks(
     agent_ticks = max(ticks, 1)
     overruns = sum(s.tick_overruns for s in states.values())
     worst = max(states.values(), key=lambda s: s.tick_overruns / max(s.ticks, 1), default=None)
+    both = [r for r in cpu1 if r in cpu0 and r in ticks0 and r in states]
+    window_ticks = sum(states[r].ticks - ticks0[r] for r in both)
+    window_cpu = sum(cpu1[r] - cpu0[r] for r in both)
+    mib = 1024 * 1024
     return {
         "auth": auth,
         "strategy": strategy,
@@ -243,6 +281,15 @@ def bench_ticks(
             else None
         ),
         "tasks_achieved": len(world.achieved) if world else 0,
+        # each agent process's CPU time (all its threads) over the window, per tick
+        "cpu_ms_per_agent_tick": (
+            round(1000 * window_cpu / window_ticks, 3) if window_ticks else None
+        ),
+        "window_agent_ticks": window_ticks,
+        "rss_mib_per_agent": {
+            "median": round(statistics.median(rss) / mib, 1) if rss else None,
+            "max": round(rss[-1] / mib, 1) if rss else None,
+        },
         # coordination messages an agent took in per tick; of them, a large team's task
         # broadcasts (by region), and those its core then left out as not near it
         "received_per_agent_tick": round(sum(s.received for s in states.values()) / agent_ticks, 2),
@@ -284,14 +331,18 @@ def main(argv: list[str] | None = None) -> int:
         from services.lab import bench_auth
 
         return bench_auth.main()
-    if args.what == "speed":
-        result = bench_speed(Path(args.mission), args.tick, args.seed, args.strategy)
-    elif args.what == "latency":
-        result = bench_latency(args.messages, args.rate, args.auth)
-    else:
-        result = bench_ticks(
-            args.robots, args.tasks, args.tick, args.seconds, args.auth, args.strategy
-        )
+    try:
+        if args.what == "speed":
+            result = bench_speed(Path(args.mission), args.tick, args.seed, args.strategy)
+        elif args.what == "latency":
+            result = bench_latency(args.messages, args.rate, args.auth)
+        else:
+            result = bench_ticks(
+                args.robots, args.tasks, args.tick, args.seconds, args.auth, args.strategy
+            )
+    except (DistributionFailed, AssertionError) as exc:  # AssertionError: a wait_for timed out
+        print(f"mrcf bench deploy {args.what}: could not start: {exc}", file=sys.stderr)
+        return 1
     print(json.dumps(result, indent=2))
     return 0
 
