@@ -67,9 +67,7 @@ def plan(
     best: tuple[tuple[int, int], int, Plan] | None = None
     for k, (name, rank) in enumerate(RULES):
         p = _list_schedule(tasks, robots, fixed_end, now, rank, name)
-        misses = sum(
-            1 for t in tasks if t.deadline is not None and p.ends[t.id] - 1 > t.deadline
-        )
+        misses = sum(1 for t in tasks if t.deadline is not None and p.ends[t.id] - 1 > t.deadline)
         flow = sum(p.ends[t.id] - t.release for t in tasks)
         if best is None or ((misses, flow), k) < best[:2]:
             best = ((misses, flow), k, p)

@@ -40,9 +40,7 @@ def check_log(
             present |= {str(r) for r in ev.get("robots", ())}
         elif kind == "join":
             present.add(str(ev["robot"]))
-        elif kind == "retired":
-            present.discard(str(ev["robot"]))
-        elif kind == "kill":
+        elif kind in ("retired", "kill"):
             present.discard(str(ev["robot"]))
         elif kind == "work":
             out += _work(ev, step, by_id, caps, present, achieved_at, progress, busy)

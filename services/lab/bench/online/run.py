@@ -98,7 +98,9 @@ def run_stream(
         out.append(_record("central", stream, loss, c.achieved_at, c.steps, 0, c_problems))
         d = run_dispatcher(stream, loss, seed, max_steps)
         d_problems = check_log(stream.mission.tasks, stream.robots, d.log)
-        out.append(_record("dispatcher", stream, loss, d.achieved_at, d.steps, d.messages, d_problems))
+        out.append(
+            _record("dispatcher", stream, loss, d.achieved_at, d.steps, d.messages, d_problems)
+        )
     return out
 
 

@@ -1,9 +1,9 @@
 """Seeded streams of arriving tasks: what every system of `mrcf bench online` is given.
 
 Rules:
-- One stream is fixed by (seed, rate, duration): `random.Random(f"online:{seed}:
-  {float(rate)!r}:{duration}")` draws everything, in a fixed order, so the same arguments give the same
-  stream.
+- One stream is fixed by (seed, rate, duration): one `random.Random` seeded from the
+  three (`f"online:{seed}:{float(rate)!r}:{duration}"`) draws everything, in a fixed
+  order, so the same arguments give the same stream.
 - The field is FIELD x FIELD; the team TEAM robots, each with 1 to 3 of SKILLS and a
   speed of SPEEDS, placed uniformly; every skill is held by at least three of them.
 - Arrivals are a Poisson process of `rate` tasks per 100 steps: the first task at step 0
