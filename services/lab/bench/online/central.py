@@ -14,7 +14,11 @@ Rules:
   first, staffed by its reqno qualified robots that can be there first (ties: id); a
   task starts when its whole coalition is there and its dependencies are done. Of the
   rules' plans the one with the fewest deadline misses, then the least total flow time
-  (planned end - release) wins (ties: the rule's order). Travel is `world.travel_steps`.
+  (planned end - release) wins (ties: the rule's order). Then a local search: BUDGET
+  times, one task of the winner's planning order moved earlier (seeded by the step and
+  the number of tasks), the order planned by the same list scheduling (the first task
+  of the order whose dependencies are planned goes next), kept when it is better.
+  Travel is `world.travel_steps`.
 - Execution: each robot drives to the first task of its route and waits at its site;
   the coalition works when all of it is there and the hard dependencies are achieved. The
   routes follow one order of the plan's starts, so nobody waits on a robot that waits on
@@ -24,6 +28,7 @@ Rules:
 from __future__ import annotations
 
 import math
+import random
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -49,8 +54,10 @@ class Plan:
     coalitions: dict[str, tuple[str, ...]]
     ends: dict[str, int]
     rule: str
+    order: tuple[str, ...]  # the tasks in the order they were planned
 
 
+BUDGET = 300  # plans tried by the local search per re-plan (its deterministic time limit)
 Rank = Callable[[Task, int], tuple[float, ...]]
 RULES: tuple[tuple[str, Rank], ...] = (
     ("earliest-finish", lambda t, end: (end, t.release)),
@@ -62,17 +69,36 @@ RULES: tuple[tuple[str, Rank], ...] = (
 def plan(
     tasks: Sequence[Task], robots: Sequence[Free], fixed_end: Mapping[str, int], now: int
 ) -> Plan:
-    """The best of the rules' plans (module rules). `tasks`: those not started;
-    `fixed_end`: the step each running or achieved dependency is done by."""
-    best: tuple[tuple[int, int], int, Plan] | None = None
-    for k, (name, rank) in enumerate(RULES):
+    """The best plan found (module rules). `tasks`: those not started; `fixed_end`: the
+    step each running or achieved dependency is done by."""
+    best: tuple[tuple[int, int], Plan] | None = None
+    for name, rank in RULES:
         p = _list_schedule(tasks, robots, fixed_end, now, rank, name)
-        misses = sum(1 for t in tasks if t.deadline is not None and p.ends[t.id] - 1 > t.deadline)
-        flow = sum(p.ends[t.id] - t.release for t in tasks)
-        if best is None or ((misses, flow), k) < best[:2]:
-            best = ((misses, flow), k, p)
+        if best is None or _cost(tasks, p) < best[0]:
+            best = (_cost(tasks, p), p)
     assert best is not None
-    return best[2]
+    cost, found = best
+    rng = random.Random(f"central:{now}:{len(tasks)}")
+    order = list(found.order)
+    for _ in range(BUDGET if len(order) > 1 else 0):
+        i, j = sorted(rng.sample(range(len(order)), 2))
+        trial = [*order[:i], order[j], *order[i:j], *order[j + 1 :]]  # j moved before i
+        p = _list_schedule(tasks, robots, fixed_end, now, _in_order(trial), "search")
+        c = _cost(tasks, p)
+        if c < cost:
+            cost, found, order = c, p, list(p.order)
+    return found
+
+
+def _in_order(order: Sequence[str]) -> Rank:
+    place = {t: k for k, t in enumerate(order)}
+    return lambda t, _end: (place[t.id],)
+
+
+def _cost(tasks: Sequence[Task], p: Plan) -> tuple[int, int]:
+    """(deadline misses, total flow) of a plan, as planned."""
+    misses = sum(1 for t in tasks if t.deadline is not None and p.ends[t.id] - 1 > t.deadline)
+    return misses, sum(p.ends[t.id] - t.release for t in tasks)
 
 
 def _list_schedule(
@@ -90,6 +116,7 @@ def _list_schedule(
     coalitions: dict[str, tuple[str, ...]] = {}
     ends: dict[str, int] = {}
     left = list(tasks)
+    order: list[str] = []
     while left:
         choice: tuple[tuple[float, ...], int, Task, tuple[str, ...], int] | None = None
         for i, t in enumerate(left):
@@ -112,6 +139,7 @@ def _list_schedule(
             break
         _, i, t, team, start = choice
         left.pop(i)
+        order.append(t.id)
         ends[t.id] = start + t.work
         coalitions[t.id] = team
         for r in team:
@@ -119,7 +147,7 @@ def _list_schedule(
             free[r], at[r] = start + t.work, t.location
     for t in left:  # unstaffable now: planned at infinity (re-planned at the next event)
         ends[t.id] = 10**9
-    return Plan(routes, coalitions, ends, name)
+    return Plan(routes, coalitions, ends, name, tuple(order))
 
 
 @dataclass
