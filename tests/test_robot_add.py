@@ -432,6 +432,7 @@ def test_robot_add_joins_a_running_mission(dep: Deployment) -> None:
         "r10_request_to_first_state_s": round(watch.first_state["r10"] - t10, 2),
         "r10_request_to_roster_s": round(watch.in_roster["r10"] - t10, 2),
         "r11_request_to_agent_started_s": round(r11["at"] - t11, 2),
+        "r11_request_file_to_agent_started_s": round(r11["at"] - r11["requested_at"], 2),
         "r11_router_restart_s": r11["router_restart_s"],
         "r11_request_to_roster_s": round(watch.in_roster["r11"] - t11, 2),
         "r11_request_to_first_state_s": round(watch.first_state["r11"] - t11, 2),

@@ -1,5 +1,7 @@
-"""The `mrcf` client commands (`mission`, `status`, `faults`): they talk to the deployment's
-REST APIs with httpx and print what they answer as aligned tables.
+"""The `mrcf` client commands (`mission`, `status`, `robot`, `faults`): they talk to the
+deployment's REST APIs with httpx and print what they answer as aligned tables. `robot add`
+also asks the running `mrcf up` to start an agent, through a request file in its data
+directory (services/devtools/launcher/joiners.py).
 
 Rules (services/devtools/cli.py has the exit codes):
 - the commander at --api, else MRCF_API_URL, else the api_url of a running launcher's

@@ -8,7 +8,8 @@ runs a plan.
 Modules: compose (reading compose.yaml into a plan), plans (the plan as data), options
 (what a user chooses, and the remapping), probes (health), processes (a service's process,
 its group and restart policy), state (launcher.json and the token file), rest (the REST
-helpers shared with the CLI), up (the Launcher and `up()`).
+helpers shared with the CLI), joiners (`mrcf robot add`: a robot agent added to the running
+deployment), up (the Launcher and `up()`).
 
 Remapping rules, the only differences between a compose service and its local process:
 
@@ -46,6 +47,11 @@ Remapping rules, the only differences between a compose service and its local pr
    MRCF_ZENOH_CREDENTIALS names its own file there, the router's MRCF_ZENOH_AUTH_DIR its
    directory (docs/design.md § *Who may talk on the fabric*).
 
+Profiles: a service with compose `profiles` (the joiner `r10`, profile `join`) is planned
+only when one of its profiles is in Options.profiles, as `docker compose --profile NAME`
+does; by default `mrcf up` leaves it out, and `mrcf robot add r10` starts it as compose
+says (services/devtools/launcher/joiners.py).
+
 Lifecycle:
 - Services start in depends_on order (compose file order among equals). A service starts
   once each dependency meets its condition: service_started (it was started),
@@ -69,6 +75,11 @@ Lifecycle:
   SIGKILL after the grace period (at once on a second signal); the launcher exits 0 once
   all are gone. On Linux a child also gets SIGTERM if the launcher itself dies
   (PR_SET_PDEATHSIG), so not even `kill -9` of the launcher leaves orphans behind.
+- `mrcf robot add ID ...` (another terminal) drops a request in DATA_DIR/launcher/requests/;
+  the loop polls for requests every 0.2 s, makes the robot's credentials, restarts the
+  router when it did not know the principal at its start, and starts the agent as one of
+  its services (restart "no", log DATA_DIR/logs/ID.log, stopped with the others); the
+  answer is DATA_DIR/launcher/results/ID.json (services/devtools/launcher/joiners.py).
 - DATA_DIR/launcher.json holds the running state (launcher pid, URLs, token file, and per
   service its pid, state, restarts, last exit code, command and log), rewritten atomically
   on every change; `mrcf status` and the tests read it. A second `mrcf up` on the same data
