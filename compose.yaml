@@ -267,7 +267,8 @@ services:
   # A robot that joins a running mission (docs/design.md § 5.2): not started by `up`
   # (profile `join`). While a mission whose file names no team runs, start it with
   #   docker compose --profile join up -d r10
-  # and the commander adds it to the roster and sends it the mission. Its credentials are
+  # (stop it with `docker compose --profile join down`, or `stop r10`) and the commander
+  # adds it to the roster and sends it the mission. Its credentials are
   # made with everyone's (the credentials service lists r10), so the router admits it
   # without a restart. Under `mrcf up` the same service is `mrcf robot add r10` (its
   # command as is; flags override it); `mrcf robot add ID --capabilities ... --speed ...
