@@ -264,15 +264,15 @@ services:
       - mrcf-data:/data
       - ./data/credentials/r9:/run/mrcf/credentials:ro
 
-  # A robot that joins a running mission (docs/design.md § 5.2): not started by `up`
-  # (profile `join`). While a mission whose file names no team runs, start it with
+  # A robot that joins a running mission (docs/design.md § 5.2), in the profile `join`, so
+  # `docker compose up` leaves it out. While a mission whose file names no team runs:
   #   docker compose --profile join up -d r10
-  # (stop it with `docker compose --profile join down`, or `stop r10`) and the commander
-  # adds it to the roster and sends it the mission. Its credentials are
+  # and the commander adds it to the roster and sends it the mission (`docker compose stop
+  # r10` stops it; `--profile join down` takes it down with the rest). Its credentials are
   # made with everyone's (the credentials service lists r10), so the router admits it
   # without a restart. Under `mrcf up` the same service is `mrcf robot add r10` (its
-  # command as is; flags override it); `mrcf robot add ID --capabilities ... --speed ...
-  # --start X,Y` adds any other robot, restarting the router to admit a new principal.
+  # command as is; flags override it); `mrcf robot add ID --capabilities A,B --speed S
+  # --start X,Y` adds any other robot, restarting the router to admit the new principal.
   r10:
     <<: *robot
     profiles: ["join"]
