@@ -56,7 +56,7 @@ def add_parser(bsub: Any) -> None:
 
 def cmd_online(args: argparse.Namespace) -> int:
     from services.lab.bench.online.report import write
-    from services.lab.bench.online.run import aggregate, run_all
+    from services.lab.bench.online.run import aggregate, fallback_note, run_all
 
     t0 = time.perf_counter()
     records = run_all(args.seeds, args.rates, args.loss, args.duration)
@@ -65,7 +65,7 @@ def cmd_online(args: argparse.Namespace) -> int:
         f"{args.seeds} seeds, arrivals over {args.duration} steps; flow in steps from release"
         " to achievement; central is lossless (the same at every loss rate)."
     )
-    print(write(Path(args.out), rows, header), end="")
+    print(write(Path(args.out), rows, header, fallback_note(records)), end="")
     print(f"wrote {args.out}/online.json, online.md, online.png")
     print(f"wall time {time.perf_counter() - t0:.1f} s")
     return 0 if all(r["valid"] for r in rows) else 1

@@ -1,6 +1,6 @@
 """`mrcf bench online`'s outputs: DIR/online.json (the rows), DIR/online.md (a markdown
-table, also printed) and DIR/online.png (mean flow against the arrival rate, one line
-per system, one panel per loss rate).
+table between the header and footer given, also printed) and DIR/online.png (mean flow
+against the arrival rate, one line per system, one panel per loss rate).
 """
 
 from __future__ import annotations
@@ -33,20 +33,22 @@ def _cell(v: object) -> str:
     return str(v)
 
 
-def markdown(rows: Sequence[dict[str, Any]], header: str = "") -> str:
+def markdown(rows: Sequence[dict[str, Any]], header: str = "", footer: str = "") -> str:
     lines = [header, ""] if header else []
     lines.append("| " + " | ".join(name for _, name in COLUMNS) + " |")
     lines.append("|" + "---|" * len(COLUMNS))
     for r in rows:
         lines.append("| " + " | ".join(_cell(r[k]) for k, _ in COLUMNS) + " |")
+    if footer:
+        lines += ["", footer]
     return "\n".join(lines) + "\n"
 
 
-def write(out: Path, rows: Sequence[dict[str, Any]], header: str) -> str:
+def write(out: Path, rows: Sequence[dict[str, Any]], header: str, footer: str = "") -> str:
     """Write the three files; the markdown table."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "online.json").write_text(json.dumps({"rows": list(rows)}, indent=1) + "\n")
-    table = markdown(rows, header)
+    table = markdown(rows, header, footer)
     (out / "online.md").write_text(table)
     plot(rows, out / "online.png")
     return table

@@ -60,6 +60,7 @@ def _record(
     steps: int,
     messages: int,
     problems: list[str],
+    fell_back: int = 0,
 ) -> dict[str, Any]:
     tasks = stream.mission.tasks
     if len(achieved_at) < len(tasks) and not problems:
@@ -78,6 +79,8 @@ def _record(
         "misses": misses,
         "messages": messages,
         "problems": problems[:5],
+        "robots": len(stream.robots),
+        "fell_back": fell_back,
     }
 
 
@@ -92,9 +95,8 @@ def run_stream(
     for loss in losses:
         for strategy in ("plan", "paper"):
             r = run_mrcf(stream, strategy, loss, seed, max_steps)
-            out.append(
-                _record(strategy, stream, loss, r.achieved_at, r.steps, r.messages, r.problems)
-            )
+            rec = _record(strategy, stream, loss, r.achieved_at, r.steps, r.messages, r.problems)
+            out.append(rec | {"fell_back": r.fell_back})
         out.append(_record("central", stream, loss, c.achieved_at, c.steps, 0, c_problems))
         d = run_dispatcher(stream, loss, seed, max_steps)
         d_problems = check_log(stream.mission.tasks, stream.robots, d.log)
@@ -137,6 +139,24 @@ def aggregate(
                 if sel:
                     rows.append(_row(system, rate, loss, sel))
     return rows
+
+
+def fallback_note(records: Sequence[dict[str, Any]]) -> str:
+    """The plan runs' diagnostic (`simulated.SimRun.fell_back`), one line per rate and
+    loss: robots that ended the run on the paper's protocol, of the robots taking part."""
+    cells: dict[tuple[float, float], list[int]] = {}
+    for r in records:
+        if r["system"] == "plan":
+            c = cells.setdefault((r["rate"], r["loss"]), [0, 0, 0, 0])
+            c[0] += r["fell_back"]
+            c[1] += r["robots"]
+            c[2] += r["fell_back"] > 0
+            c[3] += 1
+    parts = [
+        f"rate {rate:g} loss {loss:g}: {fb} of {n} robots in {runs} of {total} runs"
+        for (rate, loss), (fb, n, runs, total) in sorted(cells.items())
+    ]
+    return "plan robots that fell back to the paper's protocol: " + "; ".join(parts) + "."
 
 
 def _row(system: str, rate: float, loss: float, sel: Sequence[dict[str, Any]]) -> dict[str, Any]:
