@@ -193,6 +193,7 @@ def test_dashboard_follows_a_live_mission_and_its_controls_act(
         expect(page.locator("#dag .node")).to_have_count(17, timeout=10_000)
         expect(page.locator("#map .task")).to_have_count(17, timeout=10_000)
         expect(page.locator('#dag [data-testid="dag-extra_find"]')).to_have_count(1)
+        expect(page.locator('#dag .edge.hard[data-edge="push_a1>extra_find"]')).to_have_count(1)
         r = httpx.delete(
             f"{dep.api}/api/v1/missions/{mission_id}/tasks/push_d3", headers=dep.auth, timeout=10
         )
@@ -247,7 +248,9 @@ def test_dashboard_follows_a_live_mission_and_its_controls_act(
         unexpected = [e for e in errors if not REJECTED_UPLOAD.search(e)]
         print(
             f"\nlive construction-9: {stats['count']} renders, mean {stats['meanMs']:.2f} ms,"
-            f" max {stats['maxMs']:.1f} ms; {victim} greyed out {greyed_after:.2f} s after"
+            f" max {stats['maxMs']:.1f} ms (by view, ms total:"
+            f" { {k: round(v, 1) for k, v in stats['views'].items()} });"
+            f" {victim} greyed out {greyed_after:.2f} s after"
             f" the click; screenshots in {tmp_path}; {len(errors) - len(unexpected)} browser"
             " report(s) of the refused upload ignored"
         )

@@ -113,6 +113,14 @@ export class DagView {
     this.gNodes.replaceChildren();
     if (!def) return;
     const tasks = def.mission.tasks;
+    if (!library()) {
+      // Never a broken page: the other views go on; the DAG says what is missing.
+      this.svg.setAttribute('viewBox', '0 0 400 40');
+      const note = s('text', { class: 'missing', x: 6, y: 22, 'font-size': 12 });
+      note.textContent = 'no layout library: static/vendor/dagre.min.js did not load';
+      this.gNodes.append(note);
+      return;
+    }
     const { nodes, edges, width, height } = layoutGraph(tasks);
     this.svg.setAttribute('viewBox', `0 0 ${Math.ceil(width)} ${Math.ceil(height)}`);
     for (const e of edges) {
