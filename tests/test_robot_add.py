@@ -391,11 +391,34 @@ def _robots(dep: Deployment) -> dict[str, dict[str, Any]]:
     return {r["id"]: r for r in dep.get("/api/v1/robots")}
 
 
+def _add_task(dep: Deployment, mission_id: str, task: dict[str, Any]) -> None:
+    r = httpx.post(
+        f"{dep.api}/api/v1/missions/{mission_id}/tasks",
+        json={"tasks": [task]},
+        headers=dep.auth,
+        timeout=10,
+    )
+    assert r.status_code == 202, r.text
+
+
+def _in_roster(dep: Deployment, mission_id: str, rid: str) -> bool:
+    return rid in dep.get(f"/api/v1/missions/{mission_id}")["team"]
+
+
+# Work only a newcomer can do, added once it is in the roster (so the mission cannot end
+# before it has worked): a survey needing sense and heavy (r10 alone has both) and a lift
+# (r11 alone lifts).
+SURVEY = {"id": "survey_j", "kind": "find", "reqcap": ["sense", "heavy"], "reqno": 1}
+SURVEY |= {"location": [60, 40], "work": 30}
+LIFT = {"id": "lift_j", "kind": "push", "reqcap": ["lift"], "reqno": 1}
+LIFT |= {"location": [40, 60], "work": 30}
+
+
 def test_robot_add_joins_a_running_mission(dep: Deployment) -> None:
     body = json.loads(MISSION.read_text())
     body.pop("team")  # the live robots are its team: newcomers join it
     for task in body["tasks"]:
-        task["work"] *= 6  # long enough for both joiners to arrive while it runs
+        task["work"] *= 6  # long enough for r10 to arrive while it runs
     r = httpx.post(f"{dep.api}/api/v1/missions", json=body, headers=dep.auth, timeout=10)
     assert r.status_code == 202, r.text
     mission_id = r.json()["id"]
@@ -411,6 +434,8 @@ def test_robot_add_joins_a_running_mission(dep: Deployment) -> None:
         added = _cli(dep, "r10")  # compose's joiner: the router knows it
         assert added.returncode == 0, added.stdout + added.stderr
         assert added.stdout.startswith("r10  added (pid ") and "the router knew it" in added.stdout
+        wait_for("r10 in the roster", lambda: _in_roster(dep, mission_id, "r10"), 30)
+        _add_task(dep, mission_id, SURVEY)
         time.sleep(2.0)  # the fleet's pauses before the router restart
         before = dict(watch.longest)
         t11 = time.time()
@@ -419,7 +444,8 @@ def test_robot_add_joins_a_running_mission(dep: Deployment) -> None:
         )
         assert added.returncode == 0, added.stdout + added.stderr
         assert "router restarted to admit it" in added.stdout, added.stdout
-        assert f"joins mission {mission_id}" in added.stdout, added.stdout
+        wait_for("r11 in the roster", lambda: _in_roster(dep, mission_id, "r11"), 30)
+        _add_task(dep, mission_id, LIFT)
         wait_for("r11's first state", lambda: "r11" in watch.first_state, 30)
         time.sleep(3.0)
     finally:
@@ -451,30 +477,12 @@ def test_robot_add_joins_a_running_mission(dep: Deployment) -> None:
     robots = _robots(dep)
     for rid in ("r10", "r11"):
         assert robots[rid]["alive"] and robots[rid]["state"] == "active", robots[rid]
+        assert robots[rid]["mission"] == mission_id, robots[rid]
     assert robots["r11"]["capabilities"] == ["lift", "push"]
     state = json.loads((dep.data / "launcher.json").read_text())["services"]
     assert state["r11"]["state"] == "running" and state["r11"]["restart"] == "no"
     assert state["router"]["restarts"] == 1
     assert (dep.data / "logs" / "r11.log").exists()
-
-    def in_roster() -> bool:
-        m = dep.get(f"/api/v1/missions/{mission_id}")
-        return {"r10", "r11"} <= set(m["team"])
-
-    wait_for("r10 and r11 in the roster", in_roster, 30)
-    # Work only the newcomers can do: a survey needing sense and heavy (r10 alone has both)
-    # and a lift (r11 alone lifts).
-    survey = {"id": "survey_j", "kind": "find", "reqcap": ["sense", "heavy"], "reqno": 1}
-    survey |= {"location": [60, 40], "work": 4}
-    lift = {"id": "lift_j", "kind": "push", "reqcap": ["lift"], "reqno": 1}
-    lift |= {"location": [40, 60], "work": 4}
-    r = httpx.post(
-        f"{dep.api}/api/v1/missions/{mission_id}/tasks",
-        json={"tasks": [survey, lift]},
-        headers=dep.auth,
-        timeout=10,
-    )
-    assert r.status_code == 202, r.text
 
     def done() -> dict[str, Any] | None:
         m = dep.get(f"/api/v1/missions/{mission_id}")
