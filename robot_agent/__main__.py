@@ -4,6 +4,8 @@ Every flag can also come from the environment: MRCF_ROBOT_ID, MRCF_ROBOT_CAPABIL
 (comma-separated), MRCF_ROBOT_SPEED (world units per step, > 0), MRCF_ROBOT_START ("x,y").
 Fabric and timing settings: MRCF_ZENOH_ENDPOINT, MRCF_ZENOH_MODE, MRCF_DATA_DIR (see
 services/protocol/config.py). The tick comes with the mission (the commander's MRCF_TICK_S).
+MRCF_AGENT_PROFILE=DIR runs the agent under cProfile and writes DIR/<id>.prof when it
+stops (`mrcf bench deploy profile` reads them).
 """
 
 from __future__ import annotations
@@ -52,7 +54,18 @@ def main(argv: list[str] | None = None) -> int:
     agent = Agent(spec, DeploymentSettings())
     install_signal_handlers(agent)
     print(f"robot agent {spec.id} {sorted(spec.capabilities)} up", flush=True)
-    agent.serve()
+    profile_dir = os.environ.get("MRCF_AGENT_PROFILE")
+    if not profile_dir:
+        agent.serve()
+        return 0
+    import cProfile
+
+    profiler = cProfile.Profile()
+    try:
+        profiler.runcall(agent.serve)
+    finally:
+        os.makedirs(profile_dir, exist_ok=True)
+        profiler.dump_stats(os.path.join(profile_dir, f"{spec.id}.prof"))
     return 0
 
 

@@ -235,7 +235,7 @@ class Agent:
                 if run is None or run.start_at is None:
                     for _ in coord_inbox.drain():
                         pass  # not started: nothing to coordinate yet
-                    self.stop.wait(0.05)
+                    self._idle(0.05)
                     continue
                 self._tick(run, coord_inbox, pubs, online)
         finally:
@@ -246,6 +246,10 @@ class Agent:
             token.undeclare()
             pubs.close()
             session.close()
+
+    def _idle(self, seconds: float) -> None:
+        """Wait (a stop ends it early); the one place the loop sleeps."""
+        self.stop.wait(seconds)
 
     def _announce(self, pubs: Publishers) -> None:
         self._last_announce = time.time()
@@ -402,7 +406,7 @@ class Agent:
             self._hold(run, step, stood_still)
         if step <= run.last_step:
             due = run.start_at + (run.last_step + 1) * tick
-            self.stop.wait(max(0.0, min(due - time.time(), 0.05)))
+            self._idle(max(0.0, min(due - time.time(), 0.05)))
             return
         lateness = now - (run.start_at + step * tick)
         if step >= 0:
@@ -450,7 +454,7 @@ class Agent:
         if run.core.retired:  # out of the mission: it only says so
             run.last_step = step
             if step % self._state_every == 0:
-                pubs.put(keys.state(self.spec.id), encode(self._state(run, [], step)))
+                self._publish_state(pubs, run, [], step)
             return
         retiring = run.core.retiring
         out = run.core.step(step, inbox)
@@ -471,7 +475,10 @@ class Agent:
         changed = (run.core.role.value if run.core.role else None, run.core.task)
         if changed != self._last_state or step % self._state_every == 0:
             self._last_state = changed
-            pubs.put(keys.state(self.spec.id), encode(self._state(run, out.messages, step)))
+            self._publish_state(pubs, run, out.messages, step)
+
+    def _publish_state(self, pubs: Publishers, run: _Run, sent: list[Message], step: int) -> None:
+        pubs.put(keys.state(self.spec.id), encode(self._state(run, sent, step)))
 
     def _publish_effort(self, pubs: Publishers, run: _Run, step: int, task: str | None) -> None:
         pubs.put(

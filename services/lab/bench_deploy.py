@@ -13,6 +13,8 @@
   half a tick late or a step is skipped); beside it each agent's CPU time per tick (its
   process's user + system time, all threads, from /proc, over the run after its first
   quarter) and each agent's resident memory at the end.
+- `cost`: an agent's CPU per tick on construction-9 beside the simulator's per robot-step,
+  and a cProfile of the loop's stages (services/lab/bench_agent.py).
 - A deployment that cannot start (an agent that never came up or never acknowledged)
   is one line on stderr and exit 1, no traceback.
 
@@ -319,6 +321,12 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--tick", type=float, default=0.1)
     t.add_argument("--seconds", type=float, default=40.0)
     t.add_argument("--strategy", choices=STRATEGIES, default=DEFAULT_STRATEGY)
+    c = sub.add_parser("cost", help="an agent's CPU per tick and its stages, beside the core")
+    c.add_argument("--mission", default=str(ROOT / "missions" / "construction-9.json"))
+    c.add_argument("--strategy", choices=STRATEGIES, default=DEFAULT_STRATEGY)
+    c.add_argument("--tick", type=float, default=0.1)
+    c.add_argument("--skip", type=float, default=2.0, help="seconds left out at the start")
+    c.add_argument("--no-profile", action="store_true", help="only the plain run")
     sub.add_parser("auth", help="what a stranger and a misbehaving robot get on the fabric")
     for cmd in (lat, t):
         cmd.add_argument(
@@ -332,7 +340,13 @@ def main(argv: list[str] | None = None) -> int:
 
         return bench_auth.main()
     try:
-        if args.what == "speed":
+        if args.what == "cost":
+            from services.lab.bench_agent import bench_cost
+
+            result = bench_cost(
+                Path(args.mission), args.strategy, args.tick, args.skip, profile=not args.no_profile
+            )
+        elif args.what == "speed":
             result = bench_speed(Path(args.mission), args.tick, args.seed, args.strategy)
         elif args.what == "latency":
             result = bench_latency(args.messages, args.rate, args.auth)
