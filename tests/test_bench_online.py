@@ -134,6 +134,10 @@ def test_every_system_runs_a_small_stream_to_completion() -> None:
         assert all(f >= 1 for f in r["flows"])
 
 
+def test_the_same_seed_gives_the_same_numbers() -> None:
+    assert run_stream(1, 10.0, 60, (0.3,)) == run_stream(1, 10.0, 60, (0.3,))
+
+
 def test_bench_online_writes_its_files(tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "services.devtools.cli", "bench", "online", "--out"]
     args = ["--seeds", "1", "--rates", "6", "--loss", "0.3", "--duration", "60"]
