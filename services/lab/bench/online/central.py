@@ -21,8 +21,8 @@ Rules:
   Travel is `world.travel_steps`.
 - Execution: each robot drives to the first task of its route and waits at its site;
   the coalition works when all of it is there and the hard dependencies are achieved. The
-  routes follow one order of the plan's starts, so nobody waits on a robot that waits on
-  it.
+  routes follow one global order (the planning order, running tasks first), so nobody
+  waits on a robot that waits on it.
 """
 
 from __future__ import annotations
@@ -34,9 +34,8 @@ from dataclasses import dataclass
 
 from robot_agent.core.model import RobotSpec, Task
 from services.lab.bench.online.streams import Stream
-from services.lab.bench.online.world import World, travel_steps
+from services.lab.bench.online.world import Executed, World, travel_steps
 from services.protocol.physics import Point
-from services.protocol.trace import Event
 
 
 @dataclass(frozen=True)
@@ -148,17 +147,6 @@ def _list_schedule(
     for t in left:  # unstaffable now: planned at infinity (re-planned at the next event)
         ends[t.id] = 10**9
     return Plan(routes, coalitions, ends, name, tuple(order))
-
-
-@dataclass
-class Executed:
-    """What a yardstick did: its log (trace vocabulary), the step each task was achieved,
-    the steps run, the messages it sent."""
-
-    log: list[Event]
-    achieved_at: dict[str, int]
-    steps: int
-    messages: int
 
 
 def run_central(stream: Stream, max_steps: int) -> Executed:

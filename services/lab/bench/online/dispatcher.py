@@ -33,9 +33,8 @@ import random
 from dataclasses import dataclass, field
 
 from robot_agent.core.model import RobotSpec
-from services.lab.bench.online.central import Executed
 from services.lab.bench.online.streams import Stream
-from services.lab.bench.online.world import World, travel_steps
+from services.lab.bench.online.world import Executed, World, travel_steps
 
 WINDOW = 20  # steps: Open-RMF's 2 s bidding window at the 0.1 s tick
 RESEND = 10  # steps: an unacknowledged award (or report) is sent again every 1 s

@@ -18,11 +18,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 
 from robot_agent.core.model import RobotSpec, Task
 from services.lab.bench.online.streams import Stream
 from services.protocol.physics import Point, reached, step_toward, tally_work
 from services.protocol.trace import Event
+
+
+@dataclass
+class Executed:
+    """What a yardstick did: its log (trace vocabulary), the step each task was achieved,
+    the steps run, the messages it sent."""
+
+    log: list[Event]
+    achieved_at: dict[str, int]
+    steps: int
+    messages: int
 
 
 class World:
