@@ -37,6 +37,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_bench_domains": (UNIT, False),
     "test_bench_mission": (UNIT, False),
     "test_bench_missions": (INTEGRATION, False),  # runs mrcf bench mission
+    "test_bench_online": (INTEGRATION, False),  # runs mrcf bench online, small
     "test_bench_mrta_solvers": (UNIT, False),
     "test_bench_planner": (UNIT, False),
     "test_bench_readers": (UNIT, False),
@@ -71,6 +72,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_team_changes": (UNIT, False),
     "test_launcher_follow": (UNIT, False),
     "test_e2e_revisions": (INTEGRATION, True),
+    "test_robot_add": (INTEGRATION, True),
     "test_large_team": (UNIT, False),
     "test_launcher": (INTEGRATION, True),
     "test_layers": (INTEGRATION, False),  # runs lint-imports

@@ -326,7 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="benchmarks that print their numbers")
     bsub = b.add_subparsers(dest="bench", required=True)
     # `mrcf bench deploy ...` is handed whole to services.lab.bench_deploy (see main).
-    bsub.add_parser("deploy", help="deployment benchmarks: speed | latency | ticks | cost | auth", add_help=False)
+    bsub.add_parser(
+        "deploy", help="deployment benchmarks: speed | latency | ticks | cost | auth", add_help=False
+    )
     from services.lab.bench.commands import add_parsers as add_quality_parsers
 
     add_quality_parsers(bsub)
