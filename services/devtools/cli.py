@@ -327,7 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     bsub = b.add_subparsers(dest="bench", required=True)
     # `mrcf bench deploy ...` is handed whole to services.lab.bench_deploy (see main).
     bsub.add_parser(
-        "deploy", help="deployment benchmarks: speed | latency | ticks | cost | auth", add_help=False
+        "deploy", help="deployment benchmarks: speed, latency, ticks, cost, auth", add_help=False
     )
     from services.lab.bench.commands import add_parsers as add_quality_parsers
 
