@@ -205,6 +205,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             data_dir=Path(args.data_dir),
             tick=args.tick,
             token=args.token,
+            profiles=tuple(args.profile),
         )
     except ValueError as exc:
         print(f"mrcf up: {exc}", file=sys.stderr)
@@ -268,6 +269,13 @@ def _add_up(sub: Any) -> None:
     u.add_argument("--data-dir", default=default_data_dir(), help="default ./data")
     u.add_argument("--tick", type=float, help="coordination tick in seconds (MRCF_TICK_S)")
     u.add_argument("--token", help="API token (default: MRCF_API_TOKEN, else a generated one)")
+    u.add_argument(
+        "--profile",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="also run compose.yaml's services of this profile (join: the joiner r10)",
+    )
     u.add_argument("--compose", help=argparse.SUPPRESS)
     u.add_argument("--health-timeout", type=positive_seconds, default=60.0, help=argparse.SUPPRESS)
     u.add_argument("--robots-timeout", type=positive_seconds, default=60.0, help=argparse.SUPPRESS)
