@@ -19,11 +19,6 @@ from services.lab.bench.online.dispatcher import run_dispatcher
 from services.lab.bench.online.run import KEYS, run_stream
 from services.lab.bench.online.streams import DEADLINE_SHARE, Stream, generate_stream
 from services.protocol.trace import Event
-from tests import conftest
-
-# Until tests/conftest.py lists this module in KINDS (see docs/online.md), register it
-# here so that collecting it does not fail the whole suite; it runs a program.
-conftest.KINDS.setdefault("test_bench_online", (conftest.INTEGRATION, False))
 
 ROOT = Path(__file__).resolve().parents[1]
 
