@@ -442,7 +442,9 @@ def clustered_mission(tasks: int = 40, seed: int = 3) -> dict[str, Any]:
     """`tasks` tasks (push, for any of construction-9's robots) in layers of 5, each layer's
     sites in one tight cluster of the 100 x 100 world (a square's label would cover its
     neighbours'), hard dependencies on the layer before, some soft ones; no team (the live
-    robots). t00 has deadline 0: it is late from the first step on."""
+    robots). t00 has deadline 0: it is late from the first step on. The work makes it run
+    for minutes: it must still run when the test ends (it is aborted), or the queued one
+    would take its place."""
     rng = random.Random(seed)
     centres = [(15 + 23 * (i % 4), 25 + 45 * (i // 4)) for i in range(8)]
     out: list[dict[str, Any]] = []
@@ -456,7 +458,7 @@ def clustered_mission(tasks: int = 40, seed: int = 3) -> dict[str, Any]:
         soft = [rng.choice(rest)] if rest and rng.random() < 0.3 else []
         task: dict[str, Any] = {
             "id": f"t{j:02d}", "kind": "push", "reqcap": ["push"], "reqno": rng.choice([1, 2]),
-            "location": [cx + dx, cy + dy], "work": rng.randint(2, 4),
+            "location": [cx + dx, cy + dy], "work": rng.randint(30, 60),
             "hard_deps": hard, "soft_deps": soft,
         }  # fmt: skip
         if j == 0:
@@ -472,6 +474,11 @@ BOXES = """(selector) => [...document.querySelectorAll(selector)].map((el) => {
           x1: b.right, y1: b.bottom};
 }).filter((b) => b.x1 - b.x0 > 0 && b.y1 - b.y0 > 0)"""
 TOLERANCE_PX = 0.5
+LABEL_STATE = """() => [...document.querySelectorAll('#map .task text.label')].slice(0, 3).map(
+  (el) => ({x: el.getAttribute('x'), y: el.getAttribute('y'), cls: el.getAttribute('class'),
+            font: el.getAttribute('font-size'), len: el.getComputedTextLength(),
+            box: el.getBoundingClientRect().toJSON(),
+            viewBox: el.ownerSVGElement.getAttribute('viewBox')}))"""
 
 
 def overlapping(boxes: list[dict[str, Any]]) -> list[tuple[str, str]]:
@@ -544,7 +551,11 @@ def test_dashboard_dag_layout_map_labels_and_queue(deployment: Deployment, tmp_p
             assert not bad, f"overlapping map labels: {bad}"
             tasks_shown = [b for b in labels if b["id"].startswith("t")]
             shown_tasks = len(tasks_shown)
-            assert shown_tasks >= 36, f"only {shown_tasks} of 40 task labels placed"
+            if shown_tasks < 36:
+                page.screenshot(path=str(tmp_path / "dashboard-labels-missing.png"))
+            assert shown_tasks >= 36, f"only {shown_tasks} of 40 task labels placed: " + json.dumps(
+                page.evaluate(LABEL_STATE)
+            )
             assert len(labels) - shown_tasks >= 5, "robot labels missing"
 
         # The queue: both queued missions with their positions; the first leaves, the
@@ -567,6 +578,8 @@ def test_dashboard_dag_layout_map_labels_and_queue(deployment: Deployment, tmp_p
         expect(page.locator('#dag .node.late[data-task="t00"]')).to_have_count(1, timeout=20_000)
         expect(page.locator('#map .task.late[data-task="t00"]')).to_have_count(1)
         expect(page.get_by_test_id("mission-facts")).to_contain_text("late")
+        expect(page.get_by_test_id("mission-name")).to_have_text("clustered-40")
+        expect(page.get_by_test_id("mission-state")).to_have_text("running")
         page.screenshot(path=str(tmp_path / "dashboard-clustered-40.png"))
         print(f"\nclustered-40: {shown_tasks} of 40 task labels placed; screenshot in {tmp_path}")
         for mid in (queued[1]["id"], first["id"]):
