@@ -16,7 +16,7 @@ import { s, setAttr, setText, toggleClass } from './dom.js';
 
 const NODE_W = 112;
 const NODE_H = 36;
-const GRAPH = { rankdir: 'LR', nodesep: 14, edgesep: 8, ranksep: 44, marginx: 4, marginy: 4 };
+const GRAPH = { rankdir: 'LR', nodesep: 12, edgesep: 4, ranksep: 40, marginx: 4, marginy: 4 };
 
 /** The layout library, vendored (undefined if its script did not load). */
 function library() {
