@@ -70,6 +70,7 @@ from robot_agent.core.tables import MissionTables
 from robot_agent.drop import DropLayer
 from robot_agent.executor import KinematicExecutor
 from robot_agent.hearing import RegionHearing
+from robot_agent.stages import StageClock
 from services.protocol import keys
 from services.protocol.config import DeploymentSettings
 from services.protocol.fabric import ChannelInbox, Publishers, connected, open_session
@@ -99,6 +100,10 @@ ANNOUNCE_EVERY_S = 2.0
 # A hold ends on a world state at least this long after the robot could act again: the
 # world's confirmation of a death (presence.CONFIRM_S) and a tick or so of its loop.
 HOLD_SETTLE_S = CONFIRM_S + 0.3
+# Between ticks the loop sleeps to the next tick boundary, at most this long: queries and
+# the control plane are served on waking (so within a tick at the default 0.1 s), and
+# every wake-up costs CPU (docs/agent-cost.md).
+MAX_IDLE_S = 0.25
 
 
 @dataclass
@@ -192,6 +197,7 @@ class Agent:
         self._last_announce = 0.0
         self._state_every = 3  # RobotState every 3rd tick, and whenever role or task change
         self._last_state: tuple[str | None, str | None] | None = None
+        self.clock = StageClock.from_env()  # CPU by stage, for `mrcf bench deploy cost`
 
     # ------------------------------------------------------------------ plumbing
 
@@ -214,9 +220,12 @@ class Agent:
             inbox.subscribe_liveliness(keys.ALIVE_ALL, history=True)
             self._announce(pubs)
             while not self.stop.is_set():
+                self.clock.mark("distribution queries (mission intake)")
                 self._handle_queries()
+                self.clock.mark("control plane in (world state, fault rules, liveliness)")
                 for item in inbox.drain():
                     self._handle_control_plane(item.key, item.payload, item.deleted)
+                self.clock.mark("presence and connectivity")
                 online = connected(session)
                 changes = self.presence.poll(time.monotonic(), online)
                 run = self.run
@@ -229,6 +238,7 @@ class Agent:
                     if run.hearing is not None:
                         run.hearing.update(run.core, run.last_step, coord_inbox)
                     subscribed_mission = run.package.mission_id
+                self.clock.mark("announce and delayed sends")
                 if time.time() - self._last_announce >= ANNOUNCE_EVERY_S:
                     self._announce(pubs)
                 self._flush_delayed(pubs)
@@ -237,8 +247,10 @@ class Agent:
                         pass  # not started: nothing to coordinate yet
                     self._idle(0.05)
                     continue
+                self.clock.mark("tick bookkeeping")
                 self._tick(run, coord_inbox, pubs, online)
         finally:
+            self.clock.write(self.spec.id, self.counters.ticks)
             coord_inbox.close()
             inbox.close()
             for q in self._queryables.values():
@@ -249,6 +261,7 @@ class Agent:
 
     def _idle(self, seconds: float) -> None:
         """Wait (a stop ends it early); the one place the loop sleeps."""
+        self.clock.mark("idle (waking up)")
         self.stop.wait(seconds)
 
     def _announce(self, pubs: Publishers) -> None:
@@ -406,7 +419,7 @@ class Agent:
             self._hold(run, step, stood_still)
         if step <= run.last_step:
             due = run.start_at + (run.last_step + 1) * tick
-            self._idle(max(0.0, min(due - time.time(), 0.05)))
+            self._idle(max(0.0, min(due - time.time(), MAX_IDLE_S)))
             return
         lateness = now - (run.start_at + step * tick)
         if step >= 0:
@@ -441,7 +454,9 @@ class Agent:
             run.core.join(step)  # it listens first (its peers' roles, their progress)
         inbox.extend(PeerLost(r) for r in self.lost)
         self.lost.clear()
+        self.clock.mark("coordination in (receive, decode, drop layer)")
         inbox.extend(self._coordination_in(coord, run, now))
+        self.clock.mark("tick bookkeeping")
         if step < 0:
             run.last_step = step
             return
@@ -457,21 +472,28 @@ class Agent:
                 self._publish_state(pubs, run, [], step)
             return
         retiring = run.core.retiring
+        self.clock.mark("core step")
         out = run.core.step(step, inbox)
+        self.clock.mark("tick bookkeeping")
         run.last_step = step
         if run.core.retiring and not retiring:  # the trace says when it was told, and left
             self._record(pubs, run, [{"ev": "retire", "step": step, "robot": self.spec.id}])
         if run.core.retired:
             self._record(pubs, run, [{"ev": "retired", "step": step, "robot": self.spec.id}])
+        self.clock.mark("coordination out (encode, publish)")
         for msg in out.messages:
             self._send(pubs, run, msg, now)
+        self.clock.mark("region subscription updates")
         if run.hearing is not None:
             run.hearing.update(run.core, step, coord)
+        self.clock.mark("effort to the world")
         run.executor.apply(out.command)
         self._publish_effort(pubs, run, step, out.command.task)
+        self.clock.mark("trace writing (events)")
         if out.events:
             events = [core_event_record(self.spec.id, step, e) for e in out.events]
             self._record(pubs, run, events)
+        self.clock.mark("state publication")
         changed = (run.core.role.value if run.core.role else None, run.core.task)
         if changed != self._last_state or step % self._state_every == 0:
             self._last_state = changed

@@ -7,7 +7,9 @@ One mission (default construction-9, the plan strategy) runs twice on real proce
    over a window of the mission that leaves out its first `--skip` seconds (start-up and
    the first plans), divided by the ticks the agents took in that window; the main
    thread's share beside it (the rest is Zenoh's own threads); each agent's resident
-   memory at the end.
+   memory at the end; and the main thread's CPU by stage of the loop over the whole run
+   (`MRCF_AGENT_STAGES`, robot_agent/stages.py: the thread's own CPU clock between
+   marks, next to nothing added).
 2. Profiled (`MRCF_AGENT_PROFILE`, robot_agent/__main__.py): every agent under cProfile;
    the cumulative time of each stage of the loop (STAGES), summed over the agents and
    divided by their ticks. cProfile slows Python calls down, so read the stages as
@@ -105,11 +107,39 @@ def _cpu(procs: dict[str, psutil.Process]) -> dict[str, tuple[float, float]]:
     return out
 
 
+def stage_clocks(files: list[Path]) -> dict[str, Any]:
+    """The agents' StageClock files (robot_agent/stages.py): CPU ms per agent-tick by
+    stage over the whole run; the mission intake (once, before the start) per agent."""
+    totals: dict[str, float] = {}
+    ticks = 0
+    for f in files:
+        body = json.loads(f.read_text())
+        ticks += int(body["ticks"])
+        for stage, sec in body["seconds"].items():
+            totals[stage] = totals.get(stage, 0.0) + float(sec)
+    intake = totals.pop("distribution queries (mission intake)", 0.0)
+    per_tick = {k: round(1000 * v / max(ticks, 1), 4) for k, v in sorted(totals.items())}
+    return {
+        "agents": len(files),
+        "mission_intake_ms_per_agent": round(1000 * intake / max(len(files), 1), 1),
+        "main_thread_ms_per_agent_tick": round(sum(per_tick.values()), 4),
+        "stages_ms_per_agent_tick": per_tick,
+    }
+
+
 def deployed_run(
-    mission: dict[str, Any], tick: float, skip_s: float, profile_dir: Path | None
+    mission: dict[str, Any],
+    tick: float,
+    skip_s: float,
+    profile_dir: Path | None = None,
+    stages_dir: Path | None = None,
 ) -> dict[str, Any]:
     spec = parse_mission(mission).to_spec()
-    env = {"MRCF_AGENT_PROFILE": str(profile_dir)} if profile_dir is not None else None
+    env: dict[str, str] = {}
+    if profile_dir is not None:
+        env["MRCF_AGENT_PROFILE"] = str(profile_dir)
+    if stages_dir is not None:
+        env["MRCF_AGENT_STAGES"] = str(stages_dir)
     with tempfile.TemporaryDirectory() as tmp:
         bed = Testbed(Path(tmp), extra_env=env)
         try:
@@ -175,13 +205,15 @@ def bench_cost(
     mission["params"] = {**mission.get("params", {}), "strategy": strategy}
     out: dict[str, Any] = {"mission": mission.get("name"), "strategy": strategy, "tick_s": tick}
     out["sim"] = sim_cost(mission, strategy, seed)
-    out["deployed"] = deployed_run(mission, tick, skip_s, None)
+    with tempfile.TemporaryDirectory() as sdir:
+        out["deployed"] = deployed_run(mission, tick, skip_s, stages_dir=Path(sdir))
+        out["deployed"]["stage_clocks"] = stage_clocks(sorted(Path(sdir).glob("*.json")))
     cost = out["deployed"]["cpu_ms_per_agent_tick"]
     if cost is not None:
         out["agent_tick_over_sim_robot_step"] = round(cost / out["sim"]["cpu_ms_per_robot_step"], 2)
     if profile:
         with tempfile.TemporaryDirectory() as pdir:
-            run = deployed_run(mission, tick, 0.0, Path(pdir))
+            run = deployed_run(mission, tick, 0.0, profile_dir=Path(pdir))
             profiles = sorted(Path(pdir).glob("*.prof"))
             table = stage_table(profiles, run["all_ticks"])
         out["profiled"] = {"agents_profiled": len(profiles), **table}
