@@ -478,10 +478,6 @@ async function start() {
   }
   views.map = new MapView(byId('map'));
   views.dag = new DagView(byId('dag'));
-  views.dag.onResize = () => {
-    model.mark('dag');
-    schedule();
-  };
   views.tables = new Tables(
     byId('coalitions').querySelector('tbody'), byId('robots').querySelector('tbody'),
     byId('coalition-count'), byId('robot-count'));
