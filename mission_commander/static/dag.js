@@ -9,13 +9,15 @@
 // mission status's `late_tasks`) is outlined red with its deadline on it.
 //
 // The layout is computed once per mission version (tasks arrived or cancelled); the
-// drawing then scales to the panel (viewBox), and updates only touch classes, texts and
+// drawing then scales to the panel (viewBox), but never below MIN_SCALE: a bigger graph
+// is drawn at that scale and the panel scrolls. Updates only touch classes, texts and
 // bar widths.
 
 import { s, setAttr, setText, toggleClass } from './dom.js';
 
 const NODE_W = 112;
 const NODE_H = 36;
+const MIN_SCALE = 0.6; // node texts stay readable; beyond that the panel scrolls
 const GRAPH = { rankdir: 'LR', nodesep: 12, edgesep: 4, ranksep: 40, marginx: 4, marginy: 4 };
 
 /** The layout library, vendored (undefined if its script did not load). */
@@ -102,6 +104,27 @@ export class DagView {
     this.gEdges = s('g', { class: 'edges' });
     this.gNodes = s('g', { class: 'nodes' });
     svg.append(this.gEdges, this.gNodes);
+    this.extent = null; // the drawing's size in layout units
+    // The panel's size from a ResizeObserver (never read while drawing: that would force
+    // a layout of the page on every frame).
+    this.box = svg.parentNode;
+    this.avail = { w: 800, h: 400 };
+    if (typeof ResizeObserver !== 'undefined' && this.box) {
+      new ResizeObserver((entries) => {
+        for (const e of entries) this.avail = { w: e.contentRect.width, h: e.contentRect.height };
+        this.fit();
+      }).observe(this.box);
+    }
+  }
+
+  /** Fill the panel, or draw at MIN_SCALE and let the panel scroll. */
+  fit() {
+    const e = this.extent;
+    const fits = !e || Math.min(this.avail.w / e.w, this.avail.h / e.h) >= MIN_SCALE;
+    const width = fits ? '100%' : `${Math.ceil(e.w * MIN_SCALE)}px`;
+    const height = fits ? '100%' : `${Math.ceil(e.h * MIN_SCALE)}px`;
+    if (this.svg.style.width !== width) this.svg.style.width = width;
+    if (this.svg.style.height !== height) this.svg.style.height = height;
   }
 
   layout(model) {
@@ -111,6 +134,8 @@ export class DagView {
     this.edges = [];
     this.gEdges.replaceChildren();
     this.gNodes.replaceChildren();
+    this.extent = null;
+    this.fit();
     if (!def) return;
     const tasks = def.mission.tasks;
     if (!library()) {
@@ -123,6 +148,8 @@ export class DagView {
     }
     const { nodes, edges, width, height } = layoutGraph(tasks);
     this.svg.setAttribute('viewBox', `0 0 ${Math.ceil(width)} ${Math.ceil(height)}`);
+    this.extent = { w: width, h: height };
+    this.fit();
     for (const e of edges) {
       const path = s('path', { class: `edge ${e.kind}`, d: splinePath(e.points), 'data-edge': `${e.dep}>${e.task}` });
       this.gEdges.append(path);
