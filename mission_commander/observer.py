@@ -202,7 +202,10 @@ class FleetObserver:
         if u.kind in ("alive", "lost", "back") and u.robot is not None:
             self._robot_sent.pop(u.robot, None)  # goes out right away
             self._dirty_robots.add(u.robot)
-            if u.kind == "alive" and cur is not None:
+            if u.kind in ("alive", "back") and cur is not None:
+                # "back": a robot taken for dead whose agent started again. Its announce
+                # may have come first (while it was not alive yet), and an unchanged
+                # announce is no update: this is the join's last chance.
                 self._maybe_join(cur, u.robot)
             if cur is not None and u.robot in cur.team:
                 stream.log(cur.id, "robot_" + u.kind, {"robot": u.robot})
