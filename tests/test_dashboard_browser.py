@@ -409,11 +409,6 @@ def shipped(path: str, patterns: list[str]) -> bool:
     return False
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason='pyproject.toml\'s package-data lacks "static/vendor/*" (a change outside the'
-    " dashboard's files, asked for); once it is there this passes: drop this mark",
-)
 def test_page_files_ship_with_the_package() -> None:
     """Every file of the page is package data (a wheel, the compose image), vendor/ too."""
     patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
