@@ -1,5 +1,7 @@
 """The large-team protocol: targeted statuses with gossip, scoped broadcasts, bounded
-knowledge gossip, the simulator's routing index, and rumours that are not passed on."""
+knowledge gossip, the simulator's routing index, and rumours that are not passed on; and
+the plan strategy on it (a large plan team: statuses to plan peers, broadcasts scoped to
+the plan, deaths told by `PeerLost`)."""
 
 from __future__ import annotations
 
@@ -20,16 +22,20 @@ from robot_agent.core.messages import (
     Message,
     Observation,
     Offer,
+    PeerLost,
     Status,
     Terminate,
     Warning,
 )
 from robot_agent.core.model import RobotSpec, Task
 from robot_agent.core.neighbourhood import IDLE_REACH, NEAR_REDRAW
+from robot_agent.core.plan.follow import TeamPlanner
 from robot_agent.core.regions import Regions
 from robot_agent.core.robot import SCOPED_BROADCASTS, RobotCore
+from robot_agent.core.strategy import planner_factory
 from robot_agent.core.tables import MissionTables
 from robot_agent.sim.runner import SimConfig, Simulation, run_sim
+from services.lab.bench.scale import dense_side
 from services.lab.bench_deploy import generated_mission
 from services.lab.validator import validate
 from services.protocol.mission import parse_mission
@@ -363,3 +369,117 @@ def test_a_deployed_robot_hears_a_region_of_every_broadcast_its_core_wants() -> 
                         checked += 1
     assert checked > 1000  # not vacuous: many broadcasts were wanted
     assert len(regions.grid.cells) > 9
+
+
+# --- the plan strategy on the large-team protocol (`RobotCore.plan_scoped`) ----------
+
+
+def _spec(robots: int, seed: int = 1):  # type: ignore[no-untyped-def]
+    return parse_mission(
+        generated_mission(robots, 5 * robots, seed, side=dense_side(robots))
+    ).to_spec()
+
+
+def _sim(robots: int, seed: int = 1, **cfg: object) -> Simulation:
+    spec = _spec(robots, seed)
+    config = SimConfig(seed=seed, record_trace=True, **cfg)  # type: ignore[arg-type]
+    return Simulation(spec, config, planner=planner_factory("plan", spec.team, spec.tasks))
+
+
+def test_only_a_large_plan_team_is_plan_scoped() -> None:
+    assert not any(c.plan_scoped for c in _sim(9).cores.values())
+    cores = _sim(12).cores.values()
+    assert all(c.plan_scoped and not c.large_team and c.hood is None for c in cores)
+
+
+def test_a_large_plan_robot_sends_directed_statuses_to_its_plan_peers() -> None:
+    sim = _sim(20)
+    core = sim.cores["r1"]
+    planner = core.planner
+    assert isinstance(planner, TeamPlanner)
+    out = core.step(0, [Observation(core.position, None, 0, False, True)]).messages
+    dsts = {m.dst for m in out if isinstance(m, Status)}
+    assert None not in dsts and "r1" not in dsts
+    peers = set(planner.status_peers(core)) - {"r1"}
+    assert peers <= dsts
+    assert len(dsts) <= len(peers) + core.params.status_fanout + len(core.team) // 10
+
+
+def test_a_large_plan_robot_takes_in_offers_only_for_its_planned_tasks() -> None:
+    sim = _sim(20)
+    core = sim.cores["r1"]
+    planner = core.planner
+    assert isinstance(planner, TeamPlanner)
+    planned = planner.interest(core)
+    assert planned is not None and len(planned) == 1
+    (mine,) = planned
+    other = next(t for t in sorted(core.tasks) if t not in planner.mine)
+    assert core.wants(Offer("r2", mine, 5))
+    assert not core.wants(Offer("r2", other, 5))
+    assert mine in core.involved()
+
+
+def test_a_kill_is_told_by_peer_lost_and_the_survivors_repair() -> None:
+    sim = _sim(12, kills=(("r3", 10),), lease=4)
+    for _ in range(16):
+        sim.step()
+    for rid, core in sim.cores.items():
+        if rid == "r3":
+            continue
+        assert "r3" in core.lost
+        planner = core.planner or core.fallen_planner
+        assert isinstance(planner, TeamPlanner)
+        assert "r3" in planner.gone
+
+
+def test_a_peer_lost_makes_the_planner_count_the_robot_gone() -> None:
+    core = _sim(12).cores["r1"]
+    planner = core.planner
+    assert isinstance(planner, TeamPlanner)
+    core.step(0, [Observation(core.position, None, 0, False, True), PeerLost("r4")])
+    assert planner.gone == frozenset({"r4"})
+
+
+def test_a_fallen_back_plan_robot_runs_the_large_team_protocol() -> None:
+    core = _sim(20).cores["r1"]
+    planner = core.planner
+    assert isinstance(planner, TeamPlanner)
+    planner._fall_back(core, "test")
+    core.step(0, [Observation(core.position, None, 0, False, True)])
+    assert core.planner is None and core.fallen_planner is planner
+    assert core.large_team and core.scoped and not core.plan_scoped
+
+
+def test_a_30_robot_plan_team_completes_under_loss_and_a_kill_valid() -> None:
+    spec = _spec(30)
+    cfg = SimConfig(seed=1, loss=0.3, kills=(("r1", 40),), max_steps=4000)
+    res = run_sim(spec, cfg, planner=planner_factory("plan", spec.team, spec.tasks))
+    assert res.completed
+    assert validate(spec, res.trace) == []
+
+
+def _deliveries_per_robot_step(robots: int) -> float:
+    sim = _sim(robots)
+    for _ in range(60):
+        sim.step()
+    return sim.result().delivered / (60 * robots)
+
+
+def test_deliveries_per_robot_step_are_bounded_at_constant_density() -> None:
+    small, large = _deliveries_per_robot_step(10), _deliveries_per_robot_step(40)
+    assert large <= 1.5 * small
+    assert small < 9  # a Status broadcast to 10 robots alone would be 9
+
+
+def test_a_large_plan_team_run_is_deterministic() -> None:
+    spec = _spec(20, seed=5)
+
+    def digest() -> str:
+        res = run_sim(
+            spec,
+            SimConfig(seed=5, loss=0.3, kills=(("r2", 30),), max_steps=4000),
+            planner=planner_factory("plan", spec.team, spec.tasks),
+        )
+        return hashlib.sha256(json.dumps(res.trace, sort_keys=True).encode()).hexdigest()
+
+    assert digest() == digest()

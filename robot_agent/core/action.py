@@ -15,7 +15,8 @@ Rules:
 - With a grid (`spatial.py`: any mission of more than GRID_MIN_TASKS tasks, and any large
   team's), the search visits the ready capable tasks outwards and stops at the first
   group of cells that cannot hold a cheaper task: the same choice as ranking them all
-  (the construction cost is never below the travel time).
+  (the construction cost is never below the travel time). A large plan team's robot
+  ranks only the tasks its planner may cost finitely (`Planner.interest`).
 """
 
 from __future__ import annotations
@@ -52,6 +53,10 @@ def best_candidate(core: RobotCore) -> Candidate | None:
     """`select(candidates(core))`, without ranking every task of a large mission."""
     grid = core.grid
     if grid is None:
+        shortlist = _shortlist(core)
+        if shortlist is not None:
+            found = (candidate(core, core.tasks[t], free_allowed(core)) for t in shortlist)
+            return select(c for c in found if c is not None)
         return select(candidates(core))
     if not free_allowed(core):
         # Only awards and joins are possible: they are among the awards and the
@@ -76,6 +81,20 @@ def best_candidate(core: RobotCore) -> Candidate | None:
                 if best_key is None or k < best_key:
                     best, best_key = c, k
     return best
+
+
+def _shortlist(core: RobotCore) -> list[str] | None:
+    """A large plan team's candidates: the capable tasks its planner may cost finitely
+    (`Planner.interest`, the others cost `math.inf`), sorted; None: every capable task."""
+    if not core.plan_scoped:
+        return None
+    planned = core._planned()
+    if planned is None:
+        return None
+    ids = set(planned) | set(core.awards)
+    if core.task is not None:
+        ids.add(core.task)
+    return sorted(ids & core.capable_ids)
 
 
 def free_allowed(core: RobotCore) -> bool:

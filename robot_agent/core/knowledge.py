@@ -127,7 +127,7 @@ def learn_started(core: RobotCore, task_id: str) -> None:
         return
     if task_id not in core.started:
         core.started.add(task_id)
-        if core.scoped:
+        if core.scoped or core.plan_scoped:
             core.gossip_started.add(task_id)
         else:
             core.started_snap = frozenset(core.started)
@@ -147,6 +147,8 @@ def learn_achieved(core: RobotCore, task_id: str, via: str) -> None:
                 core.started.add(task_id)
                 core.gossip_started.add(task_id)
             return
+    elif core.plan_scoped:
+        core.gossip_achieved.add(task_id)
     else:
         core.achieved_snap = frozenset(core.achieved)
     if core.grid is not None:
@@ -154,7 +156,7 @@ def learn_achieved(core: RobotCore, task_id: str, via: str) -> None:
             grid_changed(core, core.tasks[task_id])
         unblock(core, task_id)
     learn_started(core, task_id)
-    if via == "rebroadcast" and not core.scoped:  # scoped: gossip is the normal way
+    if via == "rebroadcast" and not (core.scoped or core.plan_scoped):  # gossip: normal
         core.fx.warn("missed_update", task_id, "completion learned from a re-broadcast")
     core.views.pop(task_id, None)
     core.awards.pop(task_id, None)
@@ -187,8 +189,10 @@ def on_observation(core: RobotCore, obs: Observation) -> None:
     if obs.at_site is None or obs.at_site != core.task:
         return
     task_id = obs.at_site
-    if obs.progress > core.progress.get(task_id, 0):
+    was = core.progress.get(task_id, 0)
+    if obs.progress > was:
         core.progress[task_id] = obs.progress
+        core.progress_heard += obs.progress - was
     if obs.progress > 0:
         learn_started(core, task_id)
     if obs.achieved:
@@ -305,6 +309,7 @@ def on_peer_lost(core: RobotCore, m: PeerLost) -> None:
     if robot == core.id:
         return
     core.robots_last.pop(robot, None)
+    core.lost.add(robot)
     duty = core.duty
     if duty is not None:
         core.driver(duty).peer_lost(core, duty, robot)

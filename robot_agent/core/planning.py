@@ -5,6 +5,11 @@ Rules:
   read the core only through `CoreView`: the robot's own state, its knowledge of the
   tasks and of its peers (their Status, kept only when a planner runs). They never
   change it, and never see the core's internals (`docs/design.md`, "Core").
+- (*) A planner may offer `status_peers(core)` (robots that need this robot's Status
+  every step) and `interest(core)` (the tasks it may cost finitely, whose broadcasts it
+  takes in; None for all): its large team then runs without a Status from everyone
+  (`RobotCore.plan_scoped`), reading liveness from `lost` (the driver's `PeerLost`) and
+  `unhealthy`, and peers' state only from the Statuses heard in the last steps.
 - A cost of `math.inf` means "not mine": the task is then neither a candidate nor bid
   for. A planner must be deterministic.
 """
@@ -68,6 +73,16 @@ class CoreView(Protocol):
     def peer_role(self) -> Mapping[str, str | None]: ...
     @property
     def peer_healthy(self) -> Mapping[str, bool]: ...
+    @property
+    def plan_scoped(self) -> bool: ...
+    @property
+    def lost(self) -> AbstractSet[str]: ...
+    @property
+    def unhealthy(self) -> AbstractSet[str]: ...
+    @property
+    def progress_heard(self) -> int: ...
+    @property
+    def motion_heard(self) -> int: ...
 
 
 class Planner(Protocol):

@@ -14,12 +14,17 @@ Rules (the paper's framework, `docs/design.md` "Core"; mrcf's decisions are mark
   4 leader_silent, 5 member_silent / terminated, 6 auctioneer_silent / award_unclaimed,
   7 malfunction.
 - (*) The large-team protocol, for teams of more than `CoreParams.broadcast_team`
-  robots run without a planner (a planner needs everyone's Status): deliveries per robot
-  and step stay constant as the team grows, where the paper's broadcasts grow with it.
-  Status goes to a few robots (`status.py`); task broadcasts are taken in only within
-  the robot's neighbourhood (`neighbourhood.py`); a Status gossips a bounded part of the
-  robot's knowledge (`gossip.py`). Missing knowledge is what lost messages cause anyway:
-  precaution 1 corrects a robot that offers a task done.
+  robots: deliveries per robot and step stay constant as the team grows, where the
+  paper's broadcasts grow with it. Status goes to a few robots (`status.py`); task
+  broadcasts are taken in only within the robot's neighbourhood (`neighbourhood.py`); a
+  Status gossips a bounded part of the robot's knowledge (`gossip.py`). Missing
+  knowledge is what lost messages cause anyway: precaution 1 corrects a robot that
+  offers a task done. A team run by the plan strategy (`plan_scoped`) scopes by its plan
+  instead of by distance: Status to the coalition and plan peers (`Planner.status_peers`)
+  plus the gossip, task broadcasts for the tasks it is involved in or planned for next
+  (`Planner.interest`) and every completion; deaths come from the driver's failure
+  detector (`PeerLost`), not silence. A robot whose planner fell back runs the distance
+  scoped protocol from then on (`_plan_given_up`).
 - Planners (`core/domains/`) read the core through `planning.CoreView` only.
 - Sets are always iterated sorted: the trace must not depend on the hash seed.
 """
@@ -98,6 +103,9 @@ _HANDLERS: dict[type, Callable[[RobotCore, Any], None]] = {
     Terminate: knowledge.on_terminate,
 }
 JOIN_LISTEN = 3  # steps a joining robot hears the team before it acts (a Status a step)
+# A large plan team forgets what a peer's Status said after this many steps unheard
+# (`RobotCore._forget_peers`).
+PEER_MEMORY = 5
 
 # A duty on a task the mission cancelled ends as it ends when nobody wants it.
 _CANCELLED = {
@@ -143,10 +151,25 @@ class RobotCore:
         self.cost_fn = cost_fn
         self.planner = planner
         # A large team (more than broadcast_team robots) runs the large-team protocol;
-        # a planner reads every peer's Status (positions, roles, liveness), so a team run
-        # by a planner keeps the broadcast protocol at any size.
+        # a team run by a planner without `status_peers` (the domain planners read every
+        # peer's Status: positions, roles, liveness) keeps the broadcast protocol.
         self.large_team = len(self.team) > self.params.broadcast_team and planner is None
-        # other robots' last known position, task, role, health (their Status; planner only)
+        # (*) A large plan team (`plan_scoped`) needs no Status from everyone either: who
+        # is alive comes from the driver's failure detector (`PeerLost`: `lost`) and the
+        # malfunctions heard of (`unhealthy`), a peer's progress from the Statuses of its
+        # plan peers (`Planner.status_peers`) and the gossip; task broadcasts are taken
+        # in only for the tasks it is involved in or planned for (`Planner.interest`),
+        # completions always (`wants`).
+        self.plan_scoped = (
+            len(self.team) > self.params.broadcast_team
+            and planner is not None
+            and hasattr(planner, "status_peers")
+        )
+        self.lost: set[str] = set()  # peers the driver's failure detector took for dead
+        self.unhealthy: set[str] = set()  # peers whose Status said they malfunction
+        self.fallen_planner: Planner | None = None  # `_plan_given_up`
+        # other robots' last known position, task, role, health (their Status; planner
+        # only; a large plan team's for PEER_MEMORY steps)
         self.positions: dict[str, tuple[float, float]] = {}
         self.peer_task: dict[str, str | None] = {}
         self.peer_role: dict[str, str | None] = {}
@@ -161,6 +184,8 @@ class RobotCore:
         self.started: set[str] = set()
         self.views: dict[str, TaskView] = {}
         self.progress: dict[str, int] = {}
+        self.progress_heard = 0  # the progress learnt so far, summed over the tasks
+        self.motion_heard = 0  # a large plan team: Statuses showing a peer moved
         # What my Status re-broadcasts: everything I know, or in a large team (scoped)
         # a bounded gossip of it (`gossip.py`), so a Status stays small.
         self.achieved_snap: frozenset[str] = frozenset()
@@ -289,8 +314,13 @@ class RobotCore:
     def step(self, now: int, inbox: Iterable[object]) -> Outbox:
         self.now = now
         self.fx.begin()
+        if self.plan_scoped and getattr(self.planner, "fallback", None) is not None:
+            self._plan_given_up()
         hood = self.hood
         scoped = hood is not None
+        if self.plan_scoped:
+            self._forget_peers()
+            scoped = not self.prefiltered
         if hood is not None:
             hood.update(self)
             if self.starts_matter:  # gossip of starts is all `relevant_facts` sorts
@@ -324,15 +354,59 @@ class RobotCore:
 
     def wants(self, msg: object) -> bool:
         """Whether this robot takes in `msg`: always, unless the team scopes task
-        broadcasts (`neighbourhood.py`). Directed messages and statuses always are."""
+        broadcasts (`neighbourhood.py`; a large plan team: the tasks it is involved in
+        or planned for, and every completion). Directed messages and statuses always are."""
+        if self.plan_scoped:
+            if type(msg) not in SCOPED_BROADCASTS or type(msg) is Achieved:
+                return True
+            if getattr(msg, "dst", None) is not None:
+                return True
+            t: str = getattr(msg, "task")  # noqa: B009 - every scoped type has one
+            if t == self.task or t in self.pending_bids or t in self.awards:
+                return True
+            planned = self._planned()
+            return planned is None or t in planned
         return self.hood is None or self.hood.wants(self, msg)
 
+    def _planned(self) -> frozenset[str] | None:
+        """A large plan team's planned tasks of interest (None: every task)."""
+        interest = getattr(self.planner, "interest", None)
+        return interest(self) if interest is not None else None
+
     def involved(self) -> set[str]:
-        """The tasks this robot takes every broadcast of: its own, bid for, awarded."""
+        """The tasks this robot takes every broadcast of: its own, bid for, awarded (and
+        in a large plan team, the ones it is planned for next)."""
         out = set(self.pending_bids) | set(self.awards)
         if self.task is not None:
             out.add(self.task)
+        if self.plan_scoped:
+            planned = self._planned()
+            if planned is not None:
+                out |= planned
         return out
+
+    def _plan_given_up(self) -> None:
+        """A large plan team's robot whose planner fell back (for good) runs the large
+        team protocol of a team without a planner from now on: the paper's cost, its
+        neighbourhood and hold-off. The planner is kept as `fallen_planner`."""
+        self.fallen_planner = self.planner
+        self.planner = None
+        self.plan_scoped = False
+        self.large_team = True
+        self._index(self.tables)
+
+    def _forget_peers(self) -> None:
+        """A large plan team keeps what it heard of a peer for PEER_MEMORY steps: what a
+        planner reads of its peers stays as small as the Statuses it hears."""
+        last = self.robots_last
+        old = self.now - PEER_MEMORY
+        stale = [r for r, s in last.items() if s < old]
+        for r in stale:
+            del last[r]
+            self.positions.pop(r, None)
+            self.peer_task.pop(r, None)
+            self.peer_role.pop(r, None)
+            self.peer_healthy.pop(r, None)
 
     def task_state(self, task_id: str) -> TaskState:
         return knowledge.task_state(self, task_id)
@@ -377,8 +451,11 @@ class RobotCore:
 
     @property
     def near_radius(self) -> float:
-        """A large team's neighbourhood radius (`neighbourhood.py`); inf otherwise."""
-        return self.hood.radius if self.hood is not None else INF
+        """A large team's neighbourhood radius (`neighbourhood.py`); inf otherwise (a
+        large plan team: 0, it hears the regions of the tasks it is involved in)."""
+        if self.hood is not None:
+            return self.hood.radius
+        return 0.0 if self.plan_scoped else INF
 
     @property
     def warnings(self) -> int:

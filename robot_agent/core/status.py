@@ -9,10 +9,14 @@ Rules:
   show my leader left my task; then, for a task near me (a large team), tells of an
   auction (precaution 2 if it is mine) or of a coalition: my own coalition's member or
   rival leader, my leader or a rival, a fellow member, or another coalition to know of.
-  A member following me as leader means an award naming me leader was lost.
+  A member following me as leader means an award naming me leader was lost. (A large
+  plan team's near task: one it is involved in or planned for next.)
 - (*) A large team's Status goes to the coalition peers, the auctioneers one bid to, and
   `status_fanout` robots drawn at random each step (gossip), instead of everyone, and
-  re-broadcasts a bounded gossip of the robot's knowledge (`gossip.py`).
+  re-broadcasts a bounded gossip of the robot's knowledge (`gossip.py`). A large plan
+  team's (`RobotCore.plan_scoped`) goes to those and to its plan peers
+  (`Planner.status_peers`: the robots planned with it on its next task), and gossips
+  alike.
 """
 
 from __future__ import annotations
@@ -32,11 +36,17 @@ if TYPE_CHECKING:
 def on_status(core: RobotCore, m: Status) -> None:
     src = m.src
     if core.planner is not None:  # only planners read what peers do
+        if core.plan_scoped:  # a peer seen to move since it was last heard
+            seen = core.positions.get(src)
+            if seen is not None and seen != m.position:
+                core.motion_heard += 1
         core.robots_last[src] = core.now
         core.positions[src] = m.position
         core.peer_task[src] = m.task
         core.peer_role[src] = m.role
         core.peer_healthy[src] = m.healthy
+        if not m.healthy:
+            core.unhealthy.add(src)
     if isinstance(core.duty, Auctioneering) and m.role is not None:
         auctioneer.void_bid(core.duty, src)
     merge(core, m)
@@ -47,8 +57,12 @@ def on_status(core: RobotCore, m: Status) -> None:
         return
     if core.hood is not None and not core.hood.near(core, t):
         return  # gossip about a task elsewhere: its knowledge is merged, that is all
-    if m.progress > core.progress.get(t, 0):
+    if core.plan_scoped and not _planned_near(core, t):
+        return  # likewise in a large plan team: a task neither mine nor planned for me
+    was = core.progress.get(t, 0)
+    if m.progress > was:
         core.progress[t] = m.progress
+        core.progress_heard += m.progress - was
     role = m.role
     if role == Role.AUCTIONEER.value:
         if auctions(core.duty, t):
@@ -84,14 +98,27 @@ def on_status(core: RobotCore, m: Status) -> None:
             core.awards[t] = AwardInfo(src, (core.id, src), (m.cost, m.cost), core.now + 1)
 
 
+def _planned_near(core: RobotCore, t: str) -> bool:
+    """A large plan team's near task: one it is involved in or planned for next."""
+    if t == core.task or t in core.pending_bids or t in core.awards:
+        return True
+    planned = core._planned()
+    return planned is None or t in planned
+
+
 def statuses(core: RobotCore) -> list[Status]:
     """This step's Status: broadcast in a small team, else targeted plus gossip."""
     fields = _fields(core)
-    if not core.large_team:
+    if not core.large_team and not core.plan_scoped:
         return [Status(**fields)]
     team = core.team
     fanout = core.params.status_fanout
     targets = _targets(core)
+    if core.plan_scoped:  # and the robots planned to work with me next
+        peers = getattr(core.planner, "status_peers", None)
+        if peers is not None:
+            targets.update(peers(core))
+        targets.discard(core.id)
     # Gossip: `fanout` distinct others drawn by rejection (fanout << team size, so
     # this stays O(fanout) per step; a few draws may come up short, which is fine).
     n, drawn, tries = len(team), 0, 0
@@ -135,6 +162,7 @@ def _fields(core: RobotCore) -> dict[str, Any]:
         members = (core.id, *sorted(r for r in c.members if r != core.id))
         maxcost = max((i.cost for r, i in c.members.items() if r != core.id), default=0.0)
         released = tuple(sorted(c.released))
+    gossip = core.scoped or core.plan_scoped
     return dict(
         src=core.id,
         role=role,
@@ -144,9 +172,9 @@ def _fields(core: RobotCore) -> dict[str, Any]:
         at_site=core.at_site is not None and core.at_site == t,
         healthy=core.healthy,
         position=core.position,
-        achieved=core.gossip_achieved.snapshot() if core.scoped else core.achieved_snap,
+        achieved=core.gossip_achieved.snapshot() if gossip else core.achieved_snap,
         started=(core.gossip_started.snapshot() if core.starts_matter else frozenset())
-        if core.scoped
+        if gossip
         else core.started_snap,
         progress=progress,
         members=members,

@@ -8,7 +8,9 @@ goes to the index's robots for its task's regions that want it (the robot's own 
 has the last word, as in a deployment, where an agent hears whole regions and its core
 drops what it does not want). The index is the robots' state after the last step: a robot
 whose interest grew during this step (a wider disc, a new bid) may miss a broadcast sent
-before its next step, as if the message had been lost.
+before its next step, as if the message had been lost. A large plan team's robot
+(`RobotCore.plan_scoped`) is indexed by the tasks it is involved in or planned for, its
+own region, and takes in every completion.
 """
 
 from __future__ import annotations
@@ -28,14 +30,19 @@ class InterestIndex:
         self.by_cell: dict[Cell, list[str]] = {}
         self.by_task: dict[str, list[str]] = {}
         self.everywhere: list[str] = []
+        # A large plan team's robots take in every completion (`RobotCore.wants`).
+        self.completions: list[str] = []
 
     def rebuild(self, cores: Mapping[str, RobotCore], alive: set[str]) -> None:
         of_disc = self.regions.of_disc
         by_cell: dict[Cell, list[str]] = {}
         by_task: dict[str, list[str]] = {}
         everywhere: list[str] = []
+        completions: list[str] = []
         for rid in sorted(alive):
             core = cores[rid]
+            if core.plan_scoped:
+                completions.append(rid)
             for t in core.involved():
                 by_task.setdefault(t, []).append(rid)
             r = core.near_radius
@@ -46,11 +53,14 @@ class InterestIndex:
             for c in of_disc(x, y, r):
                 by_cell.setdefault(c, []).append(rid)
         self.by_cell, self.by_task, self.everywhere = by_cell, by_task, everywhere
+        self.completions = completions
 
     def candidates(self, task_id: str, completion: bool) -> set[str]:
         """The robots that may want a broadcast about `task_id` (a completion if
         `completion`): a superset of those whose `wants` accepts it."""
         out = set(self.everywhere)
+        if completion:
+            out.update(self.completions)
         out.update(self.by_task.get(task_id, ()))
         for cell in self.regions.of_broadcast(task_id, completion):
             out.update(self.by_cell.get(cell, ()))

@@ -11,8 +11,11 @@ Rules:
   progress goes up by one in a step when at least `reqno` of the robots executing it
   count: alive, healthy (not malfunctioning) and holding its reqcap, and (joint-skill
   tasks) they jointly hold its `jointcap`. At `work` it is achieved.
-- A killed robot is removed (crash-stop); a malfunctioning robot keeps running its core
-  and talking, but its work no longer counts (its executor's self-check reports it).
+- A killed robot is removed (crash-stop); `lease` steps later every robot of a large
+  plan team (`RobotCore.plan_scoped`) gets a `PeerLost` for it, as an agent does from
+  the fabric's liveliness (other teams tell a death from silence). A malfunctioning robot
+  keeps running its core and talking, but its work no longer counts (its executor's
+  self-check reports it).
 - All randomness: the network's `random.Random(f"net:{seed}")` and each robot's
   `random.Random(f"{seed}:{robot_id}")`. The same seed gives a byte-identical trace.
 - active_time: robot-steps spent executing at a task's site. steps: the number of steps
@@ -41,7 +44,14 @@ from dataclasses import dataclass, field
 
 from robot_agent.core.arrivals import Arrivals
 from robot_agent.core.cost import CostFn, construction_cost
-from robot_agent.core.messages import Achieved, Command, Message, Observation, Revision
+from robot_agent.core.messages import (
+    Achieved,
+    Command,
+    Message,
+    Observation,
+    PeerLost,
+    Revision,
+)
 from robot_agent.core.model import MissionSpec, RobotSpec
 from robot_agent.core.params import CoreParams
 from robot_agent.core.robot import SCOPED_BROADCASTS, Planner, RobotCore
@@ -65,6 +75,8 @@ class SimConfig:
     max_steps: int = 5000
     record_trace: bool = True
     record_poses: bool = False  # pose events, for replays (`mrcf sim --trace` turns it on)
+    # Steps after a kill until a large plan team's robots are told (`PeerLost`).
+    lease: int = 15
 
 
 @dataclass
@@ -133,7 +145,7 @@ class Simulation:
         self.achieved: set[str] = set()
         # Only a large team scopes broadcasts; a small one sends them to everyone.
         self._interest: InterestIndex | None = None
-        if any(c.scoped for c in self.cores.values()):
+        if any(c.scoped or c.plan_scoped for c in self.cores.values()):
             self._interest = InterestIndex(tables)
             for c in self.cores.values():
                 c.prefiltered = True
@@ -154,6 +166,7 @@ class Simulation:
         self.kills: dict[int, list[str]] = {}
         for rid, s in config.kills:
             self.kills.setdefault(s, []).append(rid)
+        self.lost: dict[int, list[str]] = {}  # step -> robots killed, told then
         self.malfunctions: dict[int, list[str]] = {}
         for rid, s in config.malfunctions:
             self.malfunctions.setdefault(s, []).append(rid)
@@ -211,6 +224,8 @@ class Simulation:
             if rid in self.alive:
                 self.alive.discard(rid)
                 self._record({"ev": "kill", "step": s, "robot": rid})
+                self.lost.setdefault(s + self.config.lease, []).append(rid)
+        lost = [PeerLost(r) for r in sorted(self.lost.pop(s, ()))]
         for rid in sorted(self.malfunctions.get(s, ())):
             if rid in self.alive and rid in self.healthy:
                 self.healthy.discard(rid)
@@ -229,6 +244,8 @@ class Simulation:
                 effective=rid in self.healthy,
             )
             inbox: list[object] = [obs] if revision is None else [revision, obs]
+            if lost and self.cores[rid].plan_scoped:
+                inbox.extend(lost)
             inbox.extend(self.network.take(s, rid))
             out = self.cores[rid].step(s, inbox)
             for e in out.events:

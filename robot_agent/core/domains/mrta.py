@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Collection, Sequence
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 from robot_agent.core.cost import construction_cost
@@ -45,6 +46,11 @@ from robot_agent.core.states import Role
 
 if TYPE_CHECKING:
     from robot_agent.core.planning import CoreView
+
+
+@lru_cache(maxsize=64)
+def _as_set(team: tuple[str, ...]) -> frozenset[str]:
+    return frozenset(team)
 
 
 class MrtaPlanner:
@@ -207,7 +213,7 @@ class MrtaPlanner:
     def _off_plan(self, core: CoreView) -> str | None:
         """Why the team does not follow the plan: a role held off plan by a team robot
         (a robot left out of the plan is gone: its last known roles do not count)."""
-        team = self.team
+        team = _as_set(self.team)
         for t in sorted(core.views):
             v = core.views[t]
             members = self.coalition.get(t, ())

@@ -33,6 +33,15 @@ Rules:
   facts, over the mission's tasks as they now are and the team without the retiring
   robots (a joiner starts where it joined; a retiring robot finishes its coalition role,
   planned or not, and its planned place in it may be planned for another robot).
+- (*) A large plan team (more than `CoreParams.broadcast_team` robots,
+  `RobotCore.plan_scoped`) has no Status from everyone every step. A robot's Status goes
+  to its coalition peers, to the robots planned with it on its next task
+  (`status_peers`: the opener reads there that it is ready) and to a few at random; it
+  takes in task broadcasts only for its next planned task (`interest`) and those it is
+  involved in, and every completion. Who is gone is what the driver's failure detector
+  says (`PeerLost`) and the malfunctions heard of, not silence; the stall signature
+  watches the robots planned with it next, and a resync after a stall starts every
+  robot where the plan last put it (positions are not known alike).
 - Deadlines (`schedule.py`: lateness first, then the makespan) are mission steps; a
   repair counts them from its step rounded down to DEADLINE_CLOCK steps, a fact robots
   share even when they repair a few steps apart.
@@ -163,9 +172,75 @@ class TeamPlanner(MrtaPlanner):
             return None
         return reason
 
+    # -- a large plan team (`RobotCore.plan_scoped`): no Status from everyone
+
+    def status_peers(self, core: CoreView) -> tuple[str, ...]:
+        """Who needs my Status every step besides my coalition peers: the robots planned
+        with me on my next task (its opener tells from it that I am ready)."""
+        if self.fallback is not None:
+            return ()
+        t = self._next(core)
+        return self.coalition.get(t, ()) if t is not None else ()
+
+    def interest(self, core: CoreView) -> frozenset[str] | None:
+        """The tasks whose broadcasts (offers, awards, cancels, terminations) I take in
+        besides those I am involved in: my next planned task. None (fallen back): all."""
+        if self.fallback is not None:
+            return None
+        t = self._next(core)
+        return frozenset((t,)) if t is not None else frozenset()
+
+    def _why_gone(self, core: CoreView, r: str) -> str | None:
+        """A large plan team hears a peer only now and then: the driver's failure
+        detector (`PeerLost`) and the malfunctions heard of tell who is gone."""
+        if not core.plan_scoped:
+            return super()._why_gone(core, r)
+        if r in core.lost:
+            return f"{r} lost"
+        if r in core.unhealthy:
+            return f"{r} malfunctions"
+        return None
+
+    def _signature(self, core: CoreView) -> object:
+        """A large plan team's progress as this robot knows it: completions, progress
+        heard, peers heard to have moved, its own position, and the roles and positions
+        of the robots planned with it next (another robot's Status comes by chance: who
+        is heard is no progress, a peer heard again elsewhere is)."""
+        if not core.plan_scoped:
+            return super()._signature(core)
+        nxt = self._next(core)
+        watched = self.coalition.get(nxt, ()) if nxt is not None else ()
+        peers = tuple(
+            (r, core.peer_role.get(r), core.peer_task.get(r), core.positions.get(r))
+            for r in watched
+            if r != self.me
+        )
+        offers = tuple(
+            (t, v.auction_last)
+            for t, v in sorted(core.views.items())
+            if v.auctioneer is not None
+            and v.auctioneer == self.opener.get(t)
+            and self._done_before(core, v.auctioneer, t)
+        )
+        return (
+            len(core.achieved),
+            core.progress_heard,
+            core.motion_heard,
+            core.position,
+            peers,
+            offers,
+            (core.role, core.task) if core.task == nxt else (None, None),
+        )
+
     def _gone_now(self, core: CoreView) -> frozenset[str]:
         """The robots gone so far: peers by the MRTA rule (`_why_gone`), this robot when it
         knows it malfunctions."""
+        if core.plan_scoped:  # the few robots lost or unhealthy, not the whole team
+            out = set(self.gone)
+            out.update(r for r in sorted(core.lost | core.unhealthy) if r in self.team)
+            if not core.healthy:
+                out.add(self.me)
+            return frozenset(out)
         gone = set(self.gone)
         for r in self.team:
             mine = r == self.me
@@ -206,7 +281,7 @@ class TeamPlanner(MrtaPlanner):
             for t in self.routes.get(spec.id, ()):
                 if t in achieved:
                     at = core.tasks[t].location
-            if stalled:  # nobody moves: every robot knows the same positions
+            if stalled and not core.plan_scoped:  # nobody moves: all know the same positions
                 at = core.position if spec.id == self.me else core.positions.get(spec.id, at)
             alive.append(RobotSpec(spec.id, spec.capabilities, spec.speed, at))
         # Deadlines count from the step the repaired plan starts at, rounded down to
