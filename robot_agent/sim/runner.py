@@ -75,7 +75,9 @@ class SimConfig:
     max_steps: int = 5000
     record_trace: bool = True
     record_poses: bool = False  # pose events, for replays (`mrcf sim --trace` turns it on)
-    # Steps after a kill until a large plan team's robots are told (`PeerLost`).
+    # Steps after a kill until a large plan team's robots are told (`PeerLost`): an
+    # agent's presence confirms a loss 0.3 s after a crash its session reports at once
+    # and only at the fabric's 3 s lease for a silent one (3 to 30 ticks of 0.1 s).
     lease: int = 15
 
 
