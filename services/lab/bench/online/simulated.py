@@ -41,7 +41,10 @@ def run_mrcf(stream: Stream, strategy: str, loss: float, seed: int, max_steps: i
     while not sim.done and sim.now < cfg.max_steps:  # as `run_sim` does
         sim.step()
     res = sim.result()
-    fell_back = sum(getattr(c.planner, "fallback", None) is not None for c in sim.cores.values())
+    fell_back = sum(
+        getattr(c.planner or c.fallen_planner, "fallback", None) is not None
+        for c in sim.cores.values()
+    )
     problems = [str(v) for v in validate(mission, res.trace)]
     problems += check_log(mission.tasks, stream.robots, res.trace)
     achieved_at = {
