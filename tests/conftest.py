@@ -69,6 +69,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_agent_hold": (UNIT, False),
     "test_arrivals": (UNIT, False),
     "test_revisions": (UNIT, False),
+    "test_plan_revisions": (UNIT, False),
     "test_team_changes": (UNIT, False),
     "test_launcher_follow": (UNIT, False),
     "test_stages": (UNIT, False),

@@ -176,7 +176,31 @@ class Revision:
     team: tuple[RobotSpec, ...] | None = None
     retiring: frozenset[str] = frozenset()
     achieved: frozenset[str] = frozenset()
+    state: TeamState | None = None  # the team as the driver sees it (planners read it)
     kind: str = "revision"
+
+
+@dataclass(frozen=True, slots=True)
+class TeamState:
+    """What the driver sees of the team at the step a revision takes effect, the same for
+    every robot that takes the revision, so that a planner can plan from it rather than
+    from its own view (which differs between robots by message latency and loss):
+
+    - `step`: the step the revision takes effect at (before any robot steps);
+    - `achieved`: the tasks the world has achieved;
+    - `progress`: task -> steps of work the world has counted (tasks under way);
+    - `positions`: robot -> where it is;
+    - `roles`: (robot, role, task) for each robot holding a role (auctioneer, leader,
+      member): what each robot reports of itself.
+
+    The core itself does not learn from it (the paper strategy ignores it); only a
+    planner's `revise` reads it (`plan.follow.TeamPlanner`)."""
+
+    step: int
+    achieved: frozenset[str] = frozenset()
+    progress: tuple[tuple[str, int], ...] = ()
+    positions: tuple[tuple[str, tuple[float, float]], ...] = ()
+    roles: tuple[tuple[str, str, str], ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

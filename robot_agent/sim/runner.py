@@ -27,6 +27,9 @@ Rules:
 - Robots that join and retire (`SimConfig.joins`, `retires`): a joiner gets a core at
   its step (the tasks known then), and every core, its own included, a `Revision` with the
   team as it is now and what the world has achieved (`join` in the trace, with its spec).
+  Every revision also carries the team's state as the world sees it then
+  (`messages.TeamState`: achievements, progress, positions and the roles each core holds),
+  the same for every core, so that planners revise from shared facts.
   A retire is a revision naming the robot retiring (`retire`): it finishes the coalition
   role it holds and takes nothing new; once it holds none it leaves the world
   (`retired`), which is not a death: nobody's precautions wait for it.
@@ -51,6 +54,7 @@ from robot_agent.core.messages import (
     Observation,
     PeerLost,
     Revision,
+    TeamState,
 )
 from robot_agent.core.model import MissionSpec, RobotSpec
 from robot_agent.core.params import CoreParams
@@ -279,7 +283,23 @@ class Simulation:
         if self._interest is not None:  # routing by the new tasks' regions
             self._interest = InterestIndex(tables)
             self._interest.rebuild(self.cores, self.alive)
-        return Revision(self._version(s), tables)
+        return Revision(self._version(s), tables, state=self._state(s))
+
+    def _state(self, s: int) -> TeamState:
+        """The team as the world sees it at step `s`, before anyone steps (module rules):
+        what every core taking this step's revision gets alike."""
+        roles = []
+        for rid in self.order:
+            core = self.cores[rid]
+            if rid in self.alive and core.role is not None and core.task is not None:
+                roles.append((rid, core.role.value, core.task))
+        return TeamState(
+            s,
+            frozenset(self.achieved),
+            tuple((t, p) for t, p in sorted(self.progress.items()) if p and t not in self.achieved),
+            tuple((r, self.position[r]) for r in self.order if r in self.alive),
+            tuple(roles),
+        )
 
     def _team_changes(self, s: int, revision: Revision | None) -> Revision | None:
         """Joins and retires due at step `s` (module rules): the revision every core takes
@@ -320,7 +340,8 @@ class Simulation:
             self._record({"ev": "retire", "step": s, "robot": rid})
         team = tuple(self.specs[r] for r in self.order if r in self.alive)
         achieved = frozenset(self.achieved)
-        return Revision(self._version(s), tables, team, frozenset(retiring), achieved)
+        state = self._state(s)
+        return Revision(self._version(s), tables, team, frozenset(retiring), achieved, state)
 
     def _version(self, s: int) -> int:
         """The next revision's version: one more for each (a core takes only newer ones)."""

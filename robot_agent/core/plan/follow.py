@@ -29,10 +29,23 @@ Rules:
   instead of the auction being cancelled and backed off (an exponential back-off that
   breaks the symmetry of rival auctioneers, which a plan's single opener does not have).
 - Revisions (`revise`): tasks that arrive or are cancelled, changed deadlines or
-  priorities, and robots that join or retire are planned as a repair is, from the same
-  facts, over the mission's tasks as they now are and the team without the retiring
-  robots (a joiner starts where it joined; a retiring robot finishes its coalition role,
-  planned or not, and its planned place in it may be planned for another robot).
+  priorities, and robots that join or retire are planned over the mission's tasks as
+  they now are and the team without the retiring robots, from inputs every robot that
+  takes the revision shares, never its own view (what a robot has heard achieved or
+  started differs between robots by latency and loss, and a joiner has no previous
+  plan: robots that plan from their own views follow different plans, see each other
+  off plan and fall back). Those inputs are the revision and the team's state it
+  carries (`messages.TeamState`, from the driver, as of the step it takes effect): the
+  tasks the world has not achieved (a task under way with the work the world has not
+  counted), the robots the driver sees (not dead, not left) at their positions, and the
+  roles robots hold: a task with role holders keeps them in its coalition (up to
+  `reqno`: leaders, then members, then the auctioneer) and they do it before any other
+  task (`schedule.plan_team`'s `pin`), and an auctioneer stays the task's opener, so
+  nothing under way is off the new plan. Deadlines count from the revision's step. When
+  the kept roles admit no plan, it plans without them. A revision without a state (a
+  driver that has none) is planned as a repair is, from this robot's knowledge. A
+  retiring robot finishes its coalition role, planned or not, and its planned place in
+  it may be planned for another robot.
 - (*) A large plan team (more than `CoreParams.broadcast_team` robots,
   `RobotCore.plan_scoped`) has no Status from everyone every step. A robot's Status goes
   to its coalition peers, to the robots planned with it on its next task
@@ -57,6 +70,7 @@ Rules:
 from __future__ import annotations
 
 from collections.abc import Collection, Sequence
+from dataclasses import replace
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
@@ -64,9 +78,10 @@ from robot_agent.core.domains.makespan import TeamPlan
 from robot_agent.core.domains.mrta import MrtaPlanner
 from robot_agent.core.model import RobotSpec, Task
 from robot_agent.core.plan.schedule import DEFAULT_BUDGET, plan_team
+from robot_agent.core.states import Role
 
 if TYPE_CHECKING:
-    from robot_agent.core.messages import Revision
+    from robot_agent.core.messages import Revision, TeamState
     from robot_agent.core.planning import CoreView
 
 
@@ -82,8 +97,9 @@ def _plan(
     budget: int,
     keep: tuple[tuple[str, tuple[str, ...]], ...] = (),
     now: int = 0,
+    pin: bool = False,
 ) -> TeamPlan | None:
-    return plan_team(robots, tasks, overhead, budget, dict(keep), now)
+    return plan_team(robots, tasks, overhead, budget, dict(keep), now, pin)
 
 
 REPAIR_BUDGET = 50_000  # a repair's search (`schedule.DEFAULT_BUDGET`): a mission is
@@ -117,6 +133,7 @@ class TeamPlanner(MrtaPlanner):
         self.extend = extend
         self._due: dict[str, int] = {}  # task -> when my auction of it was first due
         self.gone: frozenset[str] = frozenset()
+        self.retired: frozenset[str] = frozenset()  # robots told to retire, so far
         self.repair_log: list[tuple[int, frozenset[str]]] = []  # (step, gone) per repair
         self._off_for = 0  # consecutive checks that saw a role off plan
         self._resyncs = 0
@@ -250,17 +267,76 @@ class TeamPlanner(MrtaPlanner):
 
     def revise(self, core: CoreView, revision: Revision) -> None:
         """The mission changed (tasks arrived or were cancelled, a deadline or priority
-        moved, robots joined or retire): plan what is not known achieved, as a repair
-        does, over the new tasks and the team without the retiring robots. Every robot
-        takes the same revision, so they plan alike (module rules)."""
+        moved, robots joined or retire): plan the new tasks and the team without the
+        retiring robots from the team's state the revision carries (`_replan`), the same
+        for every robot that takes it; without one (a driver that has none), as a repair
+        does, from this robot's own knowledge (module rules)."""
         self.all_tasks = tuple(core.tasks.values())
+        self.retired |= revision.retiring
         if revision.team is not None:
             self.robots = tuple(
-                sorted((s for s in revision.team if s.id not in revision.retiring), key=_id)
+                sorted((s for s in revision.team if s.id not in self.retired), key=_id)
             )
         if self.fallback is not None:
             return  # the paper's cost reads the tasks from the core
-        self._repair(core, self.gone)
+        if revision.state is not None:
+            self._replan(core, revision.state)
+        else:
+            self._repair(core, self.gone)
+
+    def _replan(self, core: CoreView, state: TeamState) -> None:
+        """Plan a revision from the team's state it carries (module rules): the tasks the
+        world has not achieved, for the robots not retiring nor gone, from where they are;
+        a task whose robots hold roles on it keeps them, and they do it first (its work
+        left is what the world has not counted); an auctioneer stays its opener."""
+        achieved = state.achieved
+        at = dict(state.positions)
+        done = dict(state.progress)
+        left = []
+        for t in self.all_tasks:
+            if t.id in achieved:
+                continue
+            p = done.get(t.id, 0)
+            left.append(replace(t, work=max(1, t.work - p)) if p else t)
+        alive = [  # the robots of the team the driver sees (not dead, not left)
+            RobotSpec(r.id, r.capabilities, r.speed, at[r.id])
+            for r in self.robots
+            if r.id not in self.gone and r.id in at
+        ]
+        specs = {r.id: r for r in alive}
+        tasks = {t.id: t for t in left}
+        holders: dict[str, list[tuple[int, str]]] = {}
+        openers: dict[str, str] = {}
+        rank = {Role.LEADER.value: 0, Role.MEMBER.value: 1, Role.AUCTIONEER.value: 2}
+        for rid, role, tid in state.roles:
+            held, spec = tasks.get(tid), specs.get(rid)
+            if held is None or spec is None or not spec.can_do(held) or role not in rank:
+                continue  # a retiring or gone robot, an achieved task: not planned
+            holders.setdefault(tid, []).append((rank[role], rid))
+            if role == Role.AUCTIONEER.value:
+                openers[tid] = rid
+        keep = tuple(
+            (tid, tuple(sorted(r for _, r in sorted(hs)[: tasks[tid].reqno])))
+            for tid, hs in sorted(holders.items())
+        )
+        robots, ts = tuple(alive), tuple(left)
+        new = _plan(robots, ts, self.overhead, REPAIR_BUDGET, keep, state.step, True)
+        if new is None and keep:  # the kept roles admit no plan: plan without them
+            new = _plan(robots, ts, self.overhead, REPAIR_BUDGET, (), state.step)
+            openers = {}
+        if new is None and left:
+            self._fall_back(core, "no plan for the revision")
+            return
+        self.team = tuple(r.id for r in alive)
+        self.repair_log.append((core.now, self.gone))
+        if new is not None:
+            self._adopt(new)
+            for tid, rid in openers.items():  # its auction is the planned one
+                if rid in self.coalition.get(tid, ()):
+                    self.opener[tid] = rid
+        self._still, self._sig, self._off_for = 0, None, 0
+        self._failed, self._failed_task = 0, None
+        self._openings = {}
 
     def _repair(self, core: CoreView, gone: frozenset[str], stalled: bool = False) -> None:
         """Plan the tasks not known achieved for the robots not gone (module rules)."""

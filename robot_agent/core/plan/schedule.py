@@ -80,6 +80,10 @@ class Problem:
     # per task: its deadline in plan time (inf: none); `dated`: some task has one
     due: tuple[float, ...] = ()
     dated: bool = False
+    # `pin`: a robot a task keeps does that task before any other (a revision's running
+    # tasks); `held`: per robot, the index of the task that keeps it (-1: none)
+    pin: bool = False
+    held: tuple[int, ...] = ()
 
     @classmethod
     def of(
@@ -89,9 +93,11 @@ class Problem:
         overhead: float,
         keep: Mapping[str, Sequence[str]] | None = None,
         now: int = 0,
+        pin: bool = False,
     ) -> Problem:
         """`keep`: task id -> robot ids its coalition must include; `now`: the mission step
-        that is the plan's time 0 (deadlines are mission steps)."""
+        that is the plan's time 0 (deadlines are mission steps); `pin`: a kept robot does
+        its kept task first."""
         rs = tuple(sorted(robots, key=lambda r: r.id))
         kept = keep or {}
         ts = tuple(tasks)
@@ -113,8 +119,27 @@ class Problem:
         tail = _tails(ts, hard, succ, topo, overhead)
         due = tuple(math.inf if t.deadline is None else float(t.deadline - now) for t in ts)
         dated = any(t.deadline is not None for t in ts)
+        held = [-1] * len(rs)
+        if pin:
+            for i, ks in enumerate(keep_t):
+                for k in ks:
+                    held[k] = i
         return cls(
-            rs, ts, overhead, hard, soft, preds, succ, capable, keep_t, topo, tail, due, dated
+            rs,
+            ts,
+            overhead,
+            hard,
+            soft,
+            preds,
+            succ,
+            capable,
+            keep_t,
+            topo,
+            tail,
+            due,
+            dated,
+            pin,
+            tuple(held),
         )
 
     @property
@@ -141,20 +166,30 @@ class Problem:
         n = self.n
         indeg = [len(p) for p in self.preds]
         key = [
-            (self.due[i] if by_due else 0.0, -self.tail[i], -self.tasks[i].priority, i)
+            (
+                self._later(i),
+                self.due[i] if by_due else 0.0,
+                -self.tail[i],
+                -self.tasks[i].priority,
+                i,
+            )
             for i in range(n)
         ]
         heap = [key[i] for i in range(n) if indeg[i] == 0]
         heapq.heapify(heap)
         out: list[int] = []
         while heap:
-            i = heapq.heappop(heap)[3]
+            i = heapq.heappop(heap)[-1]
             out.append(i)
             for s in self.succ[i]:
                 indeg[s] -= 1
                 if indeg[s] == 0:
                     heapq.heappush(heap, key[s])
         return out
+
+    def _later(self, i: int) -> int:
+        """0 for a task placed first (a kept task, when `pin`), else 1."""
+        return 0 if self.pin and self.keep[i] else 1
 
     # ------------------------------------------------------------------ the scheme
 
@@ -178,12 +213,13 @@ class Problem:
         ready = {i for i in range(n) if indeg[i] == 0}
         out: list[int] = []
         while ready:
-            best: tuple[float, float, int, int] | None = None
+            best: tuple[int, float, float, int, int] | None = None
             for i in sorted(ready):
                 at = state.earliest(i)
                 if at is None:
                     return []
                 key = (
+                    self._later(i),
                     at[0] + (self.tasks[i].work if by_finish else 0.0),
                     -self.tail[i] if by_tail else 0.0,
                     -self.tasks[i].priority,
@@ -192,7 +228,7 @@ class Problem:
                 if best is None or key < best:
                     best = key
             assert best is not None
-            i = best[3]
+            i = best[-1]
             state.place(i)
             out.append(i)
             ready.discard(i)
@@ -238,7 +274,18 @@ class Problem:
 class _State:
     """A partial schedule: each robot's free time and place, each placed task's times."""
 
-    __slots__ = ("chosen", "fin", "free", "late", "pos", "prob", "span", "speed", "start")
+    __slots__ = (
+        "chosen",
+        "fin",
+        "free",
+        "late",
+        "placed",
+        "pos",
+        "prob",
+        "span",
+        "speed",
+        "start",
+    )
 
     def __init__(self, prob: Problem) -> None:
         self.prob = prob
@@ -251,6 +298,7 @@ class _State:
         self.chosen: list[tuple[int, ...]] = [()] * n
         self.span = 0.0
         self.late = 0.0  # total lateness (steps past deadlines)
+        self.placed = [False] * n
 
     def earliest(self, i: int) -> tuple[float, tuple[int, ...]] | None:
         """Task i's earliest start and its coalition, in this partial schedule."""
@@ -263,7 +311,10 @@ class _State:
         dist, ceil = math.dist, math.ceil
         # each robot's earliest start here: its arrival, and its free time + overhead
         ready: list[tuple[float, int, int]] = []
+        held, placed = prob.held, self.placed
         for k in prob.capable[i]:
+            if prob.pin and held[k] >= 0 and held[k] != i and not placed[held[k]]:
+                continue  # k does its kept task first
             f = free[k]
             d = dist(pos[k], loc) / speed[k]
             # a distance too large for an integer (coordinates near the float limit):
@@ -282,6 +333,7 @@ class _State:
         s, c = at
         f = s + self.prob.tasks[i].work
         self.start[i], self.fin[i], self.chosen[i] = s, f, c
+        self.placed[i] = True
         loc = self.prob.tasks[i].location
         for k in c:
             self.free[k], self.pos[k] = f, loc
@@ -397,12 +449,17 @@ def plan_team(
     budget: int = DEFAULT_BUDGET,
     keep: Mapping[str, Sequence[str]] | None = None,
     now: int = 0,
+    pin: bool = False,
 ) -> TeamPlan | None:
     """The team schedule of the module rules, or None when the mission has none (a task no
     coalition of this team can do, or cyclic dependencies). `budget` bounds the local
     search (`DEFAULT_BUDGET`). `keep`: robots a task's coalition must include. `now`: the
-    mission step the plan starts at (its deadlines are mission steps)."""
-    prob = Problem.of(robots, tasks, overhead, keep, now)
+    mission step the plan starts at (its deadlines are mission steps). `pin`: a kept robot
+    does its kept task before any other. No tasks: the empty plan (tasks that arrive later
+    are planned by a revision)."""
+    prob = Problem.of(robots, tasks, overhead, keep, now, pin)
+    if not prob.tasks:
+        return prob.team_plan([])
     if not prob.robots or not prob.feasible():
         return None
     starts = [prob.priority_order()]
