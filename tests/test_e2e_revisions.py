@@ -106,6 +106,8 @@ def test_tasks_arrive_are_cancelled_and_change_while_the_mission_runs(dep: Deplo
     assert check.ok and check.completed, check.violations
     body = dep.get(f"/api/v1{base}")
     assert body["version"] == 3
+    # every deadline miss counted alike by the commander and from the trace
+    assert (check.deadline_misses, check.lateness) == (body["deadline_misses"], body["lateness"])
     # the revised mission as the store keeps it, and what the trace says happened
     store_mission = _revised_spec(dep, mission_id)
     trace = merge(store_mission, trace_dir)

@@ -2,7 +2,8 @@
 
 Hand-written trace directories of a two-task mission (world.jsonl + r1.jsonl + r2.jsonl):
 1. A clean run passes: "ok", exit 0; --json gives the mission id, no violations,
-   completed and the end event's steps.
+   completed and the end event's steps; a mission with deadlines gets its misses
+   counted from the trace.
 2. A robot that keeps working after the world saw it die is a violation: the report
    names dead_robot, exit 1; an unfinished run is one too (the `complete` rule).
 3. The mission comes from --mission, else the commander's store beside the directory
@@ -109,7 +110,24 @@ def test_a_clean_trace_passes(tmp_path: Path) -> None:
         "violations": [],
         "completed": True,
         "steps": 13,
+        "deadline_misses": 0,
+        "lateness": 0,
     }
+
+
+def test_every_deadline_miss_is_counted(tmp_path: Path) -> None:
+    """scan (achieved at step 5) is due at 5, lift (achieved at 12) at 9: one miss, 3
+    steps late; the same rule as the simulator and the commander's status."""
+    d = trace_dir(tmp_path, "mini-0badc0de", [*SCAN, *LIFT, END])
+    dated = json.loads(json.dumps(MINI))
+    dated["tasks"][0]["deadline"], dated["tasks"][1]["deadline"] = 5, 9
+    path = tmp_path / "dated.json"
+    path.write_text(json.dumps(dated))
+    done = mrcf("trace", "check", str(d), "--mission", str(path))
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout.splitlines() == ["ok", "deadline misses 1 (3 steps late)"]
+    verdict = check_dir(d, path)
+    assert (verdict.deadline_misses, verdict.lateness) == (1, 3)
 
 
 def test_work_after_a_kill_is_a_violation(tmp_path: Path) -> None:
