@@ -11,6 +11,8 @@ over REST.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -121,3 +123,18 @@ def valid_trace(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:
     assert not violations, format_violations(violations)
     assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True
     return trace
+
+
+def trace_check_cli(dep: Deployment, mission_id: str) -> str:
+    """`mrcf trace check` on the mission's trace directory, as a user runs it: asserted
+    "ok" with exit 0; its output."""
+    trace_dir = str(dep.data / "traces" / mission_id)
+    done = subprocess.run(
+        [sys.executable, "-m", "services.devtools.cli", "trace", "check", trace_dir],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0 and done.stdout.startswith("ok"), done.stdout + done.stderr
+    return done.stdout

@@ -31,7 +31,14 @@ from services.devtools.trace_check import check_dir
 from services.protocol.deploy_trace import merge
 from services.protocol.mission import Mission
 from services.protocol.wire import RosterEntry
-from tests.deployment import Deployment, achieved_at_least, completed, deployed, upload
+from tests.deployment import (
+    Deployment,
+    achieved_at_least,
+    completed,
+    deployed,
+    trace_check_cli,
+    upload,
+)
 
 
 @pytest.fixture
@@ -204,15 +211,7 @@ def test_everything_changes_at_once_under_a_20_percent_drop(dep: Deployment) -> 
             15,
         )
         assert rows["r9"]["state"] == "active"
-        trace_dir = dep.data / "traces" / mission_id
-        check = subprocess.run(
-            [sys.executable, "-m", "services.devtools.cli", "trace", "check", str(trace_dir)],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert check.returncode == 0 and check.stdout.startswith("ok"), check.stdout + check.stderr
+        trace_check_cli(dep, mission_id)
         trace = merge(_revised_spec(dep, mission_id), dep.data / "traces" / mission_id)
         assert not [e for e in trace if e.get("task") == "push_d3" and e["ev"] == "work"]
         assert any(e["ev"] == "work" and "r9" in e["counted"] for e in trace)  # it worked

@@ -35,7 +35,7 @@ from services.devtools.launcher.compose import plan_with_profiled, profiled
 from services.devtools.launcher.processes import Child
 from services.devtools.testbed import ROOT, wait_for
 from services.devtools.trace_check import check_dir
-from tests.deployment import MISSION, TOKEN, Deployment, deployed
+from tests.deployment import MISSION, TOKEN, Deployment, deployed, trace_check_cli
 
 COMPOSE = ROOT / "compose.yaml"
 ENVIRON = {"PATH": "/usr/bin:/bin", "HOME": "/tmp"}
@@ -496,14 +496,7 @@ def test_robot_add_joins_a_running_mission(dep: Deployment) -> None:
     trace_dir = dep.data / "traces" / mission_id
     check = check_dir(trace_dir)
     assert check.ok and check.completed, check.violations
-    cli = subprocess.run(
-        [sys.executable, "-m", "services.devtools.cli", "trace", "check", str(trace_dir)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert cli.returncode == 0 and cli.stdout.startswith("ok"), cli.stdout + cli.stderr
+    trace_check_cli(dep, mission_id)
     events = [
         json.loads(line)
         for path in sorted(trace_dir.glob("*.jsonl"))

@@ -151,12 +151,7 @@ def _list_schedule(
 
 def run_central(stream: Stream, max_steps: int) -> Executed:
     world = World(stream)
-    joins: dict[int, list[RobotSpec]] = {}
-    for spec, s in stream.joins:
-        joins.setdefault(s, []).append(spec)
-    retires: dict[int, list[str]] = {}
-    for rid, s in stream.retires:
-        retires.setdefault(s, []).append(rid)
+    joins, retires = stream.team_changes()
     events = {t.release for t in stream.mission.tasks} | set(joins) | set(retires)
     routes: dict[str, list[str]] = {r: [] for r in world.present}
     coalition: dict[str, tuple[str, ...]] = {}

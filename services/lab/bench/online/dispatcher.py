@@ -255,12 +255,7 @@ class Dispatch:
 
 def run_dispatcher(stream: Stream, loss: float, seed: int, max_steps: int) -> Executed:
     d = Dispatch(stream, loss, seed)
-    joins: dict[int, list[RobotSpec]] = {}
-    for spec, s in stream.joins:
-        joins.setdefault(s, []).append(spec)
-    retires: dict[int, list[str]] = {}
-    for rid, s in stream.retires:
-        retires.setdefault(s, []).append(rid)
+    joins, retires = stream.team_changes()
     while not d.world.done and d.world.now < max_steps:
         s = d.world.now
         d.step(joins.get(s, []), retires.get(s, []))

@@ -59,6 +59,16 @@ class Stream:
         """Every robot that takes part at some step (the team, then the joiners)."""
         return self.mission.team + tuple(r for r, _ in self.joins)
 
+    def team_changes(self) -> tuple[dict[int, list[RobotSpec]], dict[int, list[str]]]:
+        """The joiners and the retiring robots, by the step they join or retire at."""
+        joins: dict[int, list[RobotSpec]] = {}
+        for spec, s in self.joins:
+            joins.setdefault(s, []).append(spec)
+        retires: dict[int, list[str]] = {}
+        for rid, s in self.retires:
+            retires.setdefault(s, []).append(rid)
+        return joins, retires
+
 
 def _robot(rng: random.Random, rid: str, skills: set[str]) -> dict[str, Any]:
     return {
