@@ -286,6 +286,17 @@ class MrtaPlanner:
         p = core.params
         return max(self.stall_after, 2 + 16 * p.max_backoff + p.auction_window)
 
+    def _planned_offers(self, core: CoreView) -> tuple[tuple[str, int], ...]:
+        """The offers of the planned openers whose earlier tasks are done: (task, the
+        step of the auction's last offer), an auction retried after a cancel shows."""
+        return tuple(
+            (t, v.auction_last)
+            for t, v in sorted(core.views.items())
+            if v.auctioneer is not None
+            and v.auctioneer == self.opener.get(t)
+            and self._done_before(core, v.auctioneer, t)
+        )
+
     def _signature(self, core: CoreView) -> object:
         """The team's progress as this robot knows it. Roles held on one's next planned
         task and planned openers' offers count (an auction retried after a cancel); roles
@@ -295,13 +306,7 @@ class MrtaPlanner:
             pt = core.peer_task.get(r)
             on_plan = pt is not None and self._done_before(core, r, pt)
             roles.append((r, core.peer_role[r], pt) if on_plan else (r, None, None))
-        offers = tuple(
-            (t, v.auction_last)
-            for t, v in sorted(core.views.items())
-            if v.auctioneer is not None
-            and v.auctioneer == self.opener.get(t)
-            and self._done_before(core, v.auctioneer, t)
-        )
+        offers = self._planned_offers(core)
         nxt = self._next(core)
         return (
             len(core.achieved),

@@ -232,13 +232,7 @@ class TeamPlanner(MrtaPlanner):
             for r in watched
             if r != self.me
         )
-        offers = tuple(
-            (t, v.auction_last)
-            for t, v in sorted(core.views.items())
-            if v.auctioneer is not None
-            and v.auctioneer == self.opener.get(t)
-            and self._done_before(core, v.auctioneer, t)
-        )
+        offers = self._planned_offers(core)
         return (
             len(core.achieved),
             core.progress_heard,
