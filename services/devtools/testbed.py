@@ -53,7 +53,6 @@ from services.protocol import keys
 from services.protocol.acl import OBSERVER
 from services.protocol.fabric import session_config
 from services.protocol.wire import (
-    Ack,
     Control,
     MissionPackage,
     RobotState,
@@ -210,12 +209,6 @@ class Testbed:
     def zsession(self) -> zenoh.Session:
         assert self.session is not None
         return self.session
-
-    def query(self, key: str, payload: bytes, timeout: float = 1.0) -> Ack | None:
-        for reply in self.zsession.get(key, payload=payload, timeout=timeout):
-            if reply.ok is not None:
-                return decode(Ack, reply.ok.payload.to_bytes())
-        return None
 
     def alive(self) -> set[str]:
         replies = self.zsession.liveliness().get(keys.ALIVE_ALL, timeout=1.0)

@@ -93,7 +93,7 @@ def stage_table(profiles: list[Path], ticks: int) -> dict[str, Any]:
     }
 
 
-def _cpu(procs: dict[str, psutil.Process]) -> dict[str, tuple[float, float]]:
+def agent_cpu(procs: dict[str, psutil.Process]) -> dict[str, tuple[float, float]]:
     """Each agent's (process CPU s, main thread CPU s) so far."""
     out: dict[str, tuple[float, float]] = {}
     for robot, proc in procs.items():
@@ -105,6 +105,15 @@ def _cpu(procs: dict[str, psutil.Process]) -> dict[str, tuple[float, float]]:
                 main.user_time + main.system_time if main is not None else 0.0,
             )
     return out
+
+
+def rss_mib(procs: dict[str, psutil.Process]) -> dict[str, float | None]:
+    """The agents' resident memory now: median and max, MiB."""
+    rss = sorted(p.memory_info().rss for p in procs.values() if p.is_running())
+    return {
+        "median": round(statistics.median(rss) / MIB, 1) if rss else None,
+        "max": round(rss[-1] / MIB, 1) if rss else None,
+    }
 
 
 def stage_clocks(files: list[Path]) -> dict[str, Any]:
@@ -151,10 +160,10 @@ def deployed_run(
                 wait_for("the window's start", lambda: time.time() >= start_at + skip_s, 60)
                 watch.pump()
                 ticks0 = {r: s.ticks for r, s in watch.robots.items()}
-                cpu0 = _cpu(procs)
+                cpu0 = agent_cpu(procs)
                 wait_for("mission completion", watch.completed, 600)
-                cpu1 = _cpu(procs)
-                rss = sorted(p.memory_info().rss for p in procs.values() if p.is_running())
+                cpu1 = agent_cpu(procs)
+                rss = rss_mib(procs)
                 watch.pump()
                 states = dict(watch.robots)
                 steps = watch.world.step + 1 if watch.world is not None else 0
@@ -171,10 +180,7 @@ def deployed_run(
         "window_agent_ticks": ticks,
         "cpu_ms_per_agent_tick": round(1000 * proc_s / ticks, 3) if ticks else None,
         "main_thread_cpu_ms_per_agent_tick": round(1000 * main_s / ticks, 3) if ticks else None,
-        "rss_mib_per_agent": {
-            "median": round(statistics.median(rss) / MIB, 1) if rss else None,
-            "max": round(rss[-1] / MIB, 1) if rss else None,
-        },
+        "rss_mib_per_agent": rss,
         "overruns": sum(s.tick_overruns for s in states.values()),
         "all_ticks": sum(s.ticks for s in states.values()),
     }

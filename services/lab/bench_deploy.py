@@ -24,7 +24,6 @@ Numbers go to stdout as JSON; nothing here is a test (the machines are shared an
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import queue
 import random
@@ -44,6 +43,7 @@ from robot_agent.core.model import DEFAULT_STRATEGY, STRATEGIES
 from robot_agent.core.strategy import planner_factory
 from robot_agent.sim.runner import SimConfig, run_sim
 from services.devtools.testbed import ROOT, DistributionFailed, Testbed, Watch, wait_for
+from services.lab.bench_agent import agent_cpu, bench_cost, rss_mib
 from services.lab.validator import validate
 from services.protocol import keys
 from services.protocol.deploy_trace import merge
@@ -207,16 +207,6 @@ def _progress(op: str, done: int, total: int) -> None:
         print(f"{op}: {done} of {total} acknowledged", file=sys.stderr, flush=True)
 
 
-def _cpu_s(procs: dict[str, psutil.Process]) -> dict[str, float]:
-    """Each agent's CPU time so far (user + system, all its threads), by robot id."""
-    out: dict[str, float] = {}
-    for robot, proc in procs.items():
-        with contextlib.suppress(psutil.Error):
-            t = proc.cpu_times()
-            out[robot] = t.user + t.system
-    return out
-
-
 def bench_ticks(
     robots: int,
     tasks: int,
@@ -246,12 +236,12 @@ def bench_ticks(
                     time.sleep(0.2)
                 watch.pump()
                 ticks0 = {r: s.ticks for r, s in watch.robots.items()}
-                cpu0 = _cpu_s(procs)
+                cpu0 = agent_cpu(procs)
                 while time.time() < deadline and not watch.completed():
                     time.sleep(0.2)
                 watch.pump()
-                cpu1 = _cpu_s(procs)
-                rss = sorted(p.memory_info().rss for p in procs.values() if p.is_running())
+                cpu1 = agent_cpu(procs)
+                rss = rss_mib(procs)
                 states = dict(watch.robots)
                 world = watch.world
             finally:
@@ -264,8 +254,7 @@ def bench_ticks(
     worst = max(states.values(), key=lambda s: s.tick_overruns / max(s.ticks, 1), default=None)
     both = [r for r in cpu1 if r in cpu0 and r in ticks0 and r in states]
     window_ticks = sum(states[r].ticks - ticks0[r] for r in both)
-    window_cpu = sum(cpu1[r] - cpu0[r] for r in both)
-    mib = 1024 * 1024
+    window_cpu = sum(cpu1[r][0] - cpu0[r][0] for r in both)
     return {
         "auth": auth,
         "strategy": strategy,
@@ -288,10 +277,7 @@ def bench_ticks(
             round(1000 * window_cpu / window_ticks, 3) if window_ticks else None
         ),
         "window_agent_ticks": window_ticks,
-        "rss_mib_per_agent": {
-            "median": round(statistics.median(rss) / mib, 1) if rss else None,
-            "max": round(rss[-1] / mib, 1) if rss else None,
-        },
+        "rss_mib_per_agent": rss,
         # coordination messages an agent took in per tick; of them, a large team's task
         # broadcasts (by region), and those its core then left out as not near it
         "received_per_agent_tick": round(sum(s.received for s in states.values()) / agent_ticks, 2),
@@ -341,8 +327,6 @@ def main(argv: list[str] | None = None) -> int:
         return bench_auth.main()
     try:
         if args.what == "cost":
-            from services.lab.bench_agent import bench_cost
-
             result = bench_cost(
                 Path(args.mission), args.strategy, args.tick, args.skip, profile=not args.no_profile
             )
