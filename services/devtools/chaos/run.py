@@ -319,6 +319,9 @@ class _Run:
             if pid is None or not process_running(pid):
                 rec["error"] = f"no running process of {target} in launcher.json"
                 return True
+            # The time of the signal, not of the pass: asking who holds the role takes an
+            # HTTP round trip, and the role may have begun during it.
+            at = round(self.now_s(), 2)
             if f.target in ROLE_TARGETS:
                 say(f"    {at:6.1f} s  {f.kind} {target} (holding {ROLE_TARGETS[f.target]})")
             _signal(pid, signal.SIGSTOP, group=True)
