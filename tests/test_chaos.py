@@ -4,8 +4,9 @@
    2-4 faults of distinct kinds (so at most one robot killed), robot faults on distinct
    robots of the team, times inside the window and MIN_GAP_S apart, parameters in their
    ranges; `--kinds` and `--count` narrow it; unknown kinds are refused.
-2. recovery and lost_items measure what the module rules say, on hand-made samples and a
-   hand-made trace directory.
+2. recovery, back_at and lost_items measure what the module rules say, on hand-made
+   samples and a hand-made trace directory; the report shows whether paused robots came
+   back.
 3. End to end (real processes): `mrcf chaos --runs 1` with a robot kill and a commander
    kill starts a fresh deployment, applies both faults, runs the fault-free baseline of
    the same seed, writes chaos.json (every field) and chaos.md, has checked each run's
@@ -19,6 +20,7 @@ import itertools
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -36,12 +38,14 @@ from services.devtools.chaos import (
     STOP_S,
     Fault,
     Sample,
+    back_at,
     lost_items,
     make_schedule,
     parse_count,
     recovery,
     render_markdown,
     summarize,
+    summary_lines,
 )
 from services.devtools.testbed import ROOT
 
@@ -152,6 +156,23 @@ def test_recovery_of_a_robot_fault_is_a_task_achieved_after_its_end() -> None:
     assert recovery({"kind": "drop", "applied_at_s": None, "ended_at_s": None}, samples)[0] is None
 
 
+def test_a_paused_robot_is_back_once_alive_and_stepping_after_its_sigcont() -> None:
+    def seen(t: float, alive: bool, step: int | None, answered: float | None = None) -> Sample:
+        at = t + 0.1 if answered is None else answered
+        return replace(sample(t, int(t * 10)), robots={"r2": (alive, step)}, robots_t=at)
+
+    samples = [
+        seen(19.0, True, 44),  # before the SIGCONT: not counted
+        seen(20.1, False, 44),  # resumed, its session not back yet
+        seen(20.4, True, 44),  # its token back, its last state from before the pause
+        seen(20.7, True, 206, answered=21.5),  # stepping again; the answer came at 21.5
+        seen(21.6, True, 215),
+    ]
+    assert back_at("r2", 20.0, 0.1, samples) == 21.5
+    assert back_at("r2", 20.0, 0.1, samples[:3]) is None  # holding, or rejoining: no state
+    assert back_at("r3", 20.0, 0.1, samples) is None
+
+
 def test_lost_items_compare_the_traces_with_the_commanders_log(tmp_path: Path) -> None:
     world = [
         {"ev": "work", "step": 3, "task": "a", "robots": ["r1"], "counted": ["r1"], "progress": 1},
@@ -219,6 +240,36 @@ def test_summary_and_markdown_of_runs() -> None:
     md = render_markdown([run, stuck], summary)
     assert "## Seed 2: NOT completed" in md and "r3: marked dead" in md
     assert "| robot_kill | 2 | 1 | 2.0 | 2.0 | 1 | 1 |" in md
+
+
+def test_the_report_says_whether_paused_robots_came_back() -> None:
+    stop = Fault("robot_stop", "r2", 4.4, 15.2).to_json() | {
+        "applied_at_s": 4.4, "ended_at_s": 16.5, "recovery_s": None, "recovery": "x",
+        "method": "m", "error": None,
+    }  # fmt: skip
+    back = stop | {"resumed_after_mission": True, "came_back": True, "back_after_resume_s": 1.2}
+    gone = stop | {
+        "resumed_after_mission": True, "came_back": False, "back_after_resume_s": None,
+        "back": "NOT back 20.1 s after its SIGCONT at 16.5 s (after the mission's end)",
+    }  # fmt: skip
+    base: dict[str, Any] = {
+        "completed": True, "state": "completed", "reason": "", "violations": [], "steps": 150,
+        "recovery_s": {}, "lost": [], "mission_id": "m", "trace_checked": True,
+    }  # fmt: skip
+    not_back = {"kind": "robot", "robot": "r2", "detail": "r2: paused at 4.4 s, NOT back"}
+    runs = [base | {"seed": 1, "faults": [back]}, base | {"seed": 2, "faults": [gone]}]
+    runs[1]["lost"] = [not_back]
+    summary = summarize(runs)
+    assert summary["paused"] == {
+        "robots": 2, "came_back": 1, "resumed_after_mission": 2, "came_back_after_mission": 1,
+        "back_after_resume_median_s": 1.2, "back_after_resume_worst_s": 1.2,
+    }  # fmt: skip
+    assert summary["recovery_s"]["robot_stop"]["runs_clean"] == 1  # not back is lost
+    md = render_markdown(runs, summary)
+    assert "| yes, 1.2 s (resumed after the mission) |" in md
+    assert "| NOT back 20.1 s after its SIGCONT at 16.5 s (after the mission's end) |" in md
+    assert "r2: paused at 4.4 s, NOT back" in md
+    assert any(line.startswith("paused robots    1 of 2 back") for line in summary_lines(summary))
 
 
 # --------------------------------------------------------------------------- end to end

@@ -12,7 +12,12 @@ missing from the commander's event log.
 2. Pauses across the mission's life: 2 to 20 s, starting at the mission's start, a third
    and two thirds of its expected duration, of whoever leads, is a member or auctions at
    that moment (chaos's role targets). A pause under the lease takes nobody for dead; a
-   longer one is a `kill` and a `revive` of that robot in the world's trace.
+   longer one is a `kill` and a `revive` of that robot in the world's trace, also when it
+   outlasts the mission: the run resumes it after the mission's end and waits for it.
+3. A pause that outlasts the mission (issue 23: seed 4245's r2, reported lost, "never
+   back"): SIGCONTed after the mission's end, the robot comes back (alive at the
+   commander and stepping, revived by the world after its `end`), and the run says so in
+   its fault's `came_back` and `back_after_resume_s` instead of counting it lost.
 
 Each run is one chaos run (services/devtools/chaos/run.py: a fresh deployment, the
 mission with the run's seed, the trace merged and validated, the event log compared with
@@ -27,7 +32,7 @@ from typing import Any
 
 import pytest
 
-from services.devtools.chaos.run import Config, _Run
+from services.devtools.chaos.run import BACK_WAIT_S, Config, _Run
 from services.devtools.chaos.schedule import Fault, expected_duration_s
 from services.devtools.testbed import ROOT
 from services.protocol.config import DeploymentSettings
@@ -59,6 +64,9 @@ def _clean(result: dict[str, Any]) -> None:
     assert result["leftovers"] == []
     for f in result["faults"]:
         assert f["error"] is None and f["applied_at_s"] is not None, f
+        if f["kind"] == "robot_stop":  # resumed, during the mission or after it, and back
+            assert f["came_back"] is True, f
+            assert 0 <= f["back_after_resume_s"] < BACK_WAIT_S, f
 
 
 def test_a_kill_then_an_11_s_pause_of_another_robot(tmp_path: Path) -> None:
@@ -125,7 +133,23 @@ def test_a_pause_of_a_role_holder(role: str, third: int, pause_s: float, tmp_pat
     deaths = [e for e in _world(result) if e["ev"] in ("kill", "revive") and e["robot"] == robot]
     if pause_s < LEASE_S:
         assert deaths == [], deaths  # under the lease: nobody took it for dead
-    elif fault["ended_at_s"] < result["timings_s"]["mission"]:
-        assert [e["ev"] for e in deaths] == ["kill", "revive"], deaths  # dead, then back
     else:
-        assert [e["ev"] for e in deaths] == ["kill"], deaths  # still stopped at the end
+        assert [e["ev"] for e in deaths] == ["kill", "revive"], deaths  # dead, then back
+    if fault["resumed_after_mission"] and deaths:
+        # still stopped at the end: resumed after it, and revived after the world's end
+        (end,) = [e for e in _world(result) if e["ev"] == "end"]
+        assert deaths[-1]["step"] >= end["step"], (deaths, end)
+
+
+def test_a_pause_that_outlasts_the_mission_comes_back_after_it(tmp_path: Path) -> None:
+    result = _run(tmp_path, (Fault("robot_stop", "r2", 4.4, 120.0),))
+    _clean(result)  # nothing lost, and r2 back (came_back)
+    (fault,) = result["faults"]
+    assert fault["resumed_after_mission"] is True, fault
+    assert fault["ended_at_s"] >= result["timings_s"]["mission"], fault
+    assert "SIGCONT at the mission's end" in fault["method"], fault
+    world = _world(result)
+    deaths = [e for e in world if e["ev"] in ("kill", "revive") and e["robot"] == "r2"]
+    assert [e["ev"] for e in deaths] == ["kill", "revive"], deaths
+    (end,) = [e for e in world if e["ev"] == "end"]
+    assert deaths[0]["step"] < end["step"] <= deaths[1]["step"], (deaths, end)

@@ -35,7 +35,18 @@ Rules:
   (which wait, the last state seen).
 - A monitor samples every SAMPLE_S: GET /api/v1/missions/{id} (state, steps, achieved),
   each infrastructure service's pid (launcher.json) and whether it is up (commander: it
-  answers; faults: GET /health; router: its port accepts; world: its process runs).
+  answers; faults: GET /health; router: its port accepts; world: its process runs); in a
+  run with a robot_stop, GET /api/v1/robots too (each robot's `alive` and `step`).
+- Paused robots: a robot still stopped when the mission ends (its pause outlasts it) is
+  SIGCONTed once the event log is read; the run then polls the monitor's samples until
+  every paused robot is back, or BACK_WAIT_S after the last SIGCONT. Back (`back_at`):
+  the commander lists it alive (its liveliness token) with a RobotState of a step at or
+  after its SIGCONT's (a resumed agent publishes none while it holds for the world, nor
+  while the world holds it dead), and the world does not hold it dead at the end of its
+  trace (a `kill` with no `revive` after it). Each robot_stop's record gets
+  `resumed_after_mission` (SIGCONTed at the mission's end, or after the world's `end`),
+  `came_back`, `back_after_resume_s` (SIGCONT to the answer that showed it back) and
+  `back` (how, or why not); one not back is a `robot` item of `lost`.
 - recovery_s, per fault (and per kind in a run): seconds from the fault's end until the
   mission visibly progresses again. The end of a kill is the kill, of robot_stop the
   SIGCONT, of a rule its expiry. Infrastructure: the service is back (a new pid, up) and
@@ -48,7 +59,7 @@ Rules:
   and warning events of <robot>.jsonl missing from the commander's event log (GET
   /missions/{id}/events, read until nothing is missing or SETTLE_S passed); robots the
   world marked dead, and robot processes that exited, without being killed by the
-  schedule (or still stopped by it when the mission ended); fault rules still unexpired
+  schedule; paused robots not back (above); fault rules still unexpired
   at a fault-injector kill that the restarted injector no longer lists; a mission the
   commander no longer knows (404).
 - Output: OUT/chaos.json {"runs": [{"seed", "faults", "completed", "violations",
@@ -66,9 +77,18 @@ from __future__ import annotations
 
 from services.devtools.chaos.campaign import campaign
 from services.devtools.chaos.losses import lost_items
-from services.devtools.chaos.monitor import HTTP_S, SAMPLE_S, TERMINAL, Monitor, Sample, recovery
+from services.devtools.chaos.monitor import (
+    HTTP_S,
+    SAMPLE_S,
+    TERMINAL,
+    Monitor,
+    Sample,
+    back_at,
+    recovery,
+)
 from services.devtools.chaos.report import render_markdown, summarize, summary_lines
 from services.devtools.chaos.run import (
+    BACK_WAIT_S,
     INJECTOR_WAIT_S,
     READY_TIMEOUT_S,
     SETTLE_S,
@@ -97,6 +117,7 @@ from services.devtools.chaos.schedule import (
 )
 
 __all__ = [
+    "BACK_WAIT_S",
     "DELAY_MS",
     "DROP_RATE",
     "HTTP_S",
@@ -120,6 +141,7 @@ __all__ = [
     "Fault",
     "Monitor",
     "Sample",
+    "back_at",
     "campaign",
     "expected_duration_s",
     "lost_items",

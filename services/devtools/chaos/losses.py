@@ -24,6 +24,25 @@ def _read_jsonl(path: Path) -> list[dict[str, Any]]:
     return out
 
 
+def world_events(trace_dir: Path) -> list[dict[str, Any]]:
+    """The events of the world's half of the trace in `trace_dir` (world.jsonl)."""
+    return _read_jsonl(trace_dir / "world.jsonl")
+
+
+def held_dead(world: Iterable[Mapping[str, Any]]) -> dict[str, Mapping[str, Any]]:
+    """The robots the world holds dead at the end of `world` (its events), each with the
+    `kill` that took it. A robot taken for dead (paused past its lease) and back has a
+    `revive` after its last `kill`: the world took it back as a fresh member."""
+    last_kill: dict[str, Mapping[str, Any]] = {}
+    for e in world:
+        rid = str(e.get("robot"))
+        if e.get("ev") == "kill":
+            last_kill[rid] = e
+        elif e.get("ev") == "revive":
+            last_kill.pop(rid, None)
+    return last_kill
+
+
 def lost_items(
     trace_dir: Path,
     events: Sequence[Mapping[str, Any]] | None,
@@ -36,7 +55,7 @@ def lost_items(
     launcher.json."""
     killed = set(killed)
     out: list[dict[str, Any]] = []
-    world = _read_jsonl(trace_dir / "world.jsonl")
+    world = world_events(trace_dir)
     if events is None:
         out.append({"kind": "event_log", "detail": "the commander's event log could not be read"})
     else:
@@ -92,16 +111,7 @@ def lost_items(
                         " from the commander's event log",
                     }
                 )
-    # A robot taken for dead (paused past its lease) is lost only if it never came back:
-    # a `revive` after its last `kill` is the world taking it back as a fresh member.
-    last_kill: dict[str, Mapping[str, Any]] = {}
-    for e in world:
-        rid = str(e.get("robot"))
-        if e.get("ev") == "kill":
-            last_kill[rid] = e
-        elif e.get("ev") == "revive":
-            last_kill.pop(rid, None)
-    for rid, e in sorted(last_kill.items()):
+    for rid, e in sorted(held_dead(world).items()):
         if rid not in killed:
             out.append(
                 {

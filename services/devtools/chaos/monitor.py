@@ -1,11 +1,12 @@
 """What a run sees of the deployment: a `Sample` every SAMPLE_S taken by the `Monitor`,
-and `recovery` of a fault measured on the samples."""
+`recovery` of a fault and `back_at` of a paused robot measured on the samples."""
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Final
 
 import httpx
@@ -31,15 +32,28 @@ class Sample:
     reason: str
     pids: Mapping[str, int | None]
     up: Mapping[str, bool]
+    # GET /api/v1/robots, when the monitor reads it: robot -> (alive, the step of its last
+    # RobotState), as answered at `robots_t` (a sample's reads take time; `t` is its
+    # start); empty when not read or the commander did not answer
+    robots: Mapping[str, tuple[bool, int | None]] = field(default_factory=dict)
+    robots_t: float | None = None
 
 
 class Monitor:
-    """Samples the deployment every SAMPLE_S on a daemon thread until `stop()`."""
+    """Samples the deployment every SAMPLE_S on a daemon thread until `stop()`; with
+    `robots`, each sample also reads GET /api/v1/robots."""
 
-    def __init__(self, dep: LocalDeployment, mission_id: str, clock: Callable[[], float]) -> None:
+    def __init__(
+        self,
+        dep: LocalDeployment,
+        mission_id: str,
+        clock: Callable[[], float],
+        robots: bool = False,
+    ) -> None:
         self.dep = dep
         self.mission_id = mission_id
         self.clock = clock
+        self.robots = robots
         self.samples: list[Sample] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -92,6 +106,21 @@ class Monitor:
             faults_up = httpx.get(f"{dep.faults}/api/v1/health", timeout=HTTP_S).is_success
         except httpx.HTTPError:
             faults_up = False
+        robots: dict[str, tuple[bool, int | None]] = {}
+        robots_t: float | None = None
+        if self.robots:
+            try:
+                rows = httpx.get(f"{dep.api}/api/v1/robots", timeout=HTTP_S).json()
+            except (httpx.HTTPError, ValueError):
+                rows = None
+            robots_t = round(self.clock(), 3)
+            for row in rows if isinstance(rows, list) else []:
+                if isinstance(row, dict) and "id" in row:
+                    step = row.get("step")
+                    robots[str(row["id"])] = (
+                        row.get("alive") is True,
+                        step if isinstance(step, int) else None,
+                    )
         world = services.get("world")
         up = {
             "commander": status is not None,
@@ -110,6 +139,8 @@ class Monitor:
             reason=str(body.get("reason") or ""),
             pids=pids,
             up=up,
+            robots=robots,
+            robots_t=robots_t,
         )
 
 
@@ -161,3 +192,22 @@ def recovery(fault: Mapping[str, Any], samples: Sequence[Sample]) -> tuple[float
     if moved is None:
         return None, "not recovered: no task achieved after the fault"
     return round(moved.t - end, 2), "a task achieved" if moved.state != "completed" else "completed"
+
+
+def back_at(robot: str, resumed_at: float, tick: float, samples: Sequence[Sample]) -> float | None:
+    """When a paused robot, SIGCONTed at `resumed_at` (seconds after step 0), was first
+    seen back: the first sample after it in which the commander lists it alive (its
+    liveliness token) with a RobotState of a step at or after the SIGCONT's. A resumed
+    agent holds, publishing no state, until the world says whether it took it for dead,
+    and then, if it did, until the world revives its next incarnation
+    (robot_agent/agent.py): a state that new is the robot stepping again as a live team
+    member. The time is the answer's (`robots_t`), of a sample begun after the SIGCONT;
+    None when no sample shows that."""
+    since = math.floor(resumed_at / tick)
+    for s in samples:
+        if s.t < resumed_at or s.robots_t is None:
+            continue
+        alive, step = s.robots.get(robot, (False, None))
+        if alive and step is not None and step >= since:
+            return s.robots_t
+    return None

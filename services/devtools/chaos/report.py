@@ -39,6 +39,11 @@ def summarize(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
                 1 for r in in_runs[kind] if r["completed"] and not r["violations"] and not r["lost"]
             ),
         }
+    # Paused robots (robot_stop) resumed: back (alive at the commander and stepping again,
+    # not held dead by the world), and those resumed only after the mission's end.
+    paused = [f for r in runs for f in r["faults"] if "came_back" in f]
+    back_s = [float(f["back_after_resume_s"]) for f in paused if f["came_back"]]
+    after = [f for f in paused if f.get("resumed_after_mission")]
     with_faults = [int(r["steps"]) for r in runs if r["completed"] and r["steps"] is not None]
     baseline = [
         int(r["baseline_steps"])
@@ -53,6 +58,14 @@ def summarize(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         "lost": sum(len(r["lost"]) for r in runs),
         "runs_with_losses": sum(1 for r in runs if r["lost"]),
         "recovery_s": recovery_by_kind,
+        "paused": {
+            "robots": len(paused),
+            "came_back": len(back_s),
+            "resumed_after_mission": len(after),
+            "came_back_after_mission": sum(1 for f in after if f["came_back"]),
+            "back_after_resume_median_s": _median(back_s),
+            "back_after_resume_worst_s": max(back_s) if back_s else None,
+        },
         "steps_with_faults_median": _median(with_faults),
         "steps_baseline_median": _median(baseline),
         "baseline_completed": sum(1 for r in runs if r.get("baseline_completed")),
@@ -87,6 +100,9 @@ def summary_lines(summary: Mapping[str, Any]) -> list[str]:
             f" (completed runs), {_cell(summary['steps_baseline_median'])} without"
             f" ({summary['baseline_completed']} of {summary['baselines']} baselines completed)"
         )
+    paused = summary.get("paused") or {}
+    if paused.get("robots"):
+        lines.append(_paused_line(paused))
     for kind, rec in summary["recovery_s"].items():
         lines.append(
             f"recovery {kind:<15} median {_cell(rec['median_s'])} s, worst"
@@ -94,6 +110,26 @@ def summary_lines(summary: Mapping[str, Any]) -> list[str]:
             f" runs with it: {rec['runs_completed']} completed, {rec['runs_clean']} clean)"
         )
     return lines
+
+
+def _paused_line(paused: Mapping[str, Any]) -> str:
+    return (
+        f"paused robots    {paused['came_back']} of {paused['robots']} back after their"
+        f" SIGCONT (median {_cell(paused['back_after_resume_median_s'])} s, worst"
+        f" {_cell(paused['back_after_resume_worst_s'])} s); resumed after the mission's end:"
+        f" {paused['came_back_after_mission']} of {paused['resumed_after_mission']} back"
+    )
+
+
+def _back(f: Mapping[str, Any]) -> str | None:
+    """A fault's `back` cell: only paused robots have one."""
+    if "came_back" not in f:
+        return None
+    if f["came_back"]:
+        return f"yes, {f['back_after_resume_s']:g} s" + (
+            " (resumed after the mission)" if f.get("resumed_after_mission") else ""
+        )
+    return str(f.get("back") or "NOT back")  # "NOT back ... s after its SIGCONT ...: why"
 
 
 def render_markdown(runs: Sequence[Mapping[str, Any]], summary: Mapping[str, Any]) -> str:
@@ -109,8 +145,10 @@ def render_markdown(runs: Sequence[Mapping[str, Any]], summary: Mapping[str, Any
             + f"; violations {_rules(r['violations'])}; lost {len(r['lost'])}"
         )
         out.append("")
-        out.append("| at_s | kind | target | parameters | applied | method | recovery_s | how |")
-        out.append("|---|---|---|---|---|---|---|---|")
+        out.append(
+            "| at_s | kind | target | parameters | applied | method | recovery_s | how | back |"
+        )
+        out.append("|---|---|---|---|---|---|---|---|---|")
         for f in r["faults"]:
             params = ", ".join(
                 f"{k} {f[k]}" for k in ("duration_s", "rate", "ms") if f.get(k) is not None
@@ -129,6 +167,7 @@ def render_markdown(runs: Sequence[Mapping[str, Any]], summary: Mapping[str, Any
                         f["method"] or None,
                         f["recovery_s"],
                         f["recovery"] or None,
+                        _back(f),
                     )
                 )
                 + " |"
@@ -158,6 +197,15 @@ def render_markdown(runs: Sequence[Mapping[str, Any]], summary: Mapping[str, Any
         f"| steps, median of completed runs | {_cell(summary['steps_with_faults_median'])}"
         f" with faults, {_cell(summary['steps_baseline_median'])} without |"
     )
+    paused = summary.get("paused") or {}
+    if paused.get("robots"):
+        out.append(
+            f"| paused robots back after their SIGCONT | {paused['came_back']} of"
+            f" {paused['robots']}, median {_cell(paused['back_after_resume_median_s'])} s,"
+            f" worst {_cell(paused['back_after_resume_worst_s'])} s; resumed after the"
+            f" mission's end: {paused['came_back_after_mission']} of"
+            f" {paused['resumed_after_mission']} back |"
+        )
     out.append("")
     out.append(
         "| fault kind | faults | recovered | median recovery_s | worst recovery_s"
@@ -180,5 +228,12 @@ def render_markdown(runs: Sequence[Mapping[str, Any]], summary: Mapping[str, Any
         " until the service is back (infrastructure) and the mission visibly progresses (the"
         " world step advances; for robot faults and rules, a task is achieved); see"
         " services/devtools/chaos/__init__.py."
+    )
+    out.append("")
+    out.append(
+        "back (paused robots): seconds from its SIGCONT (at its scheduled end, or after the"
+        " mission's end when the pause outlasted it) until the commander lists it alive with"
+        " a state of that step or later, and the world does not hold it dead; a robot not"
+        " back within the run's wait is NOT back and counts as lost."
     )
     return "\n".join(out) + "\n"

@@ -13,8 +13,16 @@ from typing import Any
 
 import httpx
 
-from services.devtools.chaos.losses import lost_items
-from services.devtools.chaos.monitor import HTTP_S, TERMINAL, Monitor, recovery
+from services.devtools.chaos.losses import held_dead, lost_items, world_events
+from services.devtools.chaos.monitor import (
+    HTTP_S,
+    SAMPLE_S,
+    TERMINAL,
+    Monitor,
+    Sample,
+    back_at,
+    recovery,
+)
 from services.devtools.chaos.schedule import INFRA, KINDS, ROLE_TARGETS, Fault
 from services.devtools.testbed import (
     LocalDeployment,
@@ -31,6 +39,7 @@ ROLE_WAIT_S = 5.0  # a fault on a role waits this long for a robot to hold it
 READY_TIMEOUT_S = 120.0
 START_TIMEOUT_S = 60.0
 SETTLE_S = 5.0
+BACK_WAIT_S = 20.0  # a robot paused past the mission's end has this long to come back
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,7 +121,6 @@ class _Run:
         self.monitor: Monitor | None = None
         self.rules: list[tuple[str, str, float | None, float]] = []  # id, type, expires, made
         self.rule_checks: list[tuple[int | None, float]] = []  # faults kill: old pid, at
-        self._stopped_to_end: set[str] = set()  # robot_stop targets SIGCONTed at the end
         # Seconds: until the deployment was ready, from step 0 to the mission's end, to stop.
         self.timings: dict[str, float] = {}
 
@@ -187,7 +195,8 @@ class _Run:
             return self._events(dep, mission_id), self._processes(dep)
         self.start_at = float(m["start_at"])
         self.mono0 = time.monotonic() - (time.time() - self.start_at)
-        self.monitor = Monitor(dep, mission_id, self.now_s)
+        stops = any(a.fault.kind == "robot_stop" for a in self.faults)
+        self.monitor = Monitor(dep, mission_id, self.now_s, robots=stops)
         self.monitor.start()
         self._loop(dep)
         self.timings["mission"] = round(self.now_s(), 1)
@@ -211,6 +220,10 @@ class _Run:
         if self.rule_checks:
             self._check_rules(dep)  # the injector never came back during the run
         events = self._settled_events(dep, mission_id)
+        # Robots still paused: resumed now that the event log is read, and given until
+        # BACK_WAIT_S after their SIGCONT to come back (`_back`).
+        self._continue_all("the mission's end")
+        self._await_back()
         return events, self._processes(dep)
 
     def _loop(self, dep: LocalDeployment) -> None:
@@ -379,8 +392,7 @@ class _Run:
         a.record["ended_at_s"] = at
         if why is not None:
             a.record["ended_by_mission"] = True
-            self._stopped_to_end.add(a.record.get("robot", a.fault.target))
-            a.record["method"] += f"; SIGCONT at {why}"
+            a.record["method"] += f"; SIGCONT at {why} ({at:g} s)"
         else:
             say(f"    {at:6.1f} s  SIGCONT {a.record.get('robot', a.fault.target)}")
         a.pgid = None
@@ -390,6 +402,50 @@ class _Run:
         for a in self.faults:
             if a.pgid is not None:
                 self._continue(a, why)
+
+    def _paused(self) -> list[_Applied]:
+        """The robot_stop faults applied and resumed."""
+        return [
+            a
+            for a in self.faults
+            if a.fault.kind == "robot_stop"
+            and a.record["applied_at_s"] is not None
+            and a.record["ended_at_s"] is not None
+        ]
+
+    def _await_back(self) -> None:
+        """Poll the monitor's samples until every paused robot is back (`back_at`) or
+        BACK_WAIT_S passed since the SIGCONT of each that is not."""
+        paused = self._paused()
+        if not paused or self.monitor is None:
+            return
+        monitor, tick = self.monitor, self.config.tick
+        began = time.monotonic()
+
+        def all_back() -> bool:
+            samples = monitor.history()
+            return all(
+                back_at(self._robot(a), a.record["ended_at_s"], tick, samples) is not None
+                for a in paused
+            )
+
+        latest = max(a.record["ended_at_s"] for a in paused)
+        poll(all_back, max(0.0, latest + BACK_WAIT_S - self.now_s()), SAMPLE_S)
+        self.timings["back"] = round(time.monotonic() - began, 1)
+        samples = monitor.history()
+        for a in paused:
+            rid, resumed = self._robot(a), a.record["ended_at_s"]
+            if a.record.get("ended_by_mission"):
+                say(f"    {resumed:6.1f} s  SIGCONT {rid} (the mission's end)")
+            seen = back_at(rid, resumed, tick, samples)
+            if seen is not None:
+                say(f"    {seen:6.1f} s  {rid} back, {seen - resumed:.1f} s after its SIGCONT")
+            else:
+                say(f"    {self.now_s():6.1f} s  {rid} NOT back since its SIGCONT at {resumed:g} s")
+
+    @staticmethod
+    def _robot(a: _Applied) -> str:
+        return str(a.record.get("robot", a.fault.target))
 
     def _maybe_check_rules(self, dep: LocalDeployment) -> None:
         assert self.monitor is not None
@@ -473,16 +529,65 @@ class _Run:
         return {rid: services.get(rid, {}) for rid in self.robots}
 
     def _killed(self) -> set[str]:
-        """The robots the schedule took out: killed, or still stopped when the mission
-        ended (the world rightly never saw them back)."""
+        """The robots the schedule killed. A paused one is resumed, and whether it came
+        back is its fault's `came_back` (`_back`)."""
         return {
-            a.record.get("robot", a.fault.target)
+            self._robot(a)
             for a in self.faults
-            if a.record["applied_at_s"] is not None
-            and (a.fault.kind == "robot_kill" or (a.fault.kind == "robot_stop" and a.pgid))
-        } | self._stopped_to_end
+            if a.record["applied_at_s"] is not None and a.fault.kind == "robot_kill"
+        }
 
     # -- after the deployment stopped
+
+    def _back(
+        self, samples: Sequence[Sample], world: Sequence[Mapping[str, Any]]
+    ) -> list[dict[str, Any]]:
+        """Each paused robot's `resumed_after_mission`, `came_back`, `back_after_resume_s`
+        and `back` (how), and the lost items of those not back: back is seen by the monitor
+        (`back_at`: alive at the commander, stepping again since its SIGCONT) and not held
+        dead by the world at the end of its trace."""
+        dead = held_dead(world)
+        end = next((e for e in world if e.get("ev") == "end"), None)
+        end_s = int(end["step"]) * self.config.tick if end is not None else None
+        out: list[dict[str, Any]] = []
+        for a in self._paused():
+            rec, rid = a.record, self._robot(a)
+            resumed = float(rec["ended_at_s"])
+            # resumed at the mission's end, or on schedule but after the world's `end` (the
+            # harness sees the terminal state a sample later): only back after the mission
+            after = bool(rec.get("ended_by_mission")) or (end_s is not None and resumed >= end_s)
+            when = "after the mission's end" if after else "during the mission"
+            rec["resumed_after_mission"] = after
+            seen = back_at(rid, resumed, self.config.tick, samples)
+            kill = dead.get(rid)
+            rec["came_back"] = seen is not None and kill is None
+            if rec["came_back"]:
+                assert seen is not None
+                rec["back_after_resume_s"] = round(max(0.0, seen - resumed), 2)
+                rec["back"] = (
+                    f"back {rec['back_after_resume_s']:g} s after its SIGCONT at {resumed:g} s"
+                    f" ({when}): alive at the commander, stepping again"
+                )
+                continue
+            rec["back_after_resume_s"] = None
+            looked = samples[-1].t - resumed if samples else 0.0
+            why = []
+            if seen is None:
+                why.append("the commander never listed it alive and stepping since")
+            if kill is not None:
+                why.append(f"the world holds it dead since step {kill.get('step')}")
+            rec["back"] = (
+                f"NOT back {max(0.0, looked):.1f} s after its SIGCONT at {resumed:g} s"
+                f" ({when}): " + "; ".join(why)
+            )
+            out.append(
+                {
+                    "kind": "robot",
+                    "robot": rid,
+                    "detail": f"{rid}: paused at {rec['applied_at_s']:g} s, {rec['back']}",
+                }
+            )
+        return out
 
     def _finish(
         self,
@@ -492,6 +597,9 @@ class _Run:
     ) -> None:
         res = self.result
         samples = self.monitor.history() if self.monitor is not None else []
+        mission_id = res["mission_id"]
+        trace_dir = dep.data / "traces" / mission_id if mission_id is not None else None
+        not_back = self._back(samples, world_events(trace_dir) if trace_dir else [])
         by_kind: dict[str, float | None] = {}
         for a in self.faults:
             if a.record["applied_at_s"] is not None:
@@ -517,20 +625,26 @@ class _Run:
             res["lost"].append(
                 {"kind": "mission", "detail": "the commander answered 404 for the mission"}
             )
-        mission_id = res["mission_id"]
-        if mission_id is None:
+        if trace_dir is None:
             return
-        trace_dir = dep.data / "traces" / mission_id
         res["trace_dir"] = str(trace_dir)
         if self.start_at is not None:
             # the event log against the traces as they were when it was read; deaths and
-            # revives against the final world trace
+            # revives against the final world trace; a paused robot not back is its own
+            # item (`_back`), not the world's "never back"
             read = self.log_read_traces or trace_dir
             logged = lost_items(read, events, self.robots, self._killed(), processes)
             final = lost_items(trace_dir, [], self.robots, self._killed(), processes)
+            paused = {self._robot(a) for a in self._paused()}
             res["lost"].extend(
                 [g for g in logged if g["kind"] not in ("robot", "robot_process")]
-                + [g for g in final if g["kind"] in ("robot", "robot_process")]
+                + [
+                    g
+                    for g in final
+                    if g["kind"] == "robot_process"
+                    or (g["kind"] == "robot" and g.get("robot") not in paused)
+                ]
+                + not_back
             )
         try:
             check = check_dir(trace_dir)
