@@ -32,7 +32,7 @@ from typing import Any
 
 import pytest
 
-from services.devtools.chaos.run import BACK_WAIT_S, Config, _Run
+from services.devtools.chaos.run import BACK_WAIT_S, ROLE_WAIT_S, Config, _Run
 from services.devtools.chaos.schedule import Fault, expected_duration_s
 from services.devtools.testbed import ROOT
 from services.protocol.config import DeploymentSettings
@@ -104,6 +104,9 @@ def _duration_s() -> float:
     return expected_duration_s(spec, SEED, TICK_S)
 
 
+EARLY_S = 1.0
+assert EARLY_S < ROLE_WAIT_S
+
 # (role, third of the mission it starts at, seconds): every role at every third, and
 # every role paused for short (under the lease), middle and long stretches.
 PAUSES = [
@@ -121,7 +124,10 @@ PAUSES = [
 
 @pytest.mark.parametrize(("role", "third", "pause_s"), PAUSES)
 def test_a_pause_of_a_role_holder(role: str, third: int, pause_s: float, tmp_path: Path) -> None:
-    at = max(0.3, round(third * _duration_s() / 3, 1))
+    # The fault is due EARLY_S before its third and waits up to ROLE_WAIT_S for a holder:
+    # the simulated mission's last auction begins at two thirds (step 75 of 112), and the
+    # deployment's may begin a little before or after it.
+    at = max(0.3, round(third * _duration_s() / 3 - (EARLY_S if third else 0.0), 1))
     result = _run(tmp_path, (Fault("robot_stop", f"@{role}", at, pause_s),))
     _clean(result)
     (fault,) = result["faults"]
