@@ -383,18 +383,28 @@ def test_numbers_that_would_overflow_what_follows_are_refused() -> None:
             decode(model, corpus[name])
 
 
-def test_versions_spelt_true_or_1_0_pass_only_the_hot_path() -> None:
-    """`decode` takes version 1 only as the integer 1; pydantic's Literal[1], which
-    `decode_message`'s hot path validates with, also takes `true` and `1.0` (1 == True
-    == 1.0): harmless, the message is otherwise valid, and it is a version-1 sender."""
-    for v in (True, 1.0):
+def test_versions_spelt_true_or_1_0_or_missing_are_refused() -> None:
+    """Version 1 only as the integer 1, first: pydantic's Literal[1], which the one-pass
+    paths validate with, also takes `true` and `1.0` (1 == True == 1.0) and a missing
+    version (its default), so those paths take only payloads that begin `{"v":1,` and
+    name the version once; the others go through `_load`, which refuses them."""
+    for v in (True, 1.0, None):
         CASES["decode_message"] += 1
-        assert decode_message(_status_json(v=v)) == STATUS
+        status = json.loads(_status_json())
+        status = status | {"v": v} if v is not None else {k: x for k, x in status.items() if k != "v"}
+        with pytest.raises(WireError, match="unsupported wire version"):
+            decode_message(json.dumps(status, separators=(",", ":")).encode())
         for model, example in MODEL_EXAMPLES.items():
             CASES[f"decode({model.__name__})"] += 1
-            obj = json.loads(encode(example)) | {"v": v}
-            with pytest.raises(WireError, match="unsupported wire version"):
-                decode(model, json.dumps(obj).encode())
+            obj = json.loads(encode(example))
+            obj = obj | {"v": v} if v is not None else {k: x for k, x in obj.items() if k != "v"}
+            for data in (json.dumps(obj).encode(), json.dumps(obj, separators=(",", ":")).encode()):
+                with pytest.raises(WireError, match="unsupported wire version"):
+                    decode(model, data)
+    # a second version after the first: the last one counts, and it is not 1
+    doubled = encode(next(iter(MODEL_EXAMPLES.values())))[:-1] + b',"v":true}'
+    with pytest.raises(WireError, match="unsupported wire version"):
+        decode(next(iter(MODEL_EXAMPLES)), doubled)
 
 
 def _reason(data: bytes) -> str:

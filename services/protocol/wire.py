@@ -62,6 +62,11 @@ class WireModel(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     # the largest payload `decode` accepts for this model
     max_bytes: ClassVar[int] = MAX_PAYLOAD
+    # Whether `decode` may parse and validate in one pass, straight from the bytes
+    # (pydantic-core): only for a model whose every number its own fields refuse when not
+    # finite. A model holding free-form JSON (`Any`) goes through `_load`, which refuses
+    # NaN and infinities anywhere (pydantic-core's parser takes them).
+    one_pass: ClassVar[bool] = False
     v: Literal[1] = WIRE_VERSION
 
 
@@ -321,6 +326,8 @@ def decode_message(data: bytes) -> core.Message:
     if len(data) > MAX_PAYLOAD:
         raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD}")
     try:
+        if not _ours(data):
+            _explain(data)  # `_load` checks the version
         m = _ANY_MESSAGE.validate_json(data)
     except ValidationError:
         _explain(data)
@@ -371,9 +378,35 @@ def encode(model: WireModel) -> bytes:
     return model.model_dump_json().encode()
 
 
+# How every payload mrcf encodes begins (the version is the first field of each model and
+# of `encode_message`). The one-pass paths take only a payload that begins so and names
+# the version once: one without it, with another (`true` and `1.0` pass pydantic's
+# Literal[1]), or written by hand goes through `_load`, which checks it.
+_OURS = b'{"v":1,'
+
+
+def _ours(data: bytes) -> bool:
+    return data.startswith(_OURS) and data.count(b'"v":') == 1
+
+
 def decode(model: type[M], data: bytes) -> M:
     """Validate `data` into `model`, or raise WireError (a payload over the model's
-    `max_bytes` included)."""
+    `max_bytes` included).
+
+    A `one_pass` model's payload is parsed and validated in one pass; only one that fails
+    goes through `_load` and the model's validation, which say why (and refuse it even if
+    they would take it: the two paths never disagree to the sender's benefit)."""
+    if model.one_pass and len(data) <= model.max_bytes and _ours(data):
+        try:
+            return model.model_validate_json(data)
+        except ValidationError:
+            pass
+        _decode_slowly(model, data)
+        raise WireError(f"{model.__name__}: invalid")
+    return _decode_slowly(model, data)
+
+
+def _decode_slowly(model: type[M], data: bytes) -> M:
     obj = _load(data, model.max_bytes)
     try:
         return model.model_validate(obj)
@@ -384,6 +417,7 @@ def decode(model: type[M], data: bytes) -> M:
 class RobotAnnounce(WireModel):
     """An agent's spec, announced at start and every few seconds."""
 
+    one_pass: ClassVar[bool] = True
     id: Id
     capabilities: Annotated[list[Id], Field(max_length=64)]
     speed: Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -395,6 +429,7 @@ class RobotAnnounce(WireModel):
 class RobotState(WireModel):
     """Published by every agent every tick: what the dashboard and commander show."""
 
+    one_pass: ClassVar[bool] = True
     robot: Id
     mission: Id | None
     mission_version: Count = 0  # the version of the mission package it holds (the echo)
@@ -495,12 +530,16 @@ class MissionPackage(WireModel):
 
 
 class Control(WireModel):
+    one_pass: ClassVar[bool] = True
+
     op: Literal["start", "abort"]
     mission_id: Id
     start_at: Epoch = 0.0  # epoch seconds at which step 0 begins
 
 
 class Ack(WireModel):
+    one_pass: ClassVar[bool] = True
+
     robot: Id  # the robot id, or "world"
     mission_id: Id
     op: Literal["mission", "start", "abort"]
@@ -528,6 +567,7 @@ def control_reply(holder: str, control: Control, mine: bool) -> Ack:
 class Effort(WireModel):
     """An agent's executor to the world, every tick: where I am and what I execute."""
 
+    one_pass: ClassVar[bool] = True
     robot: Id
     mission: Id
     step: Step
@@ -541,6 +581,8 @@ class Effort(WireModel):
 
 
 class WorldState(WireModel):
+    one_pass: ClassVar[bool] = True
+
     mission: Id
     mission_version: Count = 0  # the version of the mission package it holds (the echo)
     step: Step
@@ -561,6 +603,8 @@ class WorldEvents(WireModel):
 
 
 class KillOrder(WireModel):
+    one_pass: ClassVar[bool] = True
+
     robot: Id
 
 
