@@ -1,8 +1,9 @@
 """The commander's settings: the deployment's MRCF_* variables plus its own knobs.
 
 Rules:
-- Every field has a unit and a range, checked when the process starts (pydantic-settings):
-  a bad MRCF_* value stops the commander with a message naming the variable.
+- Every field has a unit and a range, checked when the process starts
+  (services.protocol.config.EnvSettings): a bad MRCF_* value stops the commander with a
+  message naming the variable.
 - The defaults are the deployment's: a 60 s distribution deadline, retries from 0.2 s
   doubling to 2 s, a 5 s grace before a mission that the live robots can no longer staff
   is declared failed, a mission stalled after 2 s without progress and failed after 8 s
@@ -22,7 +23,6 @@ from __future__ import annotations
 from typing import Self
 
 from pydantic import Field, model_validator
-from pydantic_settings import SettingsConfigDict
 
 from services.protocol.config import DeploymentSettings
 from services.protocol.ports import DEFAULT_FAULTS_URL, LOOPBACK
@@ -30,8 +30,6 @@ from services.protocol.wire import MAX_PACKAGE
 
 
 class CommanderSettings(DeploymentSettings):
-    model_config = SettingsConfigDict(env_prefix="MRCF_", extra="ignore")
-
     # Seconds from the start of a distribution phase until the commander gives up on the
     # targets that have not acknowledged (the mission then fails). 1 .. 3600.
     distribution_deadline_s: float = Field(default=60.0, ge=1.0, le=3600.0)

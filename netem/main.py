@@ -19,11 +19,11 @@ import functools
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import ClassVar
 
 from fastapi import FastAPI
 from fastapi.exceptions import RequestValidationError
 from pydantic import Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from netem import docker, packet
 from netem.api import api_router
@@ -31,7 +31,7 @@ from netem.api.errors import validation_error
 from netem.schedule import Schedule
 from netem.service import InjectorService
 from services.protocol import http_limits
-from services.protocol.config import DeploymentSettings
+from services.protocol.config import DeploymentSettings, EnvSettings
 
 log = logging.getLogger("netem")
 
@@ -40,10 +40,10 @@ OPENAPI_URL = f"{API_PREFIX}/openapi.json"
 DOCS_URL = "/docs"
 
 
-class InjectorLimits(BaseSettings):
+class InjectorLimits(EnvSettings):
     """The injector's own knobs, beside the deployment's settings (MRCF_FAULTS_*)."""
 
-    model_config = SettingsConfigDict(env_prefix="MRCF_FAULTS_", extra="ignore")
+    env_prefix: ClassVar[str] = "MRCF_FAULTS_"
 
     # Largest request body in bytes; larger ones are refused with 413. 1 KiB .. 8 MiB.
     max_body_bytes: int = Field(default=64 * 1024, ge=1024, le=8 * 1024 * 1024)

@@ -383,6 +383,10 @@ def test_numbers_that_would_overflow_what_follows_are_refused() -> None:
             decode(model, corpus[name])
 
 
+def _without_v(obj: dict[str, Any]) -> dict[str, Any]:
+    return {k: x for k, x in obj.items() if k != "v"}
+
+
 def test_versions_spelt_true_or_1_0_or_missing_are_refused() -> None:
     """Version 1 only as the integer 1, first: pydantic's Literal[1], which the one-pass
     paths validate with, also takes `true` and `1.0` (1 == True == 1.0) and a missing
@@ -391,13 +395,13 @@ def test_versions_spelt_true_or_1_0_or_missing_are_refused() -> None:
     for v in (True, 1.0, None):
         CASES["decode_message"] += 1
         status = json.loads(_status_json())
-        status = status | {"v": v} if v is not None else {k: x for k, x in status.items() if k != "v"}
+        status = status | {"v": v} if v is not None else _without_v(status)
         with pytest.raises(WireError, match="unsupported wire version"):
             decode_message(json.dumps(status, separators=(",", ":")).encode())
         for model, example in MODEL_EXAMPLES.items():
             CASES[f"decode({model.__name__})"] += 1
             obj = json.loads(encode(example))
-            obj = obj | {"v": v} if v is not None else {k: x for k, x in obj.items() if k != "v"}
+            obj = obj | {"v": v} if v is not None else _without_v(obj)
             for data in (json.dumps(obj).encode(), json.dumps(obj, separators=(",", ":")).encode()):
                 with pytest.raises(WireError, match="unsupported wire version"):
                     decode(model, data)

@@ -1,24 +1,54 @@
 """Deployment configuration from the environment (MRCF_*), validated up front.
 
 Every field documents its unit and range; a bad value stops the process at start with a
-message naming the variable (pydantic-settings), never later in the run.
+message naming the field, never later in the run. A field `name` is read from the variable
+`MRCF_NAME` (`EnvSettings`: keyword arguments win over the environment, then defaults).
+pydantic alone does it: pydantic-settings cost each agent 5 MiB of resident memory
+(docs/agent-cost.md).
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
-from typing import Literal
+from typing import Any, ClassVar, Literal
 
-from pydantic import Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from services.protocol.ports import API_PORT, DEFAULT_ZENOH_ENDPOINT, FAULTS_PORT
 
 
-class FabricSettings(BaseSettings):
-    """How a process joins the Zenoh fabric."""
+class SettingsError(ValueError):
+    """A setting out of its range, named by its variable."""
 
-    model_config = SettingsConfigDict(env_prefix="MRCF_", extra="ignore")
+
+class EnvSettings(BaseModel):
+    """Settings validated from the environment: each field from `env_prefix` + its name in
+    capitals (MRCF_TICK_S for `tick_s`), unless given as a keyword argument."""
+
+    model_config = ConfigDict(extra="ignore")
+    env_prefix: ClassVar[str] = "MRCF_"
+
+    def __init__(self, **given: Any) -> None:
+        prefix = type(self).env_prefix
+        env = {
+            name: os.environ[prefix + name.upper()]
+            for name in type(self).model_fields
+            if prefix + name.upper() in os.environ
+        }
+        try:
+            super().__init__(**(env | given))
+        except ValidationError as exc:
+            problems = []
+            for e in exc.errors():
+                field = str(e["loc"][0]) if e["loc"] else ""
+                name = prefix + field.upper() if field in env and field not in given else field
+                problems.append(f"{name or type(self).__name__}: {e['msg']}")
+            raise SettingsError("; ".join(problems)) from None
+
+
+class FabricSettings(EnvSettings):
+    """How a process joins the Zenoh fabric."""
 
     # The router's endpoint (clients connect to it; the router listens on it).
     zenoh_endpoint: str = Field(default=DEFAULT_ZENOH_ENDPOINT, pattern=r"^(tcp|udp|quic)/.+:\d+$")

@@ -103,6 +103,11 @@ def session_config(
         "mode": mode,
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {
+            # Shared memory is for large payloads between processes of one host; mrcf's
+            # are small and its processes are meant for separate hosts. Left on, each
+            # session maps and touches a 16 MiB segment and runs two more threads
+            # (docs/agent-cost.md).
+            "shared_memory": {"enabled": False},
             "link": {
                 "tx": {
                     "lease": lease_ms,
@@ -116,7 +121,7 @@ def session_config(
                         "congestion_control": {"block": {"wait_before_close": BLOCK_WAIT_US}}
                     },
                 }
-            }
+            },
         },
     }
     if listen or (listen is None and mode == "router"):
