@@ -198,6 +198,9 @@ class Agent:
         self._state_every = 3  # RobotState every 3rd tick, and whenever role or task change
         self._last_state: tuple[str | None, str | None] | None = None
         self.clock = StageClock.from_env()  # CPU by stage, for `mrcf bench deploy cost`
+        # Per coordination key, the last payload and its message: a robot standing still
+        # sends the same Status step after step, and a decode costs more than a compare.
+        self._last_heard: dict[str, tuple[bytes, Message]] = {}
 
     # ------------------------------------------------------------------ plumbing
 
@@ -362,6 +365,7 @@ class Agent:
         hearing = RegionHearing(package.mission_id, tables) if core.scoped else None
         self.drop.rng = random.Random(f"netem:{package.seed}:{spec.id}")
         self.counters = _Counters()  # the figures of this mission, from zero
+        self._last_heard.clear()
         trace_dir = self.settings.data_dir / "traces" / package.mission_id
         trace_dir.mkdir(parents=True, exist_ok=True)
         trace = trace_dir / f"{spec.id}.jsonl"
@@ -582,11 +586,16 @@ class Agent:
             src = parts[3] if len(parts) == 5 or region is not None else None
             if src == self.spec.id:
                 continue  # my own broadcast
-            try:
-                msg = decode_message(item.payload)
-            except WireError:
-                self.counters.malformed += 1
-                continue
+            heard = self._last_heard.get(item.key)
+            if heard is not None and heard[0] == item.payload:
+                msg = heard[1]  # the same bytes as this key's last: the same (frozen) message
+            else:
+                try:
+                    msg = decode_message(item.payload)
+                except WireError:
+                    self.counters.malformed += 1
+                    continue
+                self._last_heard[item.key] = (item.payload, msg)
             if src is None or msg.src != src or parts[2] != run.package.mission_id:
                 self.counters.malformed += 1  # forged or foreign: the key says otherwise
                 continue

@@ -38,6 +38,7 @@ from robot_agent.core.model import DEFAULT_STRATEGY
 from robot_agent.core.strategy import planner_factory
 from robot_agent.sim.runner import SimConfig, run_sim
 from services.devtools.testbed import ROOT, Testbed, Watch, wait_for
+from services.lab.bench_fabric import fabric_floor
 from services.protocol.mission import parse_mission
 
 MISSION = ROOT / "missions" / "construction-9.json"
@@ -108,11 +109,21 @@ def agent_cpu(procs: dict[str, psutil.Process]) -> dict[str, tuple[float, float]
 
 
 def rss_mib(procs: dict[str, psutil.Process]) -> dict[str, float | None]:
-    """The agents' resident memory now: median and max, MiB."""
-    rss = sorted(p.memory_info().rss for p in procs.values() if p.is_running())
+    """The agents' resident memory now, MiB: median and max of RSS (which counts the
+    shared libraries' pages in every process), and the median of USS (the pages only
+    that process holds: what one more agent adds to the machine)."""
+    rss: list[int] = []
+    uss: list[int] = []
+    for p in procs.values():
+        with contextlib.suppress(psutil.Error):
+            full = p.memory_full_info()
+            rss.append(full.rss)
+            uss.append(full.uss)
+    rss.sort()
     return {
         "median": round(statistics.median(rss) / MIB, 1) if rss else None,
         "max": round(rss[-1] / MIB, 1) if rss else None,
+        "uss_median": round(statistics.median(uss) / MIB, 1) if uss else None,
     }
 
 
@@ -214,9 +225,12 @@ def bench_cost(
     with tempfile.TemporaryDirectory() as sdir:
         out["deployed"] = deployed_run(mission, tick, skip_s, stages_dir=Path(sdir))
         out["deployed"]["stage_clocks"] = stage_clocks(sorted(Path(sdir).glob("*.json")))
+    out["fabric_floor"] = fabric_floor(len(mission["team"]), tick=tick)
     cost = out["deployed"]["cpu_ms_per_agent_tick"]
     if cost is not None:
         out["agent_tick_over_sim_robot_step"] = round(cost / out["sim"]["cpu_ms_per_robot_step"], 2)
+        floor = out["fabric_floor"]["cpu_ms_per_tick"]
+        out["agent_tick_over_fabric_floor"] = round(cost / floor, 2)
     if profile:
         with tempfile.TemporaryDirectory() as pdir:
             run = deployed_run(mission, tick, 0.0, profile_dir=Path(pdir))
