@@ -281,6 +281,9 @@ def bench_ticks(
         # coordination messages an agent took in per tick; of them, a large team's task
         # broadcasts (by region), and those its core then left out as not near it
         "received_per_agent_tick": round(sum(s.received for s in states.values()) / agent_ticks, 2),
+        # and the coordination messages it sent (a Status to k peers is k; a task
+        # broadcast to k regions is one, put k times)
+        "sent_per_agent_tick": round(sum(s.sent for s in states.values()) / agent_ticks, 2),
         "region_received_per_agent_tick": round(
             sum(s.region_received for s in states.values()) / agent_ticks, 2
         ),
