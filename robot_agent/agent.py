@@ -9,8 +9,10 @@ Duties, every tick (README "A driver's duties"):
    executor, call `core.step(step, inbox)`, publish its messages (after any injected
    delay; a large team's task broadcasts by region, and its subscriptions follow the
    regions its core hears: `hearing.py`), apply its Command to the executor, and publish
-   Effort (to the world), RobotState (to everyone) and AgentEvents (role changes,
-   warnings; also appended to DATA_DIR/traces/{mission}/{robot}.jsonl).
+   Effort (to the world: every step while executing, else when it changes and every
+   EFFORT_EVERY steps), RobotState (to everyone: every 3rd step and on a role change)
+   and AgentEvents (role changes, warnings; also appended to
+   DATA_DIR/traces/{mission}/{robot}.jsonl).
 3. Sleep until the next tick boundary. A tick that starts late counts as an overrun.
 
 Missions that change (docs/design.md § "Missions that change"): a package of the running
@@ -104,6 +106,9 @@ HOLD_SETTLE_S = CONFIRM_S + 0.3
 # the control plane are served on waking (so within a tick at the default 0.1 s), and
 # every wake-up costs CPU (docs/agent-cost.md).
 MAX_IDLE_S = 0.25
+# An Effort that says nothing new (the robot does not execute, and stands where it stood)
+# goes out at least this often (`Agent._publish_effort`).
+EFFORT_EVERY = 10
 
 
 @dataclass
@@ -201,6 +206,7 @@ class Agent:
         # Per coordination key, the last payload and its message: a robot standing still
         # sends the same Status step after step, and a decode costs more than a compare.
         self._last_heard: dict[str, tuple[bytes, Message]] = {}
+        self._last_effort: tuple[int, tuple[object, ...]] | None = None  # (step, what it said)
 
     # ------------------------------------------------------------------ plumbing
 
@@ -507,6 +513,22 @@ class Agent:
         pubs.put(keys.state(self.spec.id), encode(self._state(run, sent, step)))
 
     def _publish_effort(self, pubs: Publishers, run: _Run, step: int, task: str | None) -> None:
+        """Effort to the world: every step while executing (the world counts an Effort at
+        most FRESH_STEPS old) or rejoining, else when it changes and every EFFORT_EVERY
+        steps (the world keeps the last; a restarted one learns it again within a
+        second)."""
+        ex = run.executor
+        said = (run.package.mission_id, ex.position, task, ex.executing, run.incarnation)
+        last = self._last_effort
+        if (
+            not ex.executing
+            and not run.rejoining  # "I am back": every step until the world counts it
+            and last is not None
+            and last[1] == said
+            and 0 <= step - last[0] < EFFORT_EVERY
+        ):
+            return
+        self._last_effort = (step, said)
         pubs.put(
             keys.effort(self.spec.id),
             encode(
