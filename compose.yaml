@@ -24,7 +24,10 @@ x-mrcf-env: &mrcf-env
   MRCF_TICK_S: "0.1"
   MRCF_DATA_DIR: /data
   MRCF_API_TOKEN: ${MRCF_API_TOKEN:-}
-  MRCF_ZENOH_ENDPOINT: tcp/router:7447
+  # TLS on every link: clients verify the router's certificate (valid for `router`)
+  # against the project CA and present their own (docs/design.md § Who may talk on the
+  # fabric).
+  MRCF_ZENOH_ENDPOINT: tls/router:7447
 
 x-healthcheck-timing: &healthcheck-timing
   interval: 5s
@@ -73,9 +76,12 @@ x-robot: &robot
 services:
   # The fabric's credentials (services/credentials.py; docs/design.md § Who may talk on
   # the fabric), made at the first start and kept in ./data/credentials: one zenoh.json
-  # per service and robot (mode 0600), and the router's users.txt and acl.json. A restart
-  # reuses them; a robot added here gets in the next time it runs. r10 is the joiner of
-  # the `join` profile (at the end): provisioned from the start, so the router knows it.
+  # per service and robot (mode 0600) with its TLS certificate and key (common name: the
+  # principal) and the project CA's certificate, and the router's users.txt and acl.json.
+  # The project CA's key stays in ./data/credentials/_ca, which no other service mounts;
+  # nothing of it is in the image. A restart reuses them; a robot added here gets in the
+  # next time it runs. r10 is the joiner of the `join` profile (at the end): provisioned
+  # from the start, so the router knows it.
   credentials:
     <<: *mrcf-service
     command: python -m services.credentials /credentials router world commander faults r1 r2 r3 r4 r5 r6 r7 r8 r9 r10
@@ -86,15 +92,17 @@ services:
       - ./data/credentials:/credentials
 
   # The Zenoh router everyone connects to. The eclipse/zenoh image could be used instead,
-  # listening on the same endpoint (tcp/0.0.0.0:7447).
+  # listening on the same endpoint (tls/0.0.0.0:7447) with the same files.
   router:
     <<: *mrcf-service
     build: *mrcf-build
     command: python -m services.router
     environment:
       <<: *mrcf-env
-      MRCF_ZENOH_ENDPOINT: tcp/0.0.0.0:7447
-      # Only the users of users.txt get in, and acl.json says what each may do.
+      MRCF_ZENOH_ENDPOINT: tls/0.0.0.0:7447
+      # Only the users of users.txt with a certificate of the project CA get in (its
+      # cert.pem, key.pem and ca.pem are in the same directory), and acl.json says what
+      # each may do.
       MRCF_ZENOH_AUTH_DIR: /run/mrcf/auth
     volumes:
       - ./data/credentials/router:/run/mrcf/auth:ro

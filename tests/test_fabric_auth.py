@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import queue
+import shutil
 import stat
 from collections.abc import Iterator
 from pathlib import Path
@@ -72,6 +73,8 @@ def test_credentials_are_private_idempotent_and_extensible(tmp_path: Path) -> No
     assert "r9" in dict(line.split(":") for line in users.read_text().splitlines())
     control = json.loads((root / "router" / "acl.json").read_text())
     assert {s["id"] for s in control["subjects"]} == {*everyone, "r9"} - {"router"}
+    for subject in control["subjects"]:  # the password and the certificate of one principal
+        assert subject["usernames"] == subject["cert_common_names"] == [subject["id"]]
     assert credentials.main([str(root), "not/a robot"]) == 1
     assert credentials.main([str(root)]) == 2
 
@@ -125,7 +128,7 @@ def fabric(tmp_path: Path) -> Iterator[tuple[str, Path]]:
     """A router with the users and access control of generated files; (endpoint, dir)."""
     root = tmp_path / "credentials"
     credentials.ensure(root, PRINCIPALS)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"tls/127.0.0.1:{free_port()}"
     router = zenoh.open(session_config("router", endpoint, auth_dir=root / "router"))
     try:
         yield endpoint, root
@@ -160,9 +163,15 @@ class Client:
 
 def test_anonymous_and_wrong_password_are_refused(fabric: tuple[str, Path]) -> None:
     endpoint, root = fabric
+    ca = root / "router" / "ca.pem"
     with pytest.raises(zenoh.ZError):
-        zenoh.open(session_config("client", endpoint, credentials=None))
-    wrong = root.parent / "wrong.json"
+        zenoh.open(session_config("client", endpoint, credentials=None, root_ca=ca))
+    # r1's certificate (tests/test_fabric_tls.py has the certificates), a guessed password.
+    home = root.parent / "wrong"
+    home.mkdir()
+    for name in ("cert.pem", "key.pem", "ca.pem"):
+        shutil.copy(root / "r1" / name, home / name)
+    wrong = home / "zenoh.json"
     wrong.write_text(json.dumps({"user": "r1", "password": "guessed"}))
     with pytest.raises(zenoh.ZError):
         zenoh.open(session_config("client", endpoint, credentials=wrong))

@@ -1,7 +1,8 @@
 """A local testbed of real processes: router, world and agents, no mission commander.
 
 Integration tests and the deployment benchmarks use it to run the agents' side of the
-protocol directly: `Testbed` starts a Zenoh router on a free port, `start_team` the world
+protocol directly: `Testbed` starts a Zenoh router on a free port (TLS, with a project CA
+of its own; `transport="tcp"` for a cleartext comparison), `start_team` the world
 and one agent process per robot, `distribute_and_start` does what the commander does
 (the mission package and the start by query/reply, retried until every ack), and `Watch`
 follows WorldState and RobotState.
@@ -28,6 +29,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -51,7 +53,7 @@ from robot_agent.core.model import MissionSpec
 from services import credentials
 from services.protocol import keys
 from services.protocol.acl import OBSERVER
-from services.protocol.fabric import session_config
+from services.protocol.fabric import CA_FILE, session_config
 from services.protocol.wire import (
     Control,
     MissionPackage,
@@ -88,15 +90,32 @@ def wait_for(what: str, check: Callable[[], T | None], timeout: float, every: fl
     return value
 
 
+ROOT_CA_ENV = "MRCF_ZENOH_ROOT_CA"
+
+
 @contextlib.contextmanager
-def zenoh_router() -> Iterator[str]:
-    """A Zenoh router in this process on a free port; yields its endpoint."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = zenoh.open(session_config("router", ep))
-    try:
-        yield ep
-    finally:
-        router.close()
+def zenoh_router(transport: str = "tls") -> Iterator[str]:
+    """An open Zenoh router in this process on a free port; yields its endpoint.
+
+    On TLS (the default) its certificate is signed by a CA of its own, made here, and
+    while it runs MRCF_ZENOH_ROOT_CA names that CA's certificate in this process's
+    environment, so that this process's clients without credentials (and the processes it
+    starts) verify the router."""
+    with tempfile.TemporaryDirectory(prefix="mrcf-router-") as tmp:
+        ep = f"{transport}/127.0.0.1:{free_port()}"
+        root = Path(tmp)
+        credentials.ensure(root, [])
+        router = zenoh.open(session_config("router", ep, tls_dir=root / "router"))
+        before = os.environ.get(ROOT_CA_ENV)
+        os.environ[ROOT_CA_ENV] = str(root / credentials.CA_DIR / CA_FILE)
+        try:
+            yield ep
+        finally:
+            if before is None:
+                os.environ.pop(ROOT_CA_ENV, None)
+            else:
+                os.environ[ROOT_CA_ENV] = before
+            router.close()
 
 
 def port_open(port: int) -> bool:
@@ -161,23 +180,37 @@ class Testbed:
         tmp: Path,
         extra_env: dict[str, str] | None = None,
         principals: Iterable[str] | None = None,
+        transport: str = "tls",
     ) -> None:
         """With `principals` (robot ids, or names a benchmark speaks as), the router admits
         only them and the services (world, commander, faults, observer), with their access
-        control (docs/design.md, "Who may talk on the fabric"); this session is the
-        commander's. Without, the fabric is open."""
+        control and, on TLS, their certificates (docs/design.md, "Who may talk on the
+        fabric"); this session is the commander's. Without, the fabric is open (on TLS,
+        anyone who trusts the router's certificate). `transport` "tcp" is cleartext, for
+        benchmarks that compare the two."""
+        if transport not in ("tls", "tcp"):
+            raise ValueError(f"transport {transport!r}: tls or tcp")
         self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = f"{transport}/127.0.0.1:{self.port}"
         self.data = tmp / "data"
-        env = {"MRCF_ZENOH_ENDPOINT": self.endpoint, "MRCF_DATA_DIR": str(self.data)}
+        # The router's certificate and the project CA exist on an open fabric too.
+        self.credentials_root = tmp / "credentials"
+        self.root_ca = self.credentials_root / credentials.CA_DIR / CA_FILE
+        env = {
+            "MRCF_ZENOH_ENDPOINT": self.endpoint,
+            "MRCF_DATA_DIR": str(self.data),
+            ROOT_CA_ENV: str(self.root_ca),
+        }
         self.procs = ProcessSet(tmp / "logs", env | (extra_env or {}))
         self.session: zenoh.Session | None = None
         self.auth_root: Path | None = None
-        router_env: dict[str, str] = {}
+        router_env: dict[str, str] = {"MRCF_ZENOH_TLS_DIR": str(self.credentials_root / "router")}
         if principals is not None:
-            self.auth_root = tmp / "credentials"
+            self.auth_root = self.credentials_root
             credentials.ensure(self.auth_root, ["world", "commander", "faults", *principals])
             router_env["MRCF_ZENOH_AUTH_DIR"] = str(self.auth_root / "router")
+        else:
+            credentials.ensure(self.credentials_root, [])
         try:
             self.procs.start("router", "-m", "services.router", env=router_env)
             wait_for("the router's port", lambda: port_open(self.port), 20)
@@ -203,7 +236,12 @@ class Testbed:
     def config(self, principal: str) -> zenoh.Config:
         """A client config on this router, as `principal` (anonymous on an open fabric)."""
         path = self.env_of(principal).get("MRCF_ZENOH_CREDENTIALS")
-        return session_config("client", self.endpoint, credentials=Path(path) if path else None)
+        return session_config(
+            "client",
+            self.endpoint,
+            credentials=Path(path) if path else None,
+            root_ca=self.root_ca,
+        )
 
     @property
     def zsession(self) -> zenoh.Session:
@@ -412,12 +450,23 @@ class LocalDeployment:
         """The principal's `zenoh.json` (services/credentials.py) in the data directory."""
         return self.data / "credentials" / principal / "zenoh.json"
 
+    @property
+    def endpoint(self) -> str:
+        return f"tls/127.0.0.1:{self.zenoh_port}"
+
+    @property
+    def root_ca(self) -> Path:
+        """The deployment's project CA certificate (services/credentials.py)."""
+        return self.data / "credentials" / credentials.CA_DIR / CA_FILE
+
     def fabric(self, principal: str | None = OBSERVER) -> zenoh.Session:
         """A client session on the deployment's router as `principal` (by default the
-        read-only observer; None: anonymous, which the router refuses). Close it."""
+        read-only observer, with its password and certificate; None: anonymous, TLS with no
+        client certificate and no password, which the router refuses). Close it."""
         creds = None if principal is None else self.credentials(principal)
-        endpoint = f"tcp/127.0.0.1:{self.zenoh_port}"
-        return zenoh.open(session_config("client", endpoint, credentials=creds))
+        return zenoh.open(
+            session_config("client", self.endpoint, credentials=creds, root_ca=self.root_ca)
+        )
 
     def get(self, path: str, timeout: float = 5.0) -> Any:
         r = httpx.get(f"{self.api}{path}", timeout=timeout)

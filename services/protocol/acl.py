@@ -5,9 +5,14 @@ services/protocol/keys.py, built from that module's own functions so the keys an
 rules cannot drift apart (docs/design.md § *Who may talk on the fabric*).
 
 Rules:
-- A principal is a Zenoh user name (user/password authentication): `world`, `commander`,
-  `faults` (the fault injector), `observer` (read-only taps and tools), `router`, or a
-  robot id. Each has exactly one subject, matched on its user name, and its own rules.
+- A principal is a Zenoh user name (user/password authentication) and the common name of
+  its TLS certificate (mutual TLS): `world`, `commander`, `faults` (the fault injector),
+  `observer` (read-only taps and tools), `router`, or a robot id. Each has exactly one
+  subject and its own rules. The subject names both, and Zenoh matches a face to a
+  subject only when every property listed matches: the password and the certificate of
+  the same principal (a stolen password without its certificate, or a certificate with
+  another's password, is no one). A router without mutual TLS drops the common names
+  (services/protocol/fabric.py router_auth) and matches user names alone.
 - `default_permission` is deny: whatever a rule does not allow is refused, a client
   without credentials cannot even open a session (the router's dictionary refuses it).
 - Zenoh checks every message at the router, per face and per flow: *ingress* is what a
@@ -175,8 +180,9 @@ def grants(principal: str) -> Grants:
     return robot_grants(principal)
 
 
-def access_control(principals: Iterable[str]) -> dict[str, Any]:
-    """The router's `access_control` config section for exactly these principals."""
+def access_control(principals: Iterable[str], cert_common_names: bool = True) -> dict[str, Any]:
+    """The router's `access_control` config section for exactly these principals; each
+    subject by user name and, with `cert_common_names`, by certificate common name too."""
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -196,7 +202,10 @@ def access_control(principals: Iterable[str]) -> dict[str, Any]:
             )
         if not ids:
             continue
-        subjects.append({"id": principal, "usernames": [principal]})
+        subject: dict[str, Any] = {"id": principal, "usernames": [principal]}
+        if cert_common_names:
+            subject["cert_common_names"] = [principal]
+        subjects.append(subject)
         policies.append({"id": principal, "rules": ids, "subjects": [principal]})
     return {
         "enabled": True,

@@ -20,18 +20,32 @@ class FabricSettings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="MRCF_", extra="ignore")
 
-    # The router's endpoint (clients connect to it; the router listens on it).
-    zenoh_endpoint: str = Field(default=DEFAULT_ZENOH_ENDPOINT, pattern=r"^(tcp|udp|quic)/.+:\d+$")
+    # The router's endpoint (clients connect to it; the router listens on it). `tls/` by
+    # default; `tcp/` is cleartext, which a deployment's router refuses.
+    zenoh_endpoint: str = Field(
+        default=DEFAULT_ZENOH_ENDPOINT, pattern=r"^(tls|tcp|udp|quic)/.+:\d+$"
+    )
     # "client" for every service but the router; "peer" also works (connects to the router).
     zenoh_mode: Literal["client", "peer"] = "client"
     # Zenoh transport lease in milliseconds: how long a hung process stays "alive". >= 500.
     zenoh_lease_ms: int = Field(default=3000, ge=500, le=60_000)
     # This process's Zenoh credentials, a `zenoh.json` of services/credentials.py
-    # ({"user", "password"}); unset: no authentication (an open router, as in tests).
+    # ({"user", "password"}), with its TLS files beside it (ca.pem, cert.pem, key.pem);
+    # unset: no authentication (an open router, as in tests).
     zenoh_credentials: Path | None = None
-    # The router's: the directory with users.txt and acl.json (services/credentials.py);
-    # unset: the router lets anyone in (docs/design.md § Who may talk on the fabric).
+    # The project CA's certificate a client verifies the router with, when its credentials
+    # have no ca.pem beside them (or it has none: a tap on an open TLS fabric).
+    zenoh_root_ca: Path | None = None
+    # The router's: the directory with users.txt and acl.json and its TLS files
+    # (services/credentials.py); unset: the router lets anyone in (docs/design.md § Who
+    # may talk on the fabric).
     zenoh_auth_dir: Path | None = None
+    # The router's TLS files (cert.pem, key.pem, ca.pem) when it has no auth directory (an
+    # open TLS router, as the testbed's); by default those of MRCF_ZENOH_AUTH_DIR.
+    zenoh_tls_dir: Path | None = None
+    # The router with an auth directory demands each client's certificate (mutual TLS) and
+    # matches its common name as well as its user name. 0: TLS one way, user names only.
+    zenoh_mtls: bool = True
 
 
 class DeploymentSettings(FabricSettings):

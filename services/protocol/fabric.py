@@ -11,9 +11,14 @@ Rules:
   and block on congestion rather than drop: message loss is injected by netem, on purpose,
   never by the fabric.
 - Every client session carries its process's own credentials (MRCF_ZENOH_CREDENTIALS, a
-  `zenoh.json` of services/credentials.py) unless its caller passes others; a router given
-  an auth directory (MRCF_ZENOH_AUTH_DIR) admits only the users of its dictionary and
-  enforces its access control (docs/design.md § *Who may talk on the fabric*).
+  `zenoh.json` of services/credentials.py, with its certificate and key and the project
+  CA's certificate beside it) unless its caller passes others; a router given an auth
+  directory (MRCF_ZENOH_AUTH_DIR) admits only the users of its dictionary and enforces
+  its access control (docs/design.md § *Who may talk on the fabric*).
+- Links are TLS (`tls/` endpoints, the default): a client verifies the router's
+  certificate against the project CA, and a router with an auth directory demands the
+  client's certificate (mutual TLS) and accepts no other protocol. `tcp/` still works
+  where a caller asks for it (benchmarks comparing the two), never by default.
 - Every session is closed by its owner (`with open_session(...)` or `close()`): a Python
   process holding an unclosed session with callback subscribers hangs at exit.
 """
@@ -40,6 +45,11 @@ class _FromEnvironment:
 FROM_ENVIRONMENT: Final = _FromEnvironment()
 USERS_FILE = "users.txt"
 ACL_FILE = "acl.json"
+# A principal's TLS files, beside its zenoh.json (services/credentials.py): the project CA's
+# certificate, its own certificate (common name: the principal) and its private key.
+CA_FILE = "ca.pem"
+CERT_FILE = "cert.pem"
+KEY_FILE = "key.pem"
 
 
 def read_credentials(path: Path) -> tuple[str, str]:
@@ -56,9 +66,14 @@ def read_credentials(path: Path) -> tuple[str, str]:
     return user, password
 
 
-def router_auth(auth_dir: Path) -> dict[str, Any]:
+def router_auth(auth_dir: Path, mtls: bool = True) -> dict[str, Any]:
     """The router's config entries for `auth_dir`: its user-password dictionary and access
-    control (users.txt and acl.json, as services/credentials.py writes them)."""
+    control (users.txt and acl.json, as services/credentials.py writes them).
+
+    acl.json's subjects match a principal by user name and by certificate common name
+    (both must match). Without mutual TLS (`mtls` False: a `tcp/` router, or
+    MRCF_ZENOH_MTLS=0) no face has a common name, so the subjects match by user name
+    alone."""
     users, acl = auth_dir / USERS_FILE, auth_dir / ACL_FILE
     try:
         access_control = json.loads(acl.read_text(encoding="utf-8"))
@@ -68,6 +83,13 @@ def router_auth(auth_dir: Path) -> dict[str, Any]:
         raise ValueError(f"{users}: no user-password dictionary")
     if not isinstance(access_control, dict) or access_control.get("enabled") is not True:
         raise ValueError(f"{acl}: access control must be an object with enabled: true")
+    if not mtls:
+        subjects = access_control.get("subjects") or []
+        access_control["subjects"] = [
+            {k: v for k, v in subject.items() if k != "cert_common_names"}
+            for subject in subjects
+            if isinstance(subject, dict)
+        ]
     return {
         "transport": {"auth": {"usrpwd": {"dictionary_file": str(users.resolve())}}},
         "access_control": access_control,
@@ -78,6 +100,36 @@ def _credentials(given: Path | _FromEnvironment | None) -> Path | None:
     if isinstance(given, _FromEnvironment):
         return FabricSettings().zenoh_credentials
     return given
+
+
+def root_ca_of(
+    credentials: Path | None,
+    given: Path | _FromEnvironment | None = FROM_ENVIRONMENT,
+    settings: FabricSettings | None = None,
+) -> Path | None:
+    """The CA certificate a client verifies the router with: `given` if a path (or None);
+    by default the `ca.pem` beside its credentials, else MRCF_ZENOH_ROOT_CA (`settings`'
+    or this process's: clients without credentials, such as taps on an open fabric)."""
+    if not isinstance(given, _FromEnvironment):
+        return given
+    if credentials is not None and (credentials.parent / CA_FILE).is_file():
+        return credentials.parent / CA_FILE
+    return (settings or FabricSettings()).zenoh_root_ca
+
+
+def is_tls(endpoint: str) -> bool:
+    return endpoint.startswith("tls/")
+
+
+def tls_endpoint(host: str, port: int) -> str:
+    """The endpoint of a router at `host:port` (the fabric's links are TLS)."""
+    return f"tls/{host}:{port}"
+
+
+def _existing(path: Path, what: str) -> str:
+    if not path.is_file():
+        raise ValueError(f"{path}: no {what}")
+    return str(path.resolve())
 
 
 # How long a put may wait for room in a link's full queue before Zenoh closes that link.
@@ -91,14 +143,26 @@ def session_config(
     listen: bool | None = None,
     credentials: Path | _FromEnvironment | None = FROM_ENVIRONMENT,
     auth_dir: Path | None = None,
+    root_ca: Path | _FromEnvironment | None = FROM_ENVIRONMENT,
+    tls_dir: Path | None = None,
+    mtls: bool = True,
 ) -> zenoh.Config:
     """A Zenoh config: `router` listens on `endpoint`, `client`/`peer` connect to it.
 
     A client or peer authenticates with `credentials` (a `zenoh.json`; by default this
-    process's MRCF_ZENOH_CREDENTIALS, none if unset); a router with `auth_dir` admits
-    only the users of its dictionary and enforces its access control."""
+    process's MRCF_ZENOH_CREDENTIALS, none if unset); on a `tls/` endpoint it verifies the
+    router's certificate against `root_ca` (`root_ca_of`) and presents its own certificate
+    (`cert.pem`, `key.pem` beside its credentials) when it has one.
+
+    A router with `auth_dir` admits only the users of its dictionary and enforces its
+    access control; on a `tls/` endpoint it presents the certificate of `tls_dir` (by
+    default `auth_dir`: cert.pem, key.pem, ca.pem), accepts TLS links only, and with
+    `auth_dir` and `mtls` demands a client certificate signed by its ca.pem whose common
+    name, with the user name, picks the client's access-control subject. Without
+    `auth_dir` it admits anyone who speaks TLS to it (an open fabric, for tests)."""
     if mode not in ("router", "client", "peer"):
         raise ValueError(f"unknown zenoh mode {mode!r}")
+    tls: dict[str, Any] = {}
     conf: dict[str, Any] = {
         "mode": mode,
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
@@ -115,7 +179,8 @@ def session_config(
                     "queue": {
                         "congestion_control": {"block": {"wait_before_close": BLOCK_WAIT_US}}
                     },
-                }
+                },
+                "tls": tls,
             }
         },
     }
@@ -131,8 +196,22 @@ def session_config(
         # Without a listener of its own, a peer or client only talks through the router.
         conf["listen"] = {"endpoints": []}
     if mode == "router":
+        own = tls_dir or auth_dir
+        mutual = mtls and auth_dir is not None and is_tls(endpoint)
+        if is_tls(endpoint):
+            if own is None:
+                raise ValueError(
+                    f"{endpoint}: a TLS router needs its certificate "
+                    "(MRCF_ZENOH_AUTH_DIR or MRCF_ZENOH_TLS_DIR)"
+                )
+            tls["listen_certificate"] = _existing(own / CERT_FILE, "router certificate")
+            tls["listen_private_key"] = _existing(own / KEY_FILE, "router private key")
+            tls["root_ca_certificate"] = _existing(own / CA_FILE, "project CA certificate")
+            tls["enable_mtls"] = mutual
+            # Cleartext is refused: the router opens and accepts TLS links only.
+            conf["transport"]["link"]["protocols"] = ["tls"]
         if auth_dir is not None:
-            auth = router_auth(auth_dir)
+            auth = router_auth(auth_dir, mtls=mutual)
             conf["transport"]["auth"] = auth["transport"]["auth"]
             conf["access_control"] = auth["access_control"]
     else:
@@ -140,6 +219,24 @@ def session_config(
         if path is not None:
             user, password = read_credentials(path)
             conf["transport"]["auth"] = {"usrpwd": {"user": user, "password": password}}
+        if is_tls(endpoint):
+            ca = root_ca_of(path, root_ca)
+            if ca is None:
+                raise ValueError(
+                    f"{endpoint}: a TLS client needs the project CA's certificate "
+                    "(ca.pem beside MRCF_ZENOH_CREDENTIALS, or MRCF_ZENOH_ROOT_CA)"
+                )
+            tls["root_ca_certificate"] = _existing(ca, "project CA certificate")
+            # The router's certificate must name the host dialled (services/credentials.py
+            # makes it valid for 127.0.0.1, localhost and compose's `router`).
+            tls["verify_name_on_connect"] = True
+            if path is not None:
+                cert, key = path.parent / CERT_FILE, path.parent / KEY_FILE
+                if cert.is_file() and key.is_file():
+                    # enable_mtls on a client: present this certificate when asked.
+                    tls["connect_certificate"] = str(cert.resolve())
+                    tls["connect_private_key"] = str(key.resolve())
+                    tls["enable_mtls"] = True
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
@@ -147,7 +244,11 @@ def open_session(settings: FabricSettings | None = None) -> zenoh.Session:
     s = settings or FabricSettings()
     return zenoh.open(
         session_config(
-            s.zenoh_mode, s.zenoh_endpoint, s.zenoh_lease_ms, credentials=s.zenoh_credentials
+            s.zenoh_mode,
+            s.zenoh_endpoint,
+            s.zenoh_lease_ms,
+            credentials=s.zenoh_credentials,
+            root_ca=root_ca_of(s.zenoh_credentials, settings=s),
         )
     )
 

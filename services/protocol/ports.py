@@ -13,6 +13,7 @@ FAULTS_PORT = 8001  # the fault injector's REST API
 REPLAY_PORT = 8002  # `mrcf replay`'s dashboard over a recorded trace
 
 LOOPBACK = "127.0.0.1"
-DEFAULT_ZENOH_ENDPOINT = f"tcp/{LOOPBACK}:{ZENOH_PORT}"
+# TLS on every link (docs/design.md § What each credential protects).
+DEFAULT_ZENOH_ENDPOINT = f"tls/{LOOPBACK}:{ZENOH_PORT}"
 DEFAULT_API_URL = f"http://{LOOPBACK}:{API_PORT}"
 DEFAULT_FAULTS_URL = f"http://{LOOPBACK}:{FAULTS_PORT}"
