@@ -203,7 +203,7 @@ def deployment(engine: None, tmp_path_factory: pytest.TempPathFactory) -> Iterat
         env=env,
         api=f"http://127.0.0.1:{api}",
         faults=f"http://127.0.0.1:{faults}",
-        zenoh=f"tcp/127.0.0.1:{zport}",
+        zenoh=f"tls/127.0.0.1:{zport}",
         data=data,
     )
     if not list((ROOT / "docker" / "wheels").glob("*.whl")):

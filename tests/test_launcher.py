@@ -98,8 +98,8 @@ def test_plan_is_compose_but_for_the_documented_remappings(
             assert value == "${MRCF_API_TOKEN:-}"
             return "from-the-env"
         if key == "MRCF_ZENOH_ENDPOINT":
-            assert value in ("tcp/router:7447", "tcp/0.0.0.0:7447")
-            return f"tcp/127.0.0.1:{zenoh}"
+            assert value in ("tls/router:7447", "tls/0.0.0.0:7447")
+            return f"tls/127.0.0.1:{zenoh}"
         if key in ("MRCF_API_PORT", "MRCF_FAULTS_PORT"):
             return local[value]
         if key == "MRCF_FAULTS_URL":
@@ -235,10 +235,10 @@ def test_compose_services_and_shared_settings() -> None:
         for key in shared:
             assert key in env, (name, key)
         if name != "router":
-            assert env["MRCF_ZENOH_ENDPOINT"] == "tcp/router:7447", name
+            assert env["MRCF_ZENOH_ENDPOINT"] == "tls/router:7447", name
     router = services["router"]
     assert router["command"] == "python -m services.router"
-    assert router["environment"]["MRCF_ZENOH_ENDPOINT"] == "tcp/0.0.0.0:7447"
+    assert router["environment"]["MRCF_ZENOH_ENDPOINT"] == "tls/0.0.0.0:7447"
     assert services["world"]["command"] == "python -m services.world"
     commander = services["commander"]
     assert commander["command"] == "python -m mission_commander"
@@ -344,8 +344,9 @@ def test_port_and_host_remapping(tmp_path: Path) -> None:
                     "command": "python -c pass",
                     "ports": ["127.0.0.1:9000:8000/tcp", {"target": 8001, "published": 8001}],
                     "environment": {
-                        "ZENOH": "tcp/router:7447",
-                        "LISTEN": "tcp/0.0.0.0:7447",
+                        "ZENOH": "tls/router:7447",
+                        "CLEARTEXT": "tcp/router:7447",
+                        "LISTEN": "tls/0.0.0.0:7447",
                         "URL": "http://api:8000/api/v1?x=router:8001",
                         "LOCAL": "localhost:8001",
                         "IPV6": "tcp/[::]:7447",
@@ -379,8 +380,9 @@ def test_port_and_host_remapping(tmp_path: Path) -> None:
     )
     by = _by_name(plan(compose, opts))
     assert dict(by["api"].environment) == {
-        "ZENOH": "tcp/127.0.0.1:1111",
-        "LISTEN": "tcp/127.0.0.1:1111",
+        "ZENOH": "tls/127.0.0.1:1111",
+        "CLEARTEXT": "tcp/127.0.0.1:1111",
+        "LISTEN": "tls/127.0.0.1:1111",
         "URL": "http://127.0.0.1:2222/api/v1?x=127.0.0.1:3333",
         "LOCAL": "127.0.0.1:3333",
         "IPV6": "tcp/127.0.0.1:1111",
@@ -568,7 +570,7 @@ def test_up_starts_in_order_and_sigterm_leaves_no_process_behind(
         {
             "router": {
                 "command": ["python", "-c", LISTENER],
-                "environment": {"MRCF_ZENOH_ENDPOINT": "tcp/0.0.0.0:7447"},
+                "environment": {"MRCF_ZENOH_ENDPOINT": "tls/0.0.0.0:7447"},
                 "ports": ["7447:7447"],
                 "restart": "unless-stopped",
                 **TCP_HEALTH,
@@ -576,7 +578,7 @@ def test_up_starts_in_order_and_sigterm_leaves_no_process_behind(
             "worker": {
                 "command": ["python", "-c", STUBBORN],
                 "environment": {
-                    "MRCF_ZENOH_ENDPOINT": "tcp/router:7447",
+                    "MRCF_ZENOH_ENDPOINT": "tls/router:7447",
                     "MRCF_DATA_DIR": "/data",
                     "MRCF_API_TOKEN": "${MRCF_API_TOKEN:-}",
                 },

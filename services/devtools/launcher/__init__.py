@@ -23,7 +23,7 @@ Remapping rules, the only differences between a compose service and its local pr
       default ./data); MRCF_API_TOKEN the launcher's token; MRCF_TICK_S --tick if given.
    b. A `*_PORT` variable whose value is a container port takes its local port.
    c. Any other value: an address `host:port` (bare, in a URL, or in a Zenoh endpoint such
-      as `tcp/router:PORT`) whose host is a compose service, 0.0.0.0, [::], localhost or
+      as `tls/router:PORT`) whose host is a compose service, 0.0.0.0, [::], localhost or
       127.0.0.1 becomes `127.0.0.1:<local port>` (so the commander's MRCF_FAULTS_URL,
       `http://faults:PORT` in compose.yaml, is the fault injector's local URL).
    Local ports: the well-known container ports of services/protocol/ports.py, ZENOH_PORT
