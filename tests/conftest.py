@@ -61,6 +61,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_e2e_deployment": (INTEGRATION, True),
     "test_experiment": (UNIT, False),
     "test_fabric_auth": (INTEGRATION, True),
+    "test_fabric_tls": (INTEGRATION, False),
     "test_handler_fuzz": (UNIT, False),
     "test_hearing": (UNIT, False),
     "test_hostile_fabric": (INTEGRATION, True),
