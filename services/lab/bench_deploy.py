@@ -8,6 +8,12 @@
   reliable publisher, callback that only enqueues, drain, wire decode) and echoed back.
   One-way latency = round trip / 2. Agents read their inbox once per tick, so in a
   running mission a message also waits up to one tick for the receiver's next step.
+  `--compare-tls`: a TLS fabric and a TCP fabric at once, the messages alternating
+  between them, and the ratio TLS/TCP of p50 and p99 (only a ratio measured in one run
+  means anything on a shared machine).
+- The fabric is TLS by default (as deployed); `--transport tcp` runs it in cleartext;
+  `ticks --compare-tls` runs the team on TCP, then on TLS, with the ratio of CPU per
+  agent-tick.
 - `ticks`: N agents (default 30) on one machine run a generated mission; the tick overrun
   rate is overrun ticks / ticks over all agents (a tick overruns when it starts more than
   half a tick late or a step is skipped); beside it each agent's CPU time per tick (its
@@ -114,50 +120,65 @@ with zenoh.open(session_config("client", endpoint)) as s:
 """
 
 
-def bench_latency(n: int, rate_hz: float, auth: bool = False) -> dict[str, Any]:
-    """Round trips between this process (speaking as robot `a`) and an echo peer (`b`);
-    with `auth`, both authenticated at a router enforcing the access control."""
-    with tempfile.TemporaryDirectory() as tmp:
-        bed = Testbed(Path(tmp), principals=["a", "b"] if auth else None)
-        me = zenoh.open(bed.config("a"))
+class _EchoPair:
+    """This process (robot `a`) and an echo peer (`b`) on a testbed of their own."""
+
+    def __init__(self, tmp: Path, auth: bool, transport: str) -> None:
+        self.bed = Testbed(tmp, principals=["a", "b"] if auth else None, transport=transport)
+        self.me: zenoh.Session | None = None
+        self.pubs: Publishers | None = None
+        self.sub: Any = None
         try:
-            echo = bed.procs.start("echo", "-c", ECHO, bed.endpoint, env=bed.env_of("b"))
-            wait_for("the echo process", lambda: "ready" in bed.procs.log("echo"), 30)
-            got: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
-            sub = me.declare_subscriber(
+            self.me = zenoh.open(self.bed.config("a"))
+            env = self.bed.env_of("b")
+            self.echo = self.bed.procs.start("echo", "-c", ECHO, self.bed.endpoint, env=env)
+            wait_for("the echo process", lambda: "ready" in self.bed.procs.log("echo"), 30)
+            self.got: queue.SimpleQueue[tuple[float, bytes]] = queue.SimpleQueue()
+            self.sub = self.me.declare_subscriber(
                 keys.coord("bench", "b", "a"),
-                lambda s: got.put((time.perf_counter(), s.payload.to_bytes())),
+                lambda s: self.got.put((time.perf_counter(), s.payload.to_bytes())),
             )
-            pubs = Publishers(me)
-            status = Status(
-                "a", "leader", "push_a1", "a", 12.5, True, True, (10.0, 20.0),
-                frozenset({"find_a", "find_b"}), frozenset({"find_a", "find_b", "push_a1"}),
-                3, ("a", "b", "c"), 14.0, (),
-            )  # fmt: skip
-            body = encode_message(status)
-            rtts: list[float] = []
-            warmup = 50
-            for i in range(n + warmup):
-                t0 = time.perf_counter()
-                pubs.put(keys.coord("bench", "a", "b"), struct.pack("d", t0) + body)
-                t1, data = got.get(timeout=5)
-                if i >= warmup:
-                    assert struct.unpack("d", data[:8])[0] == t0
-                    rtts.append(t1 - t0)
-                time.sleep(max(0.0, 1.0 / rate_hz - (time.perf_counter() - t0)))
-            pubs.put(keys.coord("bench", "a", "b"), b"stop")
-            echo.wait(timeout=10)
-            sub.undeclare()
-            pubs.close()
+            self.pubs = Publishers(self.me)
+        except BaseException:
+            self.close()
+            raise
+
+    def round_trip(self, body: bytes) -> float:
+        assert self.pubs is not None
+        t0 = time.perf_counter()
+        self.pubs.put(keys.coord("bench", "a", "b"), struct.pack("d", t0) + body)
+        while True:
+            t1, data = self.got.get(timeout=5)
+            if struct.unpack("d", data[:8])[0] == t0:
+                return t1 - t0
+
+    def close(self) -> None:
+        try:
+            if self.pubs is not None:
+                self.pubs.put(keys.coord("bench", "a", "b"), b"stop")
+                self.echo.wait(timeout=10)
+                self.pubs.close()
+            if self.sub is not None:
+                self.sub.undeclare()
         finally:
-            me.close()
-            bed.close()
+            if self.me is not None:
+                self.me.close()
+            self.bed.close()
+
+
+def _status_body() -> bytes:
+    status = Status(
+        "a", "leader", "push_a1", "a", 12.5, True, True, (10.0, 20.0),
+        frozenset({"find_a", "find_b"}), frozenset({"find_a", "find_b", "push_a1"}),
+        3, ("a", "b", "c"), 14.0, (),
+    )  # fmt: skip
+    return encode_message(status)
+
+
+def _latency_summary(rtts: list[float]) -> dict[str, Any]:
     one_way = sorted(r / 2 * 1e3 for r in rtts)
     q = statistics.quantiles(one_way, n=100)
     return {
-        "auth": auth,
-        "messages": n,
-        "payload_bytes": len(body),
         "one_way_ms": {
             "p50": round(q[49], 3),
             "p99": round(q[98], 3),
@@ -165,6 +186,52 @@ def bench_latency(n: int, rate_hz: float, auth: bool = False) -> dict[str, Any]:
         },
         "round_trip_ms": {"p50": round(q[49] * 2, 3), "p99": round(q[98] * 2, 3)},
     }
+
+
+def bench_latency(
+    n: int, rate_hz: float, auth: bool = False, transports: tuple[str, ...] = ("tls",)
+) -> dict[str, Any]:
+    """Round trips between this process (speaking as robot `a`) and an echo peer (`b`);
+    with `auth`, both authenticated at a router enforcing the access control (on TLS with
+    their certificates too). With several `transports`, one testbed each, all at once, the
+    messages alternating between them, so that the machine's noise falls on each alike;
+    `ratio` is each quantile of the first transport over the second's."""
+    body = _status_body()
+    rtts: dict[str, list[float]] = {t: [] for t in transports}
+    with tempfile.TemporaryDirectory() as tmp:
+        pairs: dict[str, _EchoPair] = {}
+        try:
+            for t in transports:
+                pairs[t] = _EchoPair(Path(tmp) / t, auth, t)
+            warmup = 50
+            for i in range(n + warmup):
+                t0 = time.perf_counter()
+                order = transports if i % 2 == 0 else transports[::-1]
+                for t in order:
+                    rtt = pairs[t].round_trip(body)
+                    if i >= warmup:
+                        rtts[t].append(rtt)
+                time.sleep(max(0.0, len(order) / rate_hz - (time.perf_counter() - t0)))
+        finally:
+            for pair in pairs.values():
+                pair.close()
+    result: dict[str, Any] = {
+        "auth": auth,
+        "messages": n,
+        "payload_bytes": len(body),
+    }
+    if len(transports) == 1:
+        return result | {"transport": transports[0]} | _latency_summary(rtts[transports[0]])
+    summaries = {t: _latency_summary(rtts[t]) for t in transports}
+    first, second = transports[:2]
+    result |= {"transports": summaries}
+    result["ratio"] = {"of": f"{first}/{second}", "measure": "one-way latency"} | {
+        q: round(
+            summaries[first]["one_way_ms"][q] / max(summaries[second]["one_way_ms"][q], 1e-9), 3
+        )
+        for q in ("p50", "p99")
+    }
+    return result
 
 
 def generated_mission(robots: int, tasks: int, seed: int, side: float = 100.0) -> dict[str, Any]:
@@ -214,6 +281,7 @@ def bench_ticks(
     seconds: float,
     auth: bool = False,
     strategy: str = DEFAULT_STRATEGY,
+    transport: str = "tls",
 ) -> dict[str, Any]:
     """Tick overruns over the whole run; CPU per agent-tick and RSS over a window that
     leaves out the first quarter (start-up, first plans): mid-mission."""
@@ -221,7 +289,8 @@ def bench_ticks(
     mission["params"] = {"strategy": strategy}  # the agents plan with the mission's
     spec = parse_mission(mission).to_spec()
     with tempfile.TemporaryDirectory() as tmp:
-        bed = Testbed(Path(tmp), principals=[r.id for r in spec.team] if auth else None)
+        principals = [r.id for r in spec.team] if auth else None
+        bed = Testbed(Path(tmp), principals=principals, transport=transport)
         try:
             bed.start_team(spec, timeout=180)
             procs = {r.id: psutil.Process(bed.procs.procs[r.id].pid) for r in spec.team}
@@ -257,6 +326,7 @@ def bench_ticks(
     window_cpu = sum(cpu1[r][0] - cpu0[r][0] for r in both)
     return {
         "auth": auth,
+        "transport": transport,
         "strategy": strategy,
         "robots": robots,
         "tasks": tasks,
@@ -285,6 +355,23 @@ def bench_ticks(
             sum(s.region_received for s in states.values()) / agent_ticks, 2
         ),
         "ignored_per_agent_tick": round(sum(s.ignored for s in states.values()) / agent_ticks, 2),
+    }
+
+
+def compare_ticks(
+    robots: int, tasks: int, tick: float, seconds: float, auth: bool, strategy: str
+) -> dict[str, Any]:
+    """`bench_ticks` on TCP, then on TLS (one after the other: two teams at once would load
+    the machine twice); `ratio` is TLS's CPU per agent-tick over TCP's."""
+    runs = {
+        t: bench_ticks(robots, tasks, tick, seconds, auth, strategy, transport=t)
+        for t in ("tcp", "tls")
+    }
+    cpu = {t: r["cpu_ms_per_agent_tick"] for t, r in runs.items()}
+    ratio = round(cpu["tls"] / cpu["tcp"], 3) if cpu["tls"] and cpu["tcp"] else None
+    return {
+        "transports": runs,
+        "ratio": {"of": "tls/tcp", "measure": "cpu_ms_per_agent_tick", "value": ratio},
     }
 
 
@@ -320,6 +407,19 @@ def main(argv: list[str] | None = None) -> int:
             action="store_true",
             help="authenticated sessions at a router enforcing the access control",
         )
+        how = cmd.add_mutually_exclusive_group()
+        how.add_argument(
+            "--transport",
+            choices=("tls", "tcp"),
+            default="tls",
+            help="the fabric's links: TLS (the default, as deployed) or cleartext TCP",
+        )
+        how.add_argument(
+            "--compare-tls",
+            action="store_true",
+            help="TLS and TCP in one run, and the ratio TLS/TCP (latency: both fabrics at "
+            "once, messages alternating; ticks: one run each)",
+        )
     args = p.parse_args(argv)
     if args.what == "auth":
         from services.lab import bench_auth
@@ -333,10 +433,21 @@ def main(argv: list[str] | None = None) -> int:
         elif args.what == "speed":
             result = bench_speed(Path(args.mission), args.tick, args.seed, args.strategy)
         elif args.what == "latency":
-            result = bench_latency(args.messages, args.rate, args.auth)
+            transports = ("tls", "tcp") if args.compare_tls else (args.transport,)
+            result = bench_latency(args.messages, args.rate, args.auth, transports)
+        elif args.compare_tls:
+            result = compare_ticks(
+                args.robots, args.tasks, args.tick, args.seconds, args.auth, args.strategy
+            )
         else:
             result = bench_ticks(
-                args.robots, args.tasks, args.tick, args.seconds, args.auth, args.strategy
+                args.robots,
+                args.tasks,
+                args.tick,
+                args.seconds,
+                args.auth,
+                args.strategy,
+                transport=args.transport,
             )
     except (DistributionFailed, AssertionError) as exc:  # AssertionError: a wait_for timed out
         print(f"mrcf bench deploy {args.what}: could not start: {exc}", file=sys.stderr)
