@@ -13,9 +13,11 @@ Every test module is one kind, from the table below; pytest's markers follow fro
 slow"` all but the long ones. A new test module must be added to KINDS (collection fails
 naming it otherwise), so no module runs unclassified.
 
-Fixtures: `router_endpoint` (an in-process Zenoh router on a free port for a module, its
-endpoint). The one polling helper is `services.devtools.testbed.wait_for` (poll a check
-against a deadline, fail naming what it waited for; never a fixed sleep).
+Fixtures: `router_endpoint` (an in-process open Zenoh router on a free port for a module,
+its TLS endpoint; while it runs MRCF_ZENOH_ROOT_CA names its CA, so that the module's
+clients and the processes it starts trust it: services/devtools/testbed.py zenoh_router).
+The one polling helper is `services.devtools.testbed.wait_for` (poll a check against a
+deadline, fail naming what it waited for; never a fixed sleep).
 """
 
 from __future__ import annotations
@@ -119,7 +121,7 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.fixture(scope="module")
 def router_endpoint() -> Iterator[str]:
-    """An in-process Zenoh router on a free loopback port, for a module's tests; its
-    endpoint."""
+    """An in-process open Zenoh router on a free loopback port, for a module's tests; its
+    TLS endpoint (MRCF_ZENOH_ROOT_CA names its CA meanwhile: testbed.zenoh_router)."""
     with testbed.zenoh_router() as endpoint:
         yield endpoint

@@ -17,12 +17,16 @@ the file first, so a request is handled once) and:
    credentials path retargeted (DATA_DIR/credentials/<template> -> .../<id>). Restart
    policy, environment and dependencies are the template's: restart "no", like every robot;
 3. makes the robot's credentials (`services.credentials.ensure(root, [id])`: its own
-   0600 zenoh.json, and the router's users.txt and acl.json rewritten with it);
+   0600 zenoh.json, its TLS certificate (common name: its id) and key signed by the
+   project CA with the CA's certificate beside them, and the router's users.txt and
+   acl.json rewritten with it);
 4. if the router runs with authentication and did not know the principal when it started
-   (the users of its users.txt at its last start), restarts it: the router reads its users
-   and access control only at start (Zenoh 1.x refuses runtime config changes but for
-   plugins), and every client reconnects within about a second (services/protocol/
-   fabric.py's retry), riding through as through a router crash;
+   (the users of its users.txt at its last start), restarts it (the certificate alone
+   would need no restart, the CA being the same, but the password and the access
+   control's subject do): the router reads its users and access control only at start
+   (Zenoh 1.x refuses runtime config changes but for plugins), and every client
+   reconnects within about a second (services/protocol/fabric.py's retry), riding
+   through as through a router crash;
 5. starts the agent as one of its own services (supervised, in launcher.json, its log in
    DATA_DIR/logs/ID.log, stopped with the others) and answers ok with its pid and log.
 
