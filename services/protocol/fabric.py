@@ -121,11 +121,6 @@ def is_tls(endpoint: str) -> bool:
     return endpoint.startswith("tls/")
 
 
-def tls_endpoint(host: str, port: int) -> str:
-    """The endpoint of a router at `host:port` (the fabric's links are TLS)."""
-    return f"tls/{host}:{port}"
-
-
 def _existing(path: Path, what: str) -> str:
     if not path.is_file():
         raise ValueError(f"{path}: no {what}")
