@@ -19,7 +19,8 @@ Rules (docs/design.md § *Who may talk on the fabric*, *What each credential pro
   was rotated: `DIR/_ca` removed), not for its principal, does not match its key, lacks
   the router's host names, or expires within RENEW_BEFORE.
 - The router's certificate is valid for the names clients dial (ROUTER_DNS_NAMES,
-  ROUTER_IPS: `mrcf up` and the testbed dial 127.0.0.1, compose dials `router`).
+  ROUTER_IPS: `mrcf up` and the testbed dial 127.0.0.1, compose dials `router`,
+  compose.sites.yaml `router-a` and `router-b`, one router the other too).
 - Files are mode 0600 and directories 0700, written atomically (a reader never sees half a
   file); passwords are `secrets.token_urlsafe`, keys ECDSA P-256 made here (the
   `cryptography` package), never in an image or an environment.
@@ -56,9 +57,10 @@ from services.protocol.fabric import (
 CREDENTIALS_FILE = "zenoh.json"
 CA_DIR = "_ca"
 CA_KEY_FILE = "ca.key"
-# The host names and addresses clients dial the router by: `mrcf up` and the testbed
-# (127.0.0.1, localhost), compose's network (`router`).
-ROUTER_DNS_NAMES = ("localhost", "router")
+# The host names and addresses clients (and another router) dial a router by: `mrcf up`
+# and the testbed (127.0.0.1, localhost), compose's network (`router`), the two sites of
+# compose.sites.yaml (`router-a`, `router-b`; both routers share the `router` principal).
+ROUTER_DNS_NAMES = ("localhost", "router", "router-a", "router-b")
 ROUTER_IPS = ("127.0.0.1", "::1")
 CA_VALIDITY = datetime.timedelta(days=3650)
 CERT_VALIDITY = datetime.timedelta(days=397)

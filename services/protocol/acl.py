@@ -7,7 +7,8 @@ rules cannot drift apart (docs/design.md § *Who may talk on the fabric*).
 Rules:
 - A principal is a Zenoh user name (user/password authentication) and the common name of
   its TLS certificate (mutual TLS): `world`, `commander`, `faults` (the fault injector),
-  `observer` (read-only taps and tools), `router`, or a robot id. Each has exactly one
+  `observer` (read-only taps and tools), `router` (a router linked to another: it relays
+  everything under mrcf's keys), or a robot id. Each has exactly one
   subject and its own rules. The subject names both, and Zenoh matches a face to a
   subject only when every property listed matches: the password and the certificate of
   the same principal (a stolen password without its certificate, or a certificate with
@@ -164,14 +165,36 @@ def observer_grants() -> Grants:
     return Grants().subscribe(EVERYTHING).watch(EVERYTHING)
 
 
+# Every message kind, for a router linked to another (two sites): it relays its clients'.
+RELAYED = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "declare_queryable",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+)
+
+
+def router_grants() -> Grants:
+    """Another router (the `router` principal dialling in: the two sites of
+    compose.sites.yaml): it carries its own clients' traffic, which its own access control
+    checked at their faces, so it may send and receive every message on mrcf's keys. A
+    single router never meets this subject: no client has the router's credentials."""
+    return Grants().add("ingress", RELAYED, [EVERYTHING]).add("egress", RELAYED, [EVERYTHING])
+
+
 def grants(principal: str) -> Grants:
-    """The rules of one principal (the router itself needs none: it is not a client)."""
+    """The rules of one principal."""
     fixed = {
         WORLD: world_grants,
         COMMANDER: commander_grants,
         FAULTS: faults_grants,
         OBSERVER: observer_grants,
-        ROUTER: Grants,
+        ROUTER: router_grants,
     }
     if principal in fixed:
         return fixed[principal]()
@@ -205,6 +228,15 @@ def access_control(principals: Iterable[str], cert_common_names: bool = True) ->
         subject: dict[str, Any] = {"id": principal, "usernames": [principal]}
         if cert_common_names:
             subject["cert_common_names"] = [principal]
+        if principal == ROUTER:
+            # Another router, by its certificate alone: user-password authentication is
+            # the dialler's only, so the router that was dialled is known to the dialler by
+            # the certificate it presented (verified against the project CA, for the host
+            # name dialled) and by no user name. Without certificates no router is
+            # admitted as one (router_auth drops the subject).
+            subject = {"id": principal}
+            if cert_common_names:
+                subject["cert_common_names"] = [principal]
         subjects.append(subject)
         policies.append({"id": principal, "rules": ids, "subjects": [principal]})
     return {

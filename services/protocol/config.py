@@ -10,16 +10,37 @@ pydantic alone does it: pydantic-settings cost each agent 5 MiB of resident memo
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from services.protocol.ports import API_PORT, DEFAULT_ZENOH_ENDPOINT, FAULTS_PORT
 
 
 class SettingsError(ValueError):
     """A setting out of its range, named by its variable."""
+
+
+ENDPOINT = re.compile(r"(tls|tcp|udp|quic)/[^,\s]+:\d+")
+
+
+def parse_endpoints(value: str) -> list[str]:
+    """The Zenoh endpoints of `value`: one (`tls/router:7447`) or several, comma-separated
+    (spaces around the commas allowed), each `PROTOCOL/HOST:PORT`, none twice, all TLS or
+    none (a client verifies every router alike). ValueError says which item is wrong."""
+    items = [item.strip() for item in value.split(",")]
+    if not value.strip() or any(not item for item in items):
+        raise ValueError(f"{value!r}: an endpoint, or endpoints separated by commas")
+    for item in items:
+        if not ENDPOINT.fullmatch(item):
+            raise ValueError(f"{item!r}: not an endpoint PROTOCOL/HOST:PORT (tls, tcp, udp, quic)")
+    if len(set(items)) != len(items):
+        raise ValueError(f"{value!r}: an endpoint listed twice")
+    if len({item.startswith("tls/") for item in items}) > 1:
+        raise ValueError(f"{value!r}: mixes tls/ and other endpoints (all TLS or none)")
+    return items
 
 
 class EnvSettings(BaseModel):
@@ -51,10 +72,14 @@ class FabricSettings(EnvSettings):
     """How a process joins the Zenoh fabric."""
 
     # The router's endpoint (clients connect to it; the router listens on it). `tls/` by
-    # default; `tcp/` is cleartext, which a deployment's router refuses.
-    zenoh_endpoint: str = Field(
-        default=DEFAULT_ZENOH_ENDPOINT, pattern=r"^(tls|tcp|udp|quic)/.+:\d+$"
-    )
+    # default; `tcp/` is cleartext, which a deployment's router refuses. A client may list
+    # several routers, comma-separated, its own site's first (`tls/router-a:7447,
+    # tls/router-b:7447`): it connects to the first that answers and fails over to another
+    # when its link drops (docs/design.md § Two sites). All TLS or none.
+    zenoh_endpoint: str = DEFAULT_ZENOH_ENDPOINT
+    # A router's: the other routers it connects to (comma-separated endpoints, as
+    # zenoh_endpoint), the links of a two-site fabric; empty: none.
+    zenoh_connect: str = ""
     # "client" for every service but the router; "peer" also works (connects to the router).
     zenoh_mode: Literal["client", "peer"] = "client"
     # Zenoh transport lease in milliseconds: how long a hung process stays "alive". >= 500.
@@ -76,6 +101,25 @@ class FabricSettings(EnvSettings):
     # The router with an auth directory demands each client's certificate (mutual TLS) and
     # matches its common name as well as its user name. 0: TLS one way, user names only.
     zenoh_mtls: bool = True
+
+    @field_validator("zenoh_endpoint")
+    @classmethod
+    def _endpoint_list(cls, value: str) -> str:
+        return ",".join(parse_endpoints(value))
+
+    @field_validator("zenoh_connect")
+    @classmethod
+    def _connect_list(cls, value: str) -> str:
+        return ",".join(parse_endpoints(value)) if value.strip() else ""
+
+    @property
+    def zenoh_endpoints(self) -> list[str]:
+        """zenoh_endpoint as a list (one item unless several routers are listed)."""
+        return parse_endpoints(self.zenoh_endpoint)
+
+    @property
+    def zenoh_connect_endpoints(self) -> list[str]:
+        return parse_endpoints(self.zenoh_connect) if self.zenoh_connect else []
 
 
 class DeploymentSettings(FabricSettings):

@@ -28,14 +28,14 @@ from __future__ import annotations
 import contextlib
 import json
 import queue
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
 import zenoh
 
-from services.protocol.config import FabricSettings
+from services.protocol.config import FabricSettings, parse_endpoints
 
 
 class _FromEnvironment:
@@ -50,6 +50,9 @@ ACL_FILE = "acl.json"
 CA_FILE = "ca.pem"
 CERT_FILE = "cert.pem"
 KEY_FILE = "key.pem"
+# The router's own credentials in its auth directory (services/credentials.py writes every
+# principal's `zenoh.json`): what it authenticates with when it dials another router.
+ROUTER_CREDENTIALS = "zenoh.json"
 
 
 def read_credentials(path: Path) -> tuple[str, str]:
@@ -85,10 +88,20 @@ def router_auth(auth_dir: Path, mtls: bool = True) -> dict[str, Any]:
         raise ValueError(f"{acl}: access control must be an object with enabled: true")
     if not mtls:
         subjects = access_control.get("subjects") or []
-        access_control["subjects"] = [
+        stripped = [
             {k: v for k, v in subject.items() if k != "cert_common_names"}
             for subject in subjects
             if isinstance(subject, dict)
+        ]
+        # A subject matched by its certificate alone (another router's) matches no one
+        # without certificates: it goes, with the policies left without a subject
+        # (an empty subject would match every face).
+        access_control["subjects"] = [s for s in stripped if set(s) - {"id"}]
+        kept = {s.get("id") for s in access_control["subjects"]}
+        access_control["policies"] = [
+            {**p, "subjects": [x for x in p.get("subjects", []) if x in kept]}
+            for p in access_control.get("policies") or []
+            if isinstance(p, dict) and any(x in kept for x in p.get("subjects", []))
         ]
     return {
         "transport": {"auth": {"usrpwd": {"dictionary_file": str(users.resolve())}}},
@@ -117,8 +130,15 @@ def root_ca_of(
     return (settings or FabricSettings()).zenoh_root_ca
 
 
-def is_tls(endpoint: str) -> bool:
-    return endpoint.startswith("tls/")
+def _endpoint_list(endpoint: str | Sequence[str]) -> list[str]:
+    if isinstance(endpoint, str):
+        return parse_endpoints(endpoint)
+    return parse_endpoints(",".join(endpoint))
+
+
+def is_tls(endpoint: str | Sequence[str]) -> bool:
+    """Whether the endpoint (or every one of several: all are TLS or none) is TLS."""
+    return all(e.startswith("tls/") for e in _endpoint_list(endpoint))
 
 
 def _existing(path: Path, what: str) -> str:
@@ -133,7 +153,7 @@ BLOCK_WAIT_US = 500_000
 
 def session_config(
     mode: str,
-    endpoint: str,
+    endpoint: str | Sequence[str],
     lease_ms: int = 3000,
     listen: bool | None = None,
     credentials: Path | _FromEnvironment | None = FROM_ENVIRONMENT,
@@ -141,8 +161,20 @@ def session_config(
     root_ca: Path | _FromEnvironment | None = FROM_ENVIRONMENT,
     tls_dir: Path | None = None,
     mtls: bool = True,
+    connect: str | Sequence[str] = (),
 ) -> zenoh.Config:
     """A Zenoh config: `router` listens on `endpoint`, `client`/`peer` connect to it.
+
+    `endpoint` is one endpoint or several (a sequence, or a comma-separated string:
+    MRCF_ZENOH_ENDPOINT, `parse_endpoints`); a client lists the routers it may use, its
+    own site's first, connects to the first that answers and, when that link drops, to
+    whichever answers then (docs/design.md § Two sites). A router listens on each.
+
+    A router with `connect` (other routers' endpoints, MRCF_ZENOH_CONNECT) links to each,
+    retrying for as long as it runs: over TLS it verifies the other router's certificate
+    against its ca.pem and presents its own, and with `auth_dir` it authenticates as the
+    `router` principal (the zenoh.json of its auth directory), whose access-control
+    subject lets a router relay everything (services/protocol/acl.py).
 
     A client or peer authenticates with `credentials` (a `zenoh.json`; by default this
     process's MRCF_ZENOH_CREDENTIALS, none if unset); on a `tls/` endpoint it verifies the
@@ -157,6 +189,12 @@ def session_config(
     `auth_dir` it admits anyone who speaks TLS to it (an open fabric, for tests)."""
     if mode not in ("router", "client", "peer"):
         raise ValueError(f"unknown zenoh mode {mode!r}")
+    endpoints = _endpoint_list(endpoint)
+    peers = _endpoint_list(connect) if connect else []
+    if peers and mode != "router":
+        raise ValueError("only a router connects to other routers (connect)")
+    if peers and is_tls(endpoints) != is_tls(peers):
+        raise ValueError(f"{','.join(peers)}: all TLS or none, as {','.join(endpoints)}")
     tls: dict[str, Any] = {}
     conf: dict[str, Any] = {
         "mode": mode,
@@ -184,21 +222,28 @@ def session_config(
             },
         },
     }
+    # Reconnect fast after a router restarts (Zenoh's default waits up to 4 s between
+    # tries): the others' liveliness tokens come back with the connection.
+    retry = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2}
     if listen or (listen is None and mode == "router"):
-        conf["listen"] = {"endpoints": [endpoint]}
+        conf["listen"] = {"endpoints": endpoints}
+        if peers:
+            # The other routers: dialled in the background, again whenever a link drops;
+            # the router starts (and serves its clients) whether they answer or not.
+            conf["connect"] = {
+                "endpoints": peers,
+                "timeout_ms": 0,
+                "exit_on_failure": False,
+                "retry": retry,
+            }
     else:
-        # Reconnect fast after the router restarts (Zenoh's default waits up to 4 s
-        # between tries): the others' liveliness tokens come back with the connection.
-        conf["connect"] = {
-            "endpoints": [endpoint],
-            "retry": {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_factor": 2},
-        }
+        conf["connect"] = {"endpoints": endpoints, "retry": retry}
         # Without a listener of its own, a peer or client only talks through the router.
         conf["listen"] = {"endpoints": []}
     if mode == "router":
         own = tls_dir or auth_dir
-        mutual = mtls and auth_dir is not None and is_tls(endpoint)
-        if is_tls(endpoint):
+        mutual = mtls and auth_dir is not None and is_tls(endpoints)
+        if is_tls(endpoints):
             if own is None:
                 raise ValueError(
                     f"{endpoint}: a TLS router needs its certificate "
@@ -210,16 +255,27 @@ def session_config(
             tls["enable_mtls"] = mutual
             # Cleartext is refused: the router opens and accepts TLS links only.
             conf["transport"]["link"]["protocols"] = ["tls"]
+            if peers:
+                # Dialling another router: its certificate must name the host dialled
+                # (services/credentials.py ROUTER_DNS_NAMES), and with mutual TLS this one's
+                # is presented (it is valid for client authentication too).
+                tls["verify_name_on_connect"] = True
+                tls["connect_certificate"] = tls["listen_certificate"]
+                tls["connect_private_key"] = tls["listen_private_key"]
         if auth_dir is not None:
             auth = router_auth(auth_dir, mtls=mutual)
             conf["transport"]["auth"] = auth["transport"]["auth"]
             conf["access_control"] = auth["access_control"]
+            if peers:
+                # The other router's dictionary knows this one as the `router` principal.
+                user, password = read_credentials(auth_dir / ROUTER_CREDENTIALS)
+                conf["transport"]["auth"]["usrpwd"] |= {"user": user, "password": password}
     else:
         path = _credentials(credentials)
         if path is not None:
             user, password = read_credentials(path)
             conf["transport"]["auth"] = {"usrpwd": {"user": user, "password": password}}
-        if is_tls(endpoint):
+        if is_tls(endpoints):
             ca = root_ca_of(path, root_ca)
             if ca is None:
                 raise ValueError(
@@ -245,7 +301,7 @@ def open_session(settings: FabricSettings | None = None) -> zenoh.Session:
     return zenoh.open(
         session_config(
             s.zenoh_mode,
-            s.zenoh_endpoint,
+            s.zenoh_endpoints,
             s.zenoh_lease_ms,
             credentials=s.zenoh_credentials,
             root_ca=root_ca_of(s.zenoh_credentials, settings=s),
