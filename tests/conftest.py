@@ -13,9 +13,11 @@ Every test module is one kind, from the table below; pytest's markers follow fro
 slow"` all but the long ones. A new test module must be added to KINDS (collection fails
 naming it otherwise), so no module runs unclassified.
 
-Fixtures: `router_endpoint` (an in-process open Zenoh router on a free port for a module,
-its TLS endpoint; while it runs MRCF_ZENOH_ROOT_CA names its CA, so that the module's
-clients and the processes it starts trust it: services/devtools/testbed.py zenoh_router).
+Fixtures: `engine` (a running Docker engine for a module, started by hand when it is not
+running: tests/containers.py engine_running), `router_endpoint` (an in-process open
+Zenoh router on a free port for a module, its TLS endpoint; while it runs
+MRCF_ZENOH_ROOT_CA names its CA, so that the module's clients and the processes it
+starts trust it: services/devtools/testbed.py zenoh_router).
 The one polling helper is `services.devtools.testbed.wait_for` (poll a check against a
 deadline, fail naming what it waited for; never a fixed sleep).
 """
@@ -96,6 +98,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_rest_hostile": (INTEGRATION, True),
     "test_roles": (UNIT, False),
     "test_scenarios": (UNIT, False),
+    "test_sites": (INTEGRATION, True),
     "test_spatial": (UNIT, False),
     "test_trace_check": (INTEGRATION, False),
     "test_trace_fingerprints": (UNIT, False),
@@ -117,6 +120,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.integration)
         if slow:
             item.add_marker(pytest.mark.slow)
+
+
+@pytest.fixture(scope="module")
+def engine(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """A running Docker engine (tests/test_compose.py, tests/test_sites.py); started here,
+    and stopped afterwards, if it was not."""
+    from tests.containers import engine_running  # only the container tests need it
+
+    with engine_running(tmp_path_factory.mktemp("dockerd")):
+        yield
 
 
 @pytest.fixture(scope="module")

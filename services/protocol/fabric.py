@@ -147,6 +147,8 @@ def _existing(path: Path, what: str) -> str:
     return str(path.resolve())
 
 
+TIMEOUT_MS = 1000
+
 # How long a put may wait for room in a link's full queue before Zenoh closes that link.
 BLOCK_WAIT_US = 500_000
 
@@ -232,7 +234,7 @@ def session_config(
             # the router starts (and serves its clients) whether they answer or not.
             conf["connect"] = {
                 "endpoints": peers,
-                "timeout_ms": 0,
+                "timeout_ms": PEER_RETRY_TIMEOUT_MS,
                 "exit_on_failure": False,
                 "retry": retry,
             }
