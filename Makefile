@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 BASE_PACKAGES := python3.11-venv
 TEST_PACKAGES := nftables iproute2 iputils-ping chromium fonts-dejavu-core valgrind docker.io mmdebstrap
 
-.PHONY: install run test test-packages lint bench clean images compose-test
+.PHONY: install run test test-packages lint bench clean images compose-test sites-test
 
 install: $(STAMP)
 
@@ -54,6 +54,12 @@ images: $(STAMP)
 # The compose deployment in containers, alone (tests/test_compose.py; part of `make test`).
 compose-test: images
 	MRCF_BASE_IMAGE=$(MRCF_BASE_IMAGE) $(BIN)/pytest -s tests/test_compose.py
+
+# Two sites in containers (compose.yaml with compose.sites.yaml: two linked routers, the
+# routers' link cut, a router killed and its robots failing over; tests/test_sites.py;
+# part of `make test`).
+sites-test: images
+	MRCF_BASE_IMAGE=$(MRCF_BASE_IMAGE) $(BIN)/pytest -s tests/test_sites.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

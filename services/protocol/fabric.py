@@ -147,7 +147,9 @@ def _existing(path: Path, what: str) -> str:
     return str(path.resolve())
 
 
-TIMEOUT_MS = 1000
+# How long a router keeps dialling another router that does not answer: for ever (-1; 0
+# would mean one try only), in the background (exit_on_failure false: it starts at once).
+PEER_RETRY_TIMEOUT_MS = -1
 
 # How long a put may wait for room in a link's full queue before Zenoh closes that link.
 BLOCK_WAIT_US = 500_000

@@ -1,0 +1,215 @@
+"""compose.sites.yaml in containers: two sites, a router at each, the robots split between
+them (`make sites-test`; part of `make test`).
+
+One deployment (compose.yaml with compose.sites.yaml layered on it: router-a, router-b,
+site-a with the world, the commander, the fault injector and r1-r5, site-b with r6-r9),
+built and taken down by tests/containers.py's `deploy`, and three checks in turn, each
+with construction-9 (seed 1) run to completion and its merged trace validated:
+
+1. Across the sites, no faults: the routers' link carries site b's robots to the world and
+   the commander at site a.
+2. The routers' link cut for 15 s (router-b taken off site-a and router-a off site-b:
+   each site keeps its router, its clients and its own robots) and restored: the
+   commander sees site b's robots lost while the cut lasts and site a's alive, the
+   precautions fire on the robots (warnings in the trace, while the cut lasts), and once
+   the link is back the mission completes.
+3. router-b's process SIGKILLed (a crash: the restart policy brings it back): site b's
+   robots fail over to router-a, their second endpoint. Measured: the seconds from the
+   SIGKILL until each one's RobotState reaches the commander again (a step at least
+   FRESH steps past the one it had at the kill; the commander's GET /robots, polled every
+   POLL_S). That they are on router-a, not on the restarted router-b, is then checked by
+   freezing router-b (`docker pause`) for longer than a lease: they stay alive.
+
+Figures (build, healthy, steps, the cut's, the failover times: median and worst) are
+printed (`-s`).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import statistics
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from services.devtools.testbed import ROOT, wait_for
+from tests.containers import (
+    Compose,
+    achieved,
+    completed,
+    deploy,
+    restarted,
+    run,
+    upload,
+    valid_trace,
+)
+
+SITE_A = ("r1", "r2", "r3", "r4", "r5")
+SITE_B = ("r6", "r7", "r8", "r9")
+CUT_S = 15.0
+LEASE_S = 3.0  # MRCF_ZENOH_LEASE_MS's default
+POLL_S = 0.05
+FRESH = 3  # steps (0.3 s): a state sent after the kill, not one on its way at the kill
+
+
+@pytest.fixture(scope="module")
+def sites(engine: None, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Compose]:
+    files = [ROOT / "compose.yaml", ROOT / "compose.sites.yaml"]
+    with deploy(tmp_path_factory.mktemp("sites"), files, prefix="mrcfsites") as dep:
+        yield dep
+
+
+def _alive(dep: Compose, robots: tuple[str, ...]) -> dict[str, bool]:
+    rb = dep.robots()
+    return {r: bool(rb.get(r, {}).get("alive")) for r in robots}
+
+
+def _networks(dep: Compose, service: str) -> set[str]:
+    return set(dep.container(service)["NetworkSettings"]["Networks"])
+
+
+def _mission_step(dep: Compose, mission_id: str) -> int:
+    m = dep.try_get(f"/api/v1/missions/{mission_id}")
+    return int(m["steps"]) if m is not None else 0
+
+
+def test_a_mission_across_the_sites(sites: Compose, tmp_path: Path) -> None:
+    dep = sites
+    a, b = dep.network("site-a"), dep.network("site-b")
+    for router in ("router-a", "router-b"):
+        assert _networks(dep, router) == {a, b}, router
+    for r in SITE_A:
+        assert _networks(dep, r) == {a}, r
+    for r in SITE_B:
+        assert _networks(dep, r) == {b}, r
+    # Site b's robots reach the commander at site a through the routers' link only.
+    assert all(_alive(dep, SITE_A + SITE_B).values())
+    mission_id = upload(dep)
+    done = completed(dep, mission_id)
+    dep.figures["steps_sites"] = done["steps"]
+    valid_trace(dep, mission_id, tmp_path)
+
+
+def _cut(dep: Compose) -> None:
+    run("docker", "network", "disconnect", "-f", dep.network("site-a"), _id(dep, "router-b"))
+    run("docker", "network", "disconnect", "-f", dep.network("site-b"), _id(dep, "router-a"))
+
+
+def _heal(dep: Compose) -> None:
+    for net, router in (("site-a", "router-b"), ("site-b", "router-a")):
+        if dep.network(net) not in _networks(dep, router):
+            run(
+                "docker",
+                "network",
+                "connect",
+                "--alias",
+                router,
+                dep.network(net),
+                _id(dep, router),
+            )
+
+
+def _id(dep: Compose, service: str) -> str:
+    cid: str = dep.container(service)["Id"]
+    return cid
+
+
+def test_the_routers_link_cut_for_15_s(sites: Compose, tmp_path: Path) -> None:
+    dep = sites
+    mission_id = upload(dep)
+    wait_for("three tasks achieved", lambda: achieved(dep, mission_id, 3), 120, every=0.2)
+    step_cut = _mission_step(dep, mission_id)
+    t0 = time.monotonic()
+    _cut(dep)
+    try:
+        assert _networks(dep, "router-a") == {dep.network("site-a")}
+        assert _networks(dep, "router-b") == {dep.network("site-b")}
+        # Site b is a partition away: its robots' liveliness goes from site a (after a
+        # lease), site a's robots stay.
+        wait_for(
+            "site b's robots lost at the commander",
+            lambda: not any(_alive(dep, SITE_B).values()),
+            CUT_S - 1,
+            every=0.2,
+        )
+        dep.figures["cut_seen_s"] = round(time.monotonic() - t0, 2)
+        while time.monotonic() - t0 < CUT_S:
+            alive = _alive(dep, SITE_A + SITE_B)
+            assert all(alive[r] for r in SITE_A), alive
+            assert not any(alive[r] for r in SITE_B), alive
+            time.sleep(0.5)  # a watch over the cut's 15 s, checking as it goes
+    finally:
+        _heal(dep)
+    step_heal = _mission_step(dep, mission_id)
+    t1 = time.monotonic()
+    wait_for(
+        "site b's robots back at the commander",
+        lambda: all(_alive(dep, SITE_B).values()),
+        60,
+        every=0.2,
+    )
+    dep.figures["cut_back_s"] = round(time.monotonic() - t1, 2)
+    done = completed(dep, mission_id)
+    dep.figures["steps_cut"] = done["steps"]
+    trace = valid_trace(dep, mission_id, tmp_path)
+    # The precautions took the cut as what it is: peers gone silent or lost.
+    during = [
+        e
+        for e in trace
+        if e["ev"] == "warning" and step_cut <= int(e.get("step", -1)) <= step_heal + 30
+    ]
+    dep.figures["cut_warnings"] = sorted({str(e.get("precaution")) for e in during})
+    dep.figures["cut_warnings_by_site"] = {
+        "a": sum(e.get("robot") in SITE_A for e in during),
+        "b": sum(e.get("robot") in SITE_B for e in during),
+    }
+    assert during, "no precaution fired while the routers' link was cut"
+
+
+def test_site_b_router_killed_its_robots_fail_over(sites: Compose, tmp_path: Path) -> None:
+    dep = sites
+    mission_id = upload(dep)
+    wait_for("three tasks achieved", lambda: achieved(dep, mission_id, 3), 120, every=0.2)
+    before = dep.container("router-b")
+    at_kill = {r: dep.robots()[r]["step"] for r in SITE_B}
+    assert all(s is not None for s in at_kill.values()), at_kill
+    t0 = time.monotonic()
+    os.kill(before["State"]["Pid"], signal.SIGKILL)
+    back: dict[str, float] = {}
+
+    def all_back() -> bool:
+        rb = dep.robots()
+        now = time.monotonic()
+        for r in SITE_B:
+            step = rb.get(r, {}).get("step")
+            if r not in back and step is not None and step >= at_kill[r] + FRESH:
+                back[r] = now - t0
+        return len(back) == len(SITE_B)
+
+    wait_for("site b's robots' states at the commander again", all_back, 60, every=POLL_S)
+    times = sorted(back.values())
+    dep.figures["failover_s"] = {r: round(t, 2) for r, t in sorted(back.items())}
+    dep.figures["failover_median_s"] = round(statistics.median(times), 2)
+    dep.figures["failover_worst_s"] = round(times[-1], 2)
+    print(
+        f"\nfailover of {', '.join(SITE_B)} to router-a after router-b's SIGKILL: "
+        f"median {statistics.median(times):.2f} s, worst {times[-1]:.2f} s"
+    )
+    restarted(dep, "router-b", before)
+    # On router-a, not on the restarted router-b: router-b frozen for longer than a lease
+    # takes none of them away.
+    run("docker", "pause", _id(dep, "router-b"))
+    try:
+        end = time.monotonic() + 2 * LEASE_S
+        while time.monotonic() < end:
+            alive = _alive(dep, SITE_B)
+            assert all(alive.values()), f"not failed over to router-a: {alive}"
+            time.sleep(0.5)  # a watch over two leases, checking as it goes
+    finally:
+        run("docker", "unpause", _id(dep, "router-b"))
+    done = completed(dep, mission_id)
+    dep.figures["steps_failover"] = done["steps"]
+    valid_trace(dep, mission_id, tmp_path)
