@@ -72,8 +72,11 @@ def test_credentials_are_private_idempotent_and_extensible(tmp_path: Path) -> No
     assert {p: (root / p / "zenoh.json").read_text() for p in everyone} == before
     assert "r9" in dict(line.split(":") for line in users.read_text().splitlines())
     control = json.loads((root / "router" / "acl.json").read_text())
-    assert {s["id"] for s in control["subjects"]} == {*everyone, "r9"} - {"router"}
+    assert {s["id"] for s in control["subjects"]} == {*everyone, "r9"}
     for subject in control["subjects"]:  # the password and the certificate of one principal
+        if subject["id"] == "router":  # another router: by its certificate (two sites)
+            assert subject == {"id": "router", "cert_common_names": ["router"]}
+            continue
         assert subject["usernames"] == subject["cert_common_names"] == [subject["id"]]
     assert credentials.main([str(root), "not/a robot"]) == 1
     assert credentials.main([str(root)]) == 2
@@ -115,7 +118,12 @@ def test_access_control_denies_by_default_and_keeps_to_the_key_table() -> None:
     assert allowed("faults", "ingress", "put") == {keys.FAULT_RULES, "mrcf/robot/*/kill"}
     assert allowed("world", "ingress", "put") == {keys.WORLD_STATE, keys.WORLD_EVENTS}
     assert allowed("observer", "ingress", "put") == set()
-    assert acl.grants("router").rules == []
+    # Another router (two sites) relays everything under mrcf's keys, both ways.
+    assert {(f, k) for f, _m, exprs in acl.grants("router").rules for k in exprs} == {
+        ("ingress", "mrcf/**"),
+        ("egress", "mrcf/**"),
+    }
+    assert allowed("router", "ingress", "put") == allowed("router", "egress", "put")
     with pytest.raises(ValueError, match="not a principal"):
         acl.grants("r*")
 

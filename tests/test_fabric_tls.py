@@ -3,7 +3,8 @@ protects).
 
 - services/credentials.py makes one project CA per credentials directory and one
   certificate and key per principal (common name: the principal; the router's valid for
-  127.0.0.1, localhost and `router`), private modes, kept across reruns; a robot's
+  127.0.0.1, localhost, `router`,
+  `router-a` and `router-b`), private modes, kept across reruns; a robot's
   certificate and the CA rotate by removing them and rerunning.
 - On a real router process (`python -m services.router`, TLS endpoint, the router
   directory of generated files): the deployment's principals talk; a cleartext `tcp/`
@@ -14,6 +15,9 @@ protects).
   that can neither publish nor receive anything on mrcf keys (the access control's
   subject needs the user name and the common name of one principal).
 - MRCF_ZENOH_MTLS=0: TLS one way, user names alone pick the subject.
+- Two sites: MRCF_ZENOH_ENDPOINT lists are validated; two routers linked (one dials the
+  other as the `router` principal) carry a site's client to the other's, and the client
+  fails over to its second router when its first closes.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from services import credentials
 from services.devtools.testbed import ProcessSet, free_port, port_open, wait_for
 from services.protocol import keys
+from services.protocol.config import FabricSettings, SettingsError, parse_endpoints
 from services.protocol.fabric import Publishers, session_config
 
 PRINCIPALS = ["router", "world", "commander", "faults", "r1", "r2", "r3"]
@@ -366,3 +371,72 @@ def test_without_mutual_tls_user_names_alone_pick_the_subject(tmp_path: Path) ->
         for c in clients:
             c.close()
         fabric.close()
+
+
+# --------------------------------------------------------------------------- two sites
+
+
+def test_endpoint_lists_are_validated() -> None:
+    assert parse_endpoints("tls/router:7447") == ["tls/router:7447"]
+    assert parse_endpoints("tls/router-a:7447, tls/router-b:7447") == [
+        "tls/router-a:7447",
+        "tls/router-b:7447",
+    ]
+    settings = FabricSettings(zenoh_endpoint="tls/a:1,tls/b:2")
+    assert settings.zenoh_endpoints == ["tls/a:1", "tls/b:2"]
+    assert FabricSettings().zenoh_connect_endpoints == []
+    for bad in ("", "tls/a:1,", "tls/a", "tls/a:1,tls/a:1", "tls/a:1,tcp/b:2", "a:1"):
+        with pytest.raises(ValueError):
+            parse_endpoints(bad)
+        with pytest.raises(SettingsError):
+            FabricSettings(zenoh_endpoint=bad)
+    with pytest.raises(ValueError, match="only a router"):
+        session_config("client", "tls/a:1", connect="tls/b:2", credentials=None)
+
+
+def test_two_linked_routers_carry_a_site_and_its_clients_fail_over(tmp_path: Path) -> None:
+    """router-b dials router-a as the `router` principal (TLS, password and certificate;
+    router-a known to it by its certificate); a robot of site b listing router-b then
+    router-a reaches the world at router-a through the link, and after router-b closes it
+    reaches it on router-a directly."""
+    root = tmp_path / "creds"
+    credentials.ensure(root, ["router", "world", "r6"])
+    port_a, port_b = free_port(), free_port()
+    a, b = f"tls/127.0.0.1:{port_a}", f"tls/localhost:{port_b}"
+    auth = root / "router"
+    router_a = zenoh.open(session_config("router", a, auth_dir=auth))
+    router_b = zenoh.open(
+        session_config("router", f"tls/127.0.0.1:{port_b}", auth_dir=auth, connect=a)
+    )
+    sessions = [router_a, router_b]
+    try:
+        wait_for("the routers linked", lambda: list(router_b.info.routers_zid()), 10)
+        world = zenoh.open(session_config("client", a, credentials=root / "world" / "zenoh.json"))
+        r6 = zenoh.open(
+            session_config("client", f"{b},{a}", credentials=root / "r6" / "zenoh.json")
+        )
+        sessions[:0] = [world, r6]
+        assert [str(z) for z in r6.info.routers_zid()] == [str(router_b.info.zid())]
+        got: queue.SimpleQueue[str] = queue.SimpleQueue()
+        world.declare_subscriber(keys.EFFORT_ALL, lambda s: got.put(str(s.key_expr)))
+        pubs = Publishers(r6)
+
+        def heard() -> bool:
+            pubs.put(keys.effort("r6"), b"x")
+            try:
+                return got.get(timeout=0.1) == keys.effort("r6")
+            except queue.Empty:
+                return False
+
+        wait_for("r6's put across the routers' link", heard, 10)
+        router_b.close()
+        wait_for(
+            "r6 on router-a",
+            lambda: [str(z) for z in r6.info.routers_zid()] == [str(router_a.info.zid())],
+            10,
+        )
+        wait_for("r6's put at router-a directly", heard, 10)
+    finally:
+        for s in sessions:
+            if not s.is_closed():
+                s.close()
