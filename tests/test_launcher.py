@@ -359,6 +359,8 @@ def test_port_and_host_remapping(tmp_path: Path) -> None:
                         "MRCF_BIND": "0.0.0.0",
                         "MRCF_TICK_S": "0.1",
                         "MRCF_API_TOKEN": "compose-token",
+                        # Two sites' routers, both the local router under `mrcf up`.
+                        "MRCF_ZENOH_ENDPOINT": "tls/router:7447, tls/api:7447,tls/example.com:7447",
                     },
                     "healthcheck": {
                         "test": 'python -c "import urllib.request; '
@@ -395,6 +397,7 @@ def test_port_and_host_remapping(tmp_path: Path) -> None:
         "MRCF_BIND": "127.0.0.1",
         "MRCF_TICK_S": "0.05",
         "MRCF_API_TOKEN": "cli-token",
+        "MRCF_ZENOH_ENDPOINT": "tls/127.0.0.1:1111,tls/example.com:7447",
     }
     assert by["api"].probe == HttpProbe("http://127.0.0.1:2222/health")
     assert by["api"].ports == ((2222, 8000), (3333, 8001))

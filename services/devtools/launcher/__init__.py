@@ -25,7 +25,9 @@ Remapping rules, the only differences between a compose service and its local pr
    c. Any other value: an address `host:port` (bare, in a URL, or in a Zenoh endpoint such
       as `tls/router:PORT`) whose host is a compose service, 0.0.0.0, [::], localhost or
       127.0.0.1 becomes `127.0.0.1:<local port>` (so the commander's MRCF_FAULTS_URL,
-      `http://faults:PORT` in compose.yaml, is the fault injector's local URL).
+      `http://faults:PORT` in compose.yaml, is the fault injector's local URL). In a list
+      of endpoints (MRCF_ZENOH_ENDPOINT, MRCF_ZENOH_CONNECT: comma-separated) each is
+      remapped, and those that become the same are listed once.
    Local ports: the well-known container ports of services/protocol/ports.py, ZENOH_PORT
    -> --zenoh-port, API_PORT -> --api-port, FAULTS_PORT -> --faults-port (by default the
    same numbers); any other port stays as it is (there is no NAT: a service listens on its

@@ -92,4 +92,8 @@ def remap_env(
         return str(options.tick)
     if key.endswith("_PORT") and value.isdigit() and int(value) in ports:
         return str(ports[int(value)])
+    if key in ("MRCF_ZENOH_ENDPOINT", "MRCF_ZENOH_CONNECT"):
+        # A list of routers (two sites) whose hosts all become 127.0.0.1: each once.
+        items = [remap_addresses(e.strip(), hosts, ports) for e in value.split(",")]
+        return ",".join(dict.fromkeys(items))
     return remap_addresses(value, hosts, ports)
