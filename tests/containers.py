@@ -156,7 +156,9 @@ class _TaggedLoader(yaml.SafeLoader):
     the plain values they tag."""
 
 
-def _tagged(loader: yaml.SafeLoader, _suffix: str, node: yaml.Node) -> Any:
+def _tagged(loader: yaml.SafeLoader, suffix: str, node: yaml.Node) -> Any:
+    if suffix == "reset":
+        return None
     if isinstance(node, yaml.MappingNode):
         return loader.construct_mapping(node, deep=True)
     if isinstance(node, yaml.SequenceNode):
@@ -169,28 +171,30 @@ _TaggedLoader.add_multi_constructor("!", _tagged)
 
 def data_override(tmp: Path, data: Path, files: Sequence[Path]) -> Path:
     """An override giving every ./data/... bind mount of `files` a source under `data`
-    (compose merges a service's volumes by their target)."""
-    services: dict[str, Any] = {}
+    (compose merges a service's volumes by their target); a service a later file resets
+    (`!reset null`) gets none."""
+    services: dict[str, dict[str, dict[str, Any]]] = {}  # service -> target -> mount
     for path in files:
         compose = yaml.load(path.read_text(), Loader=_TaggedLoader)
         for name, svc in (compose.get("services") or {}).items():
-            mounts = []
-            for vol in (svc or {}).get("volumes", []):
+            if svc is None:  # `!reset null`: the service is gone from the project
+                services.pop(name, None)
+                continue
+            for vol in svc.get("volumes", []):
                 source, target, *mode = str(vol).split(":")
                 if source.startswith("./data/"):
-                    mounts.append(
-                        {
-                            "type": "bind",
-                            "source": str(data / source.removeprefix("./data/")),
-                            "target": target,
-                            "read_only": mode == ["ro"],
-                            "bind": {"create_host_path": True},
-                        }
-                    )
-            if mounts:
-                services[name] = {"volumes": mounts}
+                    services.setdefault(name, {})[target] = {
+                        "type": "bind",
+                        "source": str(data / source.removeprefix("./data/")),
+                        "target": target,
+                        "read_only": mode == ["ro"],
+                        "bind": {"create_host_path": True},
+                    }
+    override = {
+        "services": {name: {"volumes": list(m.values())} for name, m in services.items() if m}
+    }
     out = tmp / "compose.test-data.yaml"
-    out.write_text(yaml.safe_dump({"services": services}))
+    out.write_text(yaml.safe_dump(override))
     return out
 
 
