@@ -75,6 +75,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_plan_revisions": (UNIT, False),
     "test_team_changes": (UNIT, False),
     "test_launcher_follow": (UNIT, False),
+    "test_settings": (UNIT, False),
     "test_stages": (UNIT, False),
     "test_e2e_revisions": (INTEGRATION, True),
     "test_robot_add": (INTEGRATION, True),
