@@ -49,8 +49,15 @@ def parse_spec(argv: list[str] | None = None) -> RobotSpec:
     return RobotSpec(args.id, frozenset(caps), speed, (x, y))
 
 
+# Zenoh's runtimes start before the first session: an agent has one link, to its router,
+# and no Python callbacks, so one worker each for receiving and for the application
+# (Zenoh's default for a client is two receivers); the user's own ZENOH_RUNTIME wins.
+AGENT_RUNTIME = "(rx: (worker_threads: 1), app: (worker_threads: 1))"
+
+
 def main(argv: list[str] | None = None) -> int:
     spec = parse_spec(argv)
+    os.environ.setdefault("ZENOH_RUNTIME", AGENT_RUNTIME)
     agent = Agent(spec, DeploymentSettings())
     install_signal_handlers(agent)
     print(f"robot agent {spec.id} {sorted(spec.capabilities)} up", flush=True)

@@ -132,10 +132,12 @@ def test_a_pause_of_a_role_holder(role: str, third: int, pause_s: float, tmp_pat
     _clean(result)
     (fault,) = result["faults"]
     robot = fault["robot"]
-    # It held the role when the commander showed it (a state publication and a poll ago).
+    # It held the role when the commander showed it (a state publication and a poll ago),
+    # give or take a step: the run's clock and the robot's step meet at a tick boundary
+    # (CI once saw a robot shown as member at 7.5 s whose trace begins the role at 76).
     paused = round(fault["applied_at_s"] / TICK_S)
     held = _held(Path(result["trace_dir"]) / f"{robot}.jsonl", role)
-    assert any(paused - 10 <= s <= paused for s in held), (paused, held)
+    assert any(paused - 10 <= s <= paused + 2 for s in held), (paused, held)
     deaths = [e for e in _world(result) if e["ev"] in ("kill", "revive") and e["robot"] == robot]
     if pause_s < LEASE_S:
         assert deaths == [], deaths  # under the lease: nobody took it for dead
