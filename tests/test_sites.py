@@ -13,29 +13,36 @@ with construction-9 (seed 1) run to completion and its merged trace validated:
    commander sees site b's robots lost while the cut lasts and site a's alive, the
    precautions fire on the robots (warnings in the trace, while the cut lasts), and once
    the link is back the mission completes.
-3. router-b's process SIGKILLed (a crash: the restart policy brings it back): site b's
-   robots fail over to router-a, their second endpoint. Measured: the seconds from the
-   SIGKILL until each one's RobotState reaches the commander again (a step at least
-   FRESH steps past the one it had at the kill; the commander's GET /robots, polled every
-   POLL_S). That they are on router-a, not on the restarted router-b, is then checked by
-   freezing router-b (`docker pause`) for longer than a lease: they stay alive.
+3. A router's process SIGKILLed (a crash: the restart policy brings it back), KILLS
+   times, each in a mission of its own run to completion: first router-b, whose robots
+   (site b's) fail over to router-a, their second endpoint; then router-a, on which every
+   robot (and the world and the commander) now is, then router-b again, and so on. Before
+   each kill, each robot's one TCP link (its container's /proc/net/tcp) is to the router
+   about to be killed or to the other; after it, to the other, and still so once the
+   killed router is back. Measured: the seconds from the SIGKILL until the state of each
+   robot that was on it reaches the commander again (a step at least FRESH steps past
+   the one the commander had at the kill; GET /robots, polled every POLL_S); a kill's
+   figure is its last robot's, and the median and worst of the KILLS kills are printed.
 
-Figures (build, healthy, steps, the cut's, the failover times: median and worst) are
-printed (`-s`).
+Figures (build, healthy, steps, the cut's, the failover times: each kill's, their median
+and worst) are printed (`-s`).
 """
 
 from __future__ import annotations
 
 import os
 import signal
+import socket
 import statistics
 import time
 from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
 
 import pytest
 
 from services.devtools.testbed import ROOT, wait_for
+from services.protocol.ports import ZENOH_PORT
 from tests.containers import (
     Compose,
     achieved,
@@ -49,8 +56,11 @@ from tests.containers import (
 
 SITE_A = ("r1", "r2", "r3", "r4", "r5")
 SITE_B = ("r6", "r7", "r8", "r9")
+ROUTERS = ("router-a", "router-b")
+OTHER = {"router-a": "router-b", "router-b": "router-a"}
+KILLS = 5
+READ_TCP = "import sys; sys.stdout.write(open('/proc/net/tcp').read())"
 CUT_S = 15.0
-LEASE_S = 3.0  # MRCF_ZENOH_LEASE_MS's default
 POLL_S = 0.05
 FRESH = 3  # steps (0.3 s): a state sent after the kill, not one on its way at the kill
 
@@ -169,12 +179,38 @@ def test_the_routers_link_cut_for_15_s(sites: Compose, tmp_path: Path) -> None:
     assert during, "no precaution fired while the routers' link was cut"
 
 
-def test_site_b_router_killed_its_robots_fail_over(sites: Compose, tmp_path: Path) -> None:
-    dep = sites
-    mission_id = upload(dep)
-    wait_for("three tasks achieved", lambda: achieved(dep, mission_id, 3), 120, every=0.2)
-    before = dep.container("router-b")
-    at_kill = {r: dep.robots()[r]["step"] for r in SITE_B}
+def _router_ips(dep: Compose) -> dict[str, str]:
+    """Each router's addresses (on every network it is on) -> its name."""
+    return {
+        net["IPAddress"]: router
+        for router in ROUTERS
+        for net in dep.container(router)["NetworkSettings"]["Networks"].values()
+    }
+
+
+def _linked_to(dep: Compose, robots: tuple[str, ...]) -> dict[str, set[str]]:
+    """The routers each robot has an established TCP link to (its container's
+    /proc/net/tcp: remote port ZENOH_PORT, state 01), by name."""
+    ips = _router_ips(dep)
+    out: dict[str, set[str]] = {}
+    for robot in robots:
+        table = run("docker", "exec", _id(dep, robot), "python", "-c", READ_TCP)
+        peers: set[str] = set()
+        for line in table.splitlines()[1:]:
+            remote, state = line.split()[2:4]
+            host, port = remote.split(":")
+            if state == "01" and int(port, 16) == ZENOH_PORT:
+                ip = socket.inet_ntoa(bytes.fromhex(host)[::-1])  # little-endian
+                peers.add(ips.get(ip, ip))
+        out[robot] = peers
+    return out
+
+
+def _failover(dep: Compose, victim: str, robots: tuple[str, ...]) -> dict[str, float]:
+    """SIGKILL `victim`'s process while `robots` are on it; the seconds until each one's
+    state is at the commander again (a step FRESH past the commander's at the kill)."""
+    before = dep.container(victim)
+    at_kill = {r: dep.robots()[r]["step"] for r in robots}
     assert all(s is not None for s in at_kill.values()), at_kill
     t0 = time.monotonic()
     os.kill(before["State"]["Pid"], signal.SIGKILL)
@@ -183,33 +219,60 @@ def test_site_b_router_killed_its_robots_fail_over(sites: Compose, tmp_path: Pat
     def all_back() -> bool:
         rb = dep.robots()
         now = time.monotonic()
-        for r in SITE_B:
+        for r in robots:
             step = rb.get(r, {}).get("step")
             if r not in back and step is not None and step >= at_kill[r] + FRESH:
                 back[r] = now - t0
-        return len(back) == len(SITE_B)
+        return len(back) == len(robots)
 
-    wait_for("site b's robots' states at the commander again", all_back, 60, every=POLL_S)
-    times = sorted(back.values())
-    dep.figures["failover_s"] = {r: round(t, 2) for r, t in sorted(back.items())}
-    dep.figures["failover_median_s"] = round(statistics.median(times), 2)
-    dep.figures["failover_worst_s"] = round(times[-1], 2)
+    wait_for(f"{victim}'s robots' states at the commander again", all_back, 60, every=POLL_S)
+    return back
+
+
+def test_a_router_killed_its_robots_fail_over(sites: Compose, tmp_path: Path) -> None:
+    dep = sites
+    robots = SITE_A + SITE_B
+    victim = "router-b"
+    worst: list[float] = []  # per kill: its last robot's state back at the commander
+    every: list[float] = []  # per robot and kill
+    for n in range(KILLS):
+        survivor = OTHER[victim]
+        linked = _linked_to(dep, robots)
+        on_victim = tuple(r for r in robots if linked[r] == {victim})
+        # The first kill is site b's router with site b's robots on it; each later one the
+        # router every robot failed over to at the kill before.
+        assert on_victim == (SITE_B if n == 0 else robots), linked
+        assert all(linked[r] == {survivor} for r in robots if r not in on_victim), linked
+        mission_id = upload(dep)
+        wait_for("three tasks achieved", partial(achieved, dep, mission_id, 3), 120, every=0.2)
+        before = dep.container(victim)
+        back = _failover(dep, victim, on_victim)
+        worst.append(max(back.values()))
+        every.extend(back.values())
+        dep.figures.setdefault("failover", []).append(
+            {
+                "killed": victim,
+                "robots": len(on_victim),
+                "median_s": round(statistics.median(back.values()), 2),
+                "last_s": round(max(back.values()), 2),
+            }
+        )
+        # Through the other router: every robot's one link is to the survivor, and still
+        # is once the victim is back (nothing moves them to it).
+        assert all(v == {survivor} for v in _linked_to(dep, robots).values())
+        restarted(dep, victim, before)
+        assert all(v == {survivor} for v in _linked_to(dep, robots).values())
+        done = completed(dep, mission_id)
+        dep.figures.setdefault("steps_failover", []).append(done["steps"])
+        valid_trace(dep, mission_id, tmp_path)
+        victim = survivor
+    dep.figures["failover_median_s"] = round(statistics.median(worst), 2)
+    dep.figures["failover_worst_s"] = round(max(worst), 2)
+    dep.figures["failover_robot_median_s"] = round(statistics.median(every), 2)
     print(
-        f"\nfailover of {', '.join(SITE_B)} to router-a after router-b's SIGKILL: "
-        f"median {statistics.median(times):.2f} s, worst {times[-1]:.2f} s"
+        f"\nfailover after a router's SIGKILL, {KILLS} kills (router-b, router-a, ...), the "
+        f"seconds until the last of its robots' states reaches the commander through the "
+        f"other router: median {statistics.median(worst):.2f} s, worst {max(worst):.2f} s "
+        f"(each: {', '.join(f'{w:.2f}' for w in worst)}; per robot: median "
+        f"{statistics.median(every):.2f} s)"
     )
-    restarted(dep, "router-b", before)
-    # On router-a, not on the restarted router-b: router-b frozen for longer than a lease
-    # takes none of them away.
-    run("docker", "pause", _id(dep, "router-b"))
-    try:
-        end = time.monotonic() + 2 * LEASE_S
-        while time.monotonic() < end:
-            alive = _alive(dep, SITE_B)
-            assert all(alive.values()), f"not failed over to router-a: {alive}"
-            time.sleep(0.5)  # a watch over two leases, checking as it goes
-    finally:
-        run("docker", "unpause", _id(dep, "router-b"))
-    done = completed(dep, mission_id)
-    dep.figures["steps_failover"] = done["steps"]
-    valid_trace(dep, mission_id, tmp_path)
