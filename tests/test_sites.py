@@ -95,7 +95,10 @@ def test_a_mission_across_the_sites(sites: Compose, tmp_path: Path) -> None:
         assert _networks(dep, r) == {a}, r
     for r in SITE_B:
         assert _networks(dep, r) == {b}, r
-    # Site b's robots reach the commander at site a through the routers' link only.
+    # Each robot on its own site's router (its one link), and site b's reach the commander
+    # at site a through the routers' link only.
+    linked = _linked_to(dep, SITE_A + SITE_B)
+    assert linked == {r: {"router-a"} for r in SITE_A} | {r: {"router-b"} for r in SITE_B}
     assert all(_alive(dep, SITE_A + SITE_B).values())
     mission_id = upload(dep)
     done = completed(dep, mission_id)

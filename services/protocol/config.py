@@ -27,7 +27,7 @@ ENDPOINT = re.compile(r"(tls|tcp|udp|quic)/[^,\s]+:\d+")
 
 
 def parse_endpoints(value: str) -> list[str]:
-    """The Zenoh endpoints of `value`: one (`tls/router:7447`) or several, comma-separated
+    """The Zenoh endpoints of `value`: one (`tls/router:PORT`) or several, comma-separated
     (spaces around the commas allowed), each `PROTOCOL/HOST:PORT`, none twice, all TLS or
     none (a client verifies every router alike). ValueError says which item is wrong."""
     items = [item.strip() for item in value.split(",")]
@@ -73,8 +73,8 @@ class FabricSettings(EnvSettings):
 
     # The router's endpoint (clients connect to it; the router listens on it). `tls/` by
     # default; `tcp/` is cleartext, which a deployment's router refuses. A client may list
-    # several routers, comma-separated, its own site's first (`tls/router-a:7447,
-    # tls/router-b:7447`): it connects to the first that answers and fails over to another
+    # several routers, comma-separated, its own site's first (`tls/router-a:PORT,
+    # tls/router-b:PORT`): it connects to the first that answers and fails over to another
     # when its link drops (docs/design.md § Two sites). All TLS or none.
     zenoh_endpoint: str = DEFAULT_ZENOH_ENDPOINT
     # A router's: the other routers it connects to (comma-separated endpoints, as
