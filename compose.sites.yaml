@@ -95,7 +95,8 @@ services:
         condition: service_healthy
 
   # Its partitions cut a robot off the networks it shares with it (netem/docker.py), so
-  # here the robots of site a; its kills reach every robot (the engine's API).
+  # here the robots of site a, and a heal connects a robot to its own network only (never
+  # site b's robots to site a); its kills reach every robot (the engine's API).
   faults:
     environment:
       MRCF_ZENOH_ENDPOINT: tls/router-a:7447,tls/router-b:7447

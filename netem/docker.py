@@ -18,10 +18,14 @@ Rules:
 - `cut(robot)`: `POST /networks/{net}/disconnect` (forced) from every network the
   container is on that the injector's container is also on: the robot's only interface
   goes, so every packet to and from it is lost until `heal`.
-- `heal(robot)`: `POST /networks/{net}/connect` to each of those networks it is not on,
-  with its compose service name as the alias (the DNS name compose gave it). Healing a
-  robot that is not cut does nothing. Both are idempotent, so a restarted injector can
-  cut again from its restored rules and `reconcile` heals those no rule holds.
+- `heal(robot)`: `POST /networks/{net}/connect` to each of those networks that is the
+  container's own and that it is not on, with its compose service name as the alias (the
+  DNS name compose gave it). A container's own network is the one compose made it on,
+  its `HostConfig.NetworkMode` (a disconnect leaves it as it is): a robot is on one
+  network, compose.yaml's default or, with compose.sites.yaml, its site's, and a robot of
+  another site than the injector's is never connected to the injector's. Healing a robot
+  that is not cut does nothing. Both are idempotent, so a restarted injector can cut
+  again from its restored rules and `reconcile` heals those no rule holds.
 - Every engine error raises DockerError naming the call and the engine's message.
 """
 
@@ -117,12 +121,18 @@ class Containers:
             )
         return f"disconnected from {', '.join(cut) or 'no network (already cut)'}"
 
+    def _own(self, info: dict[str, Any]) -> list[str]:
+        """The injector's networks that are the container's own (`HostConfig.NetworkMode`,
+        in an inspection and in a listing alike)."""
+        mode = (info.get("HostConfig") or {}).get("NetworkMode")
+        return [n for n in self.networks if n == mode]
+
     def heal(self, robot: str) -> str:
         """Connect the robot's container back to the project's networks it is not on."""
         info = self.container(robot)
         on = set(info.get("NetworkSettings", {}).get("Networks") or {})
         alias = info.get("Config", {}).get("Labels", {}).get(SERVICE_LABEL, robot)
-        healed = [n for n in self.networks if n not in on]
+        healed = [n for n in self._own(info) if n not in on]
         for net in healed:
             self._call(
                 "POST",
@@ -142,7 +152,7 @@ class Containers:
         for c in found:
             robot = c.get("Labels", {}).get(ROBOT_LABEL)
             on = set((c.get("NetworkSettings") or {}).get("Networks") or {})
-            if robot and robot not in cut and any(n not in on for n in self.networks):
+            if robot and robot not in cut and any(n not in on for n in self._own(c)):
                 log.warning("%s: %s", robot, self.heal(robot))
 
 

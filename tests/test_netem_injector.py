@@ -276,9 +276,13 @@ def test_scheduled_kill_of_an_unknown_robot_fails_and_the_schedule_goes_on() -> 
 class Engine:
     """A Docker Engine API of one compose project's robot containers (httpx.MockTransport)."""
 
-    def __init__(self, robots: tuple[str, ...] = ("r1", "r2", "r3")) -> None:
+    def __init__(
+        self, robots: tuple[str, ...] = ("r1", "r2", "r3"), homes: dict[str, str] | None = None
+    ) -> None:
         self.calls: list[str] = []
-        self.networks: dict[str, set[str]] = {r: {"p_default"} for r in robots}
+        # Each robot's own network (compose's NetworkMode), p_default unless `homes` says.
+        self.home = {r: (homes or {}).get(r, "p_default") for r in robots}
+        self.networks: dict[str, set[str]] = {r: {self.home[r]} for r in robots}
         self.running = dict.fromkeys(robots, True)
         self.refuse = False
 
@@ -289,6 +293,7 @@ class Engine:
             "State": {"Running": self.running[robot], "Pid": 4242},
             "Config": {"Labels": {"mrcf.robot": robot, "com.docker.compose.service": robot}},
             "NetworkSettings": {"Networks": {n: {} for n in self.networks[robot]}},
+            "HostConfig": {"NetworkMode": self.home[robot]},
             "Labels": {"mrcf.robot": robot},
         }
 
@@ -321,10 +326,12 @@ class Engine:
         return httpx.Response(200)
 
 
-def with_engine(engine: Engine) -> tuple[FaultInjector, Clock, Wire]:
+def with_engine(
+    engine: Engine, networks: tuple[str, ...] = ("p_default",)
+) -> tuple[FaultInjector, Clock, Wire]:
     clock, wire = Clock(), Wire()
     client = httpx.Client(transport=httpx.MockTransport(engine), base_url="http://docker")
-    containers = Containers(client, "p", ("p_default",))
+    containers = Containers(client, "p", networks)
     inj = FaultInjector(wire, clock=clock, hostname="here", containers=containers)
     for robot in engine.networks:
         inj.handle(Received(keys.alive(robot), b""))
@@ -379,6 +386,24 @@ def test_with_docker_reset_heals_and_an_engine_failure_is_reported() -> None:
     made = inj.add(PartitionRequest(type="partition", targets=["r1"]))
     assert made.cuts is not None and not made.cuts[0].ok
     assert "engine says no" in made.cuts[0].detail
+
+
+def test_with_docker_two_sites_a_robot_keeps_to_its_own_sites_network() -> None:
+    """compose.sites.yaml: the injector at site a, r1 there, r6 at site b. A heal (a
+    restarted injector's reconcile, the end of a partition) connects a robot only to its
+    own network, never r6 to site a; a partition of r6 cuts nothing the injector shares."""
+    engine = Engine(("r1", "r6"), homes={"r1": "p_site-a", "r6": "p_site-b"})
+    inj, clock, _ = with_engine(engine, ("p_site-a",))
+    assert engine.networks == {"r1": {"p_site-a"}, "r6": {"p_site-b"}}
+    assert not any("/connect" in c for c in engine.calls)
+    made = inj.add(PartitionRequest(type="partition", targets=["r1", "r6"], duration_s=15))
+    assert made.cuts is not None and all(c.ok for c in made.cuts)
+    assert engine.networks == {"r1": set(), "r6": {"p_site-b"}}
+    clock.now += 15.0
+    inj.tick()
+    assert engine.networks == {"r1": {"p_site-a"}, "r6": {"p_site-b"}}
+    inj.reset()
+    assert engine.networks == {"r1": {"p_site-a"}, "r6": {"p_site-b"}}
 
 
 def test_no_engine_no_docker_backend(tmp_path: Path) -> None:
