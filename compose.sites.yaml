@@ -33,6 +33,13 @@ x-router: &router
     credentials:
       condition: service_completed_successfully
   networks: [site-a, site-b]
+  # A link whose other end went silent (the routers' link cut) is given up by the kernel
+  # after about as long as Zenoh's lease (3 s) rather than after its default of 15
+  # retransmissions (some 15 minutes): until then Zenoh's close of the link waits on the
+  # socket's full send buffer, and the other site's tokens stay, as if still alive
+  # (docs/design.md § Two sites).
+  sysctls:
+    net.ipv4.tcp_retries2: "3"
   healthcheck:
     interval: 5s
     timeout: 3s

@@ -243,7 +243,7 @@ def deploy(
         yield dep
     finally:
         with contextlib.suppress(AssertionError):  # for a failure's report (pytest -rA)
-            (tmp / "compose.log").write_text(dep("logs", "--no-color", timeout=120))
+            (tmp / "compose.log").write_text(dep("logs", "--no-color", "--timestamps", timeout=120))
             print(f"compose logs: {tmp / 'compose.log'}")
         dep("down", "-v", "--remove-orphans", "--timeout", "20")
         subprocess.run(["docker", "rmi", "-f", f"mrcf:{project}"], capture_output=True)

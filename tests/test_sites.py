@@ -13,16 +13,17 @@ with construction-9 (seed 1) run to completion and its merged trace validated:
    commander sees site b's robots lost while the cut lasts and site a's alive, the
    precautions fire on the robots (warnings in the trace, while the cut lasts), and once
    the link is back the mission completes.
-3. A router's process SIGKILLed (a crash: the restart policy brings it back), KILLS
+3. A router's process SIGKILLed (`docker kill --signal KILL`, after which the engine
+   leaves the container down: a site's router gone, not one back within a second), KILLS
    times, each in a mission of its own run to completion: first router-b, whose robots
    (site b's) fail over to router-a, their second endpoint; then router-a, on which every
    robot (and the world and the commander) now is, then router-b again, and so on. Before
    each kill, each robot's one TCP link (its container's /proc/net/tcp) is to the router
    about to be killed or to the other; after it, to the other, and still so once the
-   killed router is back. Measured: the seconds from the SIGKILL until the state of each
-   robot that was on it reaches the commander again (a step at least FRESH steps past
-   the one the commander had at the kill; GET /robots, polled every POLL_S); a kill's
-   figure is its last robot's, and the median and worst of the KILLS kills are printed.
+   killed router is started again. Measured: the seconds from the kill command until the
+   state of each robot that was on it reaches the commander again (a step at least FRESH
+   steps past the one the commander had at the kill; GET /robots, polled every POLL_S); a
+   kill's figure is its last robot's, and the median and worst of the KILLS are printed.
 
 Figures (build, healthy, steps, the cut's, the failover times: each kill's, their median
 and worst) are printed (`-s`).
@@ -30,8 +31,6 @@ and worst) are printed (`-s`).
 
 from __future__ import annotations
 
-import os
-import signal
 import socket
 import statistics
 import time
@@ -48,7 +47,6 @@ from tests.containers import (
     achieved,
     completed,
     deploy,
-    restarted,
     run,
     upload,
     valid_trace,
@@ -210,13 +208,14 @@ def _linked_to(dep: Compose, robots: tuple[str, ...]) -> dict[str, set[str]]:
 
 
 def _failover(dep: Compose, victim: str, robots: tuple[str, ...]) -> dict[str, float]:
-    """SIGKILL `victim`'s process while `robots` are on it; the seconds until each one's
+    """SIGKILL `victim`'s process while `robots` are on it (`docker kill`: the engine then
+    leaves it down, as a site whose router host went away); the seconds until each robot's
     state is at the commander again (a step FRESH past the commander's at the kill)."""
-    before = dep.container(victim)
+    cid = _id(dep, victim)
     at_kill = {r: dep.robots()[r]["step"] for r in robots}
     assert all(s is not None for s in at_kill.values()), at_kill
     t0 = time.monotonic()
-    os.kill(before["State"]["Pid"], signal.SIGKILL)
+    run("docker", "kill", "--signal", "KILL", cid)
     back: dict[str, float] = {}
 
     def all_back() -> bool:
@@ -229,7 +228,19 @@ def _failover(dep: Compose, victim: str, robots: tuple[str, ...]) -> dict[str, f
         return len(back) == len(robots)
 
     wait_for(f"{victim}'s robots' states at the commander again", all_back, 60, every=POLL_S)
+    assert not dep.container(victim)["State"]["Running"], f"{victim} came back meanwhile"
     return back
+
+
+def _started(dep: Compose, service: str) -> None:
+    """`docker start` the service's container and wait until it is healthy."""
+    run("docker", "start", _id(dep, service))
+    wait_for(
+        f"{service} running and healthy",
+        lambda: dep.container(service)["State"].get("Health", {}).get("Status") == "healthy",
+        120,
+        every=0.5,
+    )
 
 
 def test_a_router_killed_its_robots_fail_over(sites: Compose, tmp_path: Path) -> None:
@@ -248,7 +259,6 @@ def test_a_router_killed_its_robots_fail_over(sites: Compose, tmp_path: Path) ->
         assert all(linked[r] == {survivor} for r in robots if r not in on_victim), linked
         mission_id = upload(dep)
         wait_for("three tasks achieved", partial(achieved, dep, mission_id, 3), 120, every=0.2)
-        before = dep.container(victim)
         back = _failover(dep, victim, on_victim)
         worst.append(max(back.values()))
         every.extend(back.values())
@@ -262,9 +272,11 @@ def test_a_router_killed_its_robots_fail_over(sites: Compose, tmp_path: Path) ->
         )
         # Through the other router: every robot's one link is to the survivor, and still
         # is once the victim is back (nothing moves them to it).
-        assert all(v == {survivor} for v in _linked_to(dep, robots).values())
-        restarted(dep, victim, before)
-        assert all(v == {survivor} for v in _linked_to(dep, robots).values())
+        linked = _linked_to(dep, robots)
+        assert all(v == {survivor} for v in linked.values()), linked
+        _started(dep, victim)
+        linked = _linked_to(dep, robots)
+        assert all(v == {survivor} for v in linked.values()), linked
         done = completed(dep, mission_id)
         dep.figures.setdefault("steps_failover", []).append(done["steps"])
         valid_trace(dep, mission_id, tmp_path)
