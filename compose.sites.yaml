@@ -92,6 +92,11 @@ services:
   commander:
     environment:
       MRCF_ZENOH_ENDPOINT: tls/router-a:7447,tls/router-b:7447
+      # A site may be a partition away for a while (the routers' link cut): its robots
+      # are lost at the commander until the link is back. A running mission that the
+      # robots still in reach cannot staff fails after this grace (5 s by default, for a
+      # single site, where a lost robot is most likely dead).
+      MRCF_UNSTAFFABLE_GRACE_S: "30"
     networks: [site-a]
     depends_on: !override
       credentials:
