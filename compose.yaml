@@ -56,11 +56,9 @@ x-robot: &robot
     MRCF_ZENOH_CREDENTIALS: /run/mrcf/credentials/zenoh.json
   # A killed robot stays dead: losing robots is what the fault injector is for.
   restart: "no"
-  # Each agent writes its half of the run's trace to /data/traces/<mission>/<robot>.jsonl.
-  # Plus its own credentials (each robot's volumes list names them):
-  # ./data/credentials/<robot>:/run/mrcf/credentials:ro.
-  volumes:
-    - mrcf-data:/data
+  # Each robot's volumes list names its own: a data volume (<robot>-data:/data, where the
+  # agent keeps its trace, /data/traces/<mission>/<robot>.jsonl, and streams it to the
+  # commander) and its credentials (./data/credentials/<robot>:/run/mrcf/credentials:ro).
   depends_on:
     credentials:
       condition: service_completed_successfully
@@ -127,9 +125,10 @@ services:
     environment:
       <<: *mrcf-env
       MRCF_ZENOH_CREDENTIALS: /run/mrcf/credentials/zenoh.json
-    # The world's half of the trace: /data/traces/<mission>/world.jsonl.
+    # The world keeps its half of the trace on its own volume, /data/traces/<mission>/
+    # world.jsonl, and streams it to the commander.
     volumes:
-      - mrcf-data:/data
+      - world-data:/data
       - ./data/credentials/world:/run/mrcf/credentials:ro
     depends_on:
       credentials:
@@ -155,7 +154,7 @@ services:
     ports:
       - "${MRCF_API_PORT:-8000}:8000"
     volumes:
-      - mrcf-data:/data
+      - commander-data:/data
       - ./data/credentials/commander:/run/mrcf/credentials:ro
     depends_on:
       credentials:
@@ -213,63 +212,63 @@ services:
     labels: {mrcf.robot: r1}
     command: python -m robot_agent --id r1 --capabilities sense,push --speed 1.5 --start 5,5
     volumes:
-      - mrcf-data:/data
+      - r1-data:/data
       - ./data/credentials/r1:/run/mrcf/credentials:ro
   r2:
     <<: *robot
     labels: {mrcf.robot: r2}
     command: python -m robot_agent --id r2 --capabilities sense,push --speed 1.5 --start 95,5
     volumes:
-      - mrcf-data:/data
+      - r2-data:/data
       - ./data/credentials/r2:/run/mrcf/credentials:ro
   r3:
     <<: *robot
     labels: {mrcf.robot: r3}
     command: python -m robot_agent --id r3 --capabilities sense,push --speed 1.5 --start 35,95
     volumes:
-      - mrcf-data:/data
+      - r3-data:/data
       - ./data/credentials/r3:/run/mrcf/credentials:ro
   r4:
     <<: *robot
     labels: {mrcf.robot: r4}
     command: python -m robot_agent --id r4 --capabilities push --speed 1.0 --start 65,95
     volumes:
-      - mrcf-data:/data
+      - r4-data:/data
       - ./data/credentials/r4:/run/mrcf/credentials:ro
   r5:
     <<: *robot
     labels: {mrcf.robot: r5}
     command: python -m robot_agent --id r5 --capabilities push --speed 1.0 --start 50,5
     volumes:
-      - mrcf-data:/data
+      - r5-data:/data
       - ./data/credentials/r5:/run/mrcf/credentials:ro
   r6:
     <<: *robot
     labels: {mrcf.robot: r6}
     command: python -m robot_agent --id r6 --capabilities push,heavy --speed 0.8 --start 5,55
     volumes:
-      - mrcf-data:/data
+      - r6-data:/data
       - ./data/credentials/r6:/run/mrcf/credentials:ro
   r7:
     <<: *robot
     labels: {mrcf.robot: r7}
     command: python -m robot_agent --id r7 --capabilities push,heavy --speed 0.8 --start 95,30
     volumes:
-      - mrcf-data:/data
+      - r7-data:/data
       - ./data/credentials/r7:/run/mrcf/credentials:ro
   r8:
     <<: *robot
     labels: {mrcf.robot: r8}
     command: python -m robot_agent --id r8 --capabilities push,heavy --speed 0.8 --start 5,75
     volumes:
-      - mrcf-data:/data
+      - r8-data:/data
       - ./data/credentials/r8:/run/mrcf/credentials:ro
   r9:
     <<: *robot
     labels: {mrcf.robot: r9}
     command: python -m robot_agent --id r9 --capabilities push,heavy --speed 0.8 --start 95,45
     volumes:
-      - mrcf-data:/data
+      - r9-data:/data
       - ./data/credentials/r9:/run/mrcf/credentials:ro
 
   # A robot that joins a running mission (docs/design.md § 5.2), in the profile `join`, so
@@ -287,8 +286,21 @@ services:
     labels: {mrcf.robot: r10}
     command: python -m robot_agent --id r10 --capabilities sense,push,heavy --speed 1.2 --start 50,50
     volumes:
-      - mrcf-data:/data
+      - r10-data:/data
       - ./data/credentials/r10:/run/mrcf/credentials:ro
 
+# One data volume per service: no two services share one (tests/test_compose.py checks
+# it from `docker compose config`).
 volumes:
-  mrcf-data:
+  world-data:
+  commander-data:
+  r1-data:
+  r2-data:
+  r3-data:
+  r4-data:
+  r5-data:
+  r6-data:
+  r7-data:
+  r8-data:
+  r9-data:
+  r10-data:

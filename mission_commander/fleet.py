@@ -91,6 +91,7 @@ class Update:
     mission: str | None = None
     events: tuple[dict[str, Any], ...] = ()
     detail: str = ""
+    seq: int | None = None  # the first event's number in its source's trace
 
 
 @dataclass
@@ -208,7 +209,7 @@ class Fleet:
                 ev = decode(AgentEvents, rx.payload)
                 _same_robot(key, rid, ev.robot)
                 self.robot(rid).last_seen = now
-                return Update("agent_events", rid, ev.mission, tuple(ev.events))
+                return Update("agent_events", rid, ev.mission, tuple(ev.events), seq=ev.seq)
             return None
         if key == keys.WORLD_STATE:
             ws = decode(WorldState, rx.payload)
@@ -226,7 +227,7 @@ class Fleet:
         if key == keys.WORLD_EVENTS:
             we = decode(WorldEvents, rx.payload)
             self.world_seen = now
-            return Update("world_events", None, we.mission, tuple(we.events))
+            return Update("world_events", None, we.mission, tuple(we.events), seq=we.seq)
         return None
 
     def poll(self, now: float, connected: bool) -> list[Update]:

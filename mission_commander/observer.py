@@ -31,6 +31,11 @@ Rules:
   (what that robot published while its own session was down: a paused process), and
   RESYNC_AFTER_S after the world's states resume from a silence of WORLD_GAP_S (what a
   world killed mid-publication wrote to its trace but never sent).
+- Traces over the fabric (mission_commander/recorder.py): every AgentEvents and
+  WorldEvents goes through the recorder first, and only the events it had not seen reach
+  the stream and the log. The sources' states say how much their traces hold; what the
+  recorder lacks is asked for (a TracePull query, its replies enqueued by the callback
+  and taken in the next cycle) and logged behind a `recovered` marker.
 - A robot's row goes out when its alive/mission/role/task/leader/health changes, and
   otherwise at most every ROBOT_EVENT_PERIOD_S; the coalitions when their shape changes.
 """
@@ -39,6 +44,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import queue
 import threading
 import time
 from functools import partial
@@ -50,12 +56,14 @@ from mission_commander.config import CommanderSettings
 from mission_commander.fleet import Fleet, Update, achieved_tasks
 from mission_commander.lifecycle import MissionRecord, StallWatch, unstaffable
 from mission_commander.missions import Missions
+from mission_commander.recorder import Recorder
 from mission_commander.schemas import Coalitions
 from mission_commander.stream import EventStream
 from mission_commander.views import Views
+from services.protocol import keys
 from services.protocol.fabric import Inbox, connected
 from services.protocol.states import ACTIVE_MISSION_STATES
-from services.protocol.wire import RosterEntry
+from services.protocol.wire import RosterEntry, TraceLines, TracePull, WireError, decode, encode
 
 log = logging.getLogger("mrcf.commander")
 
@@ -68,6 +76,7 @@ LINK_STALE_S = 1.0  # a connection state older than this counts as disconnected
 RESYNC_AFTER_S = 3.0  # after a reconnection, everyone has reconnected too (presence rejoin_s)
 WORLD_GAP_S = 0.5  # the world's states (every tick) stopped this long: it was down
 ROBOT_SIG = ("alive", "mission", "role", "task", "leader", "healthy")
+PULL_TIMEOUT_S = 2.0  # a trace pull's query waits this long for its reply
 
 
 class FleetObserver:
@@ -79,8 +88,13 @@ class FleetObserver:
         missions: Missions,
         views: Views,
         stream: EventStream,
+        recorder: Recorder | None = None,
     ) -> None:
         self.settings = settings
+        self.recorder = recorder or Recorder(settings.data_dir)
+        # (mission, source, reply payload or None when the query is over), from callbacks
+        self._pulled: queue.SimpleQueue[tuple[str, str, bytes | None]] = queue.SimpleQueue()
+        self._pull_new: dict[tuple[str, str], int] = {}  # events the pull in flight brought
         self.session = session
         self.fleet: Fleet = views.fleet
         self.zenoh_ok = False
@@ -184,6 +198,9 @@ class FleetObserver:
         for update in self.fleet.poll(now, link):
             changed = True
             self._on_update(update, cur, now)
+        self._take_pulled()
+        if link:
+            self._ask_pulls(mono)
         if self._resync is not None and mono >= self._resync[0] and link:
             why, self._resync = self._resync[1], None
             for rec in {id(r): r for r in (cur, missions.latest) if r is not None}.values():
@@ -229,6 +246,8 @@ class FleetObserver:
             if u.kind == "state" and u.mission is not None:
                 tally = self._views.tallies.get(u.mission)
                 state = self.fleet.robots[u.robot].state
+                if state is not None and u.mission in self._missions.records:
+                    self.recorder.announce(u.mission, u.robot, state.trace_count)
                 if tally is not None and state is not None:
                     tally.observe(state)
                 if _running(cur, u.mission) and cur is not None and u.robot in cur.team:
@@ -246,20 +265,87 @@ class FleetObserver:
                 self._resync = (mono + RESYNC_AFTER_S, "the world is back")
             self._world_heard = mono
             world = self.fleet.worlds.get(u.mission)
+            if world is not None and u.mission in self._missions.records:
+                self.recorder.announce(u.mission, "world", world.trace_count)
             if _running(cur, u.mission) and cur is not None and world is not None:
                 self._watch_of(cur, now).world(world.step, now)
         elif u.kind in ("agent_events", "world_events"):
             source = u.robot if u.kind == "agent_events" else "world"
-            for ev in u.events:
+            known = u.mission in self._missions.records
+            events = list(u.events)
+            if u.seq is not None and known and source is not None and u.mission is not None:
+                # Numbered: the recorder keeps it and says whether it is new.
+                events = self.recorder.take(u.mission, source, u.seq, events)
+            for ev in events:
                 data = {"source": source, "mission": u.mission} | ev
                 kind = str(ev.get("ev", "event"))
                 stream.publish("warning" if kind == "warning" else "event", data)
-                if u.mission in self._missions.records and not stream.already_synced(kind, data):
+                if not known or u.mission is None:
+                    continue
+                if u.seq is not None or not stream.already_synced(kind, data):
                     stream.log(u.mission, kind, data)
         elif u.kind == "malformed" and now - self._malformed_warned_at >= 1.0:
             self._malformed_warned_at = now
             stream.warn(None, "malformed", u.detail)
             log.warning("dropped a malformed sample: %s", u.detail)
+
+    # ------------------------------------------------------------------ trace pulls
+
+    def _ask_pulls(self, mono: float) -> None:
+        """Ask every source of the active and the latest mission for what the recorder
+        lacks (module rules)."""
+        missions = self._missions
+        wanted = {r.id for r in (missions.current, missions.latest) if r is not None}
+        for mission, source, first in self.recorder.due_pulls(mono, wanted):
+            key = keys.WORLD_TRACE if source == "world" else keys.trace_query(source)
+            payload = encode(TracePull(mission=mission, first=first))
+
+            def on_reply(reply: zenoh.Reply, m: str = mission, s: str = source) -> None:
+                if reply.ok is not None:
+                    self._pulled.put((m, s, reply.ok.payload.to_bytes()))
+
+            def on_done(m: str = mission, s: str = source) -> None:
+                self._pulled.put((m, s, None))
+
+            try:
+                self.session.get(
+                    key,
+                    zenoh.handlers.Callback(on_reply, on_done),
+                    payload=payload,
+                    timeout=PULL_TIMEOUT_S,
+                )
+            except zenoh.ZError as exc:
+                log.warning("trace pull of %s from %s failed: %s", mission, source, exc)
+                self.recorder.answered(mission, source, progressed=False)
+
+    def _take_pulled(self) -> None:
+        while True:
+            try:
+                mission, source, payload = self._pulled.get_nowait()
+            except queue.Empty:
+                return
+            if payload is None:
+                self.recorder.answered(
+                    mission, source, self._pull_new.pop((mission, source), 0) > 0
+                )
+                continue
+            try:
+                lines = decode(TraceLines, payload)
+            except WireError as exc:
+                self._stream.warn(None, "malformed", f"a trace pull's reply: {exc}")
+                continue
+            if lines.source != source or lines.mission != mission:
+                why = f"a trace reply of {lines.source} for {source}"
+                self._stream.warn(None, "malformed", why)
+                continue
+            self.recorder.announce(mission, source, lines.count)
+            new = self.recorder.take(mission, source, lines.first, lines.events)
+            self.recorder.pulled(mission, source, len(new))
+            self._pull_new[(mission, source)] = self._pull_new.get((mission, source), 0) + len(new)
+            rec = self._missions.records.get(mission)
+            if new and rec is not None:
+                log.info("mission %s: %d events of %s pulled", mission, len(new), source)
+                self._stream.log_recovered(rec, source, new, f"pulled from {source}")
 
     def _maybe_join(self, rec: MissionRecord, robot: str) -> None:
         """A live robot that announces itself outside the running mission's team joins it,

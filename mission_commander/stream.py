@@ -8,7 +8,7 @@ Rules:
 - `publish()` puts a row on the live stream (mission_commander/hub.py). A mission's
   status goes out at once on every state change (`mission_now`), and at most every
   MISSION_EVENT_PERIOD_S when only its progress changed (`mission_progress`).
-- What the commander missed is taken from the deployment's trace
+- What the commander missed is taken from the recorder's copy of the trace
   (store.trace_log_events, deduplicated by content): `sync_traces` appends to the log what
   it lacks, behind a `recovered` marker. Live events that such a sync already inserted
   are not logged twice (`already_synced`): for SYNC_WINDOW_S, the sync's last
@@ -28,6 +28,7 @@ from pydantic import BaseModel
 
 from mission_commander.hub import Hub
 from mission_commander.lifecycle import MissionRecord
+from mission_commander.recorder import recorded_dir
 from mission_commander.schemas import MissionOut, Notice
 from mission_commander.store import Store, log_key, trace_log_events
 
@@ -111,10 +112,32 @@ class EventStream:
         self._synced[key] -= 1
         return True
 
+    def log_recovered(
+        self, rec: MissionRecord, source: str, events: list[dict[str, Any]], why: str
+    ) -> None:
+        """Events of `source` that came late, by the recorder's pull (mission_commander/
+        recorder.py): in the log behind a `recovered` marker, as a trace sync puts them."""
+        if not events:
+            return
+        self.flush()
+        base = rec.start_at if rec.start_at is not None else 0.0
+        entries = [
+            (
+                base + int(e.get("step", 0)) * rec.tick_s,
+                str(e.get("ev", "event")),
+                {"source": source, "mission": rec.id} | e,
+            )
+            for e in events
+        ]
+        marker = {"source": "commander", "mission": rec.id, "events": len(entries), "why": why}
+        self.store.append_events(rec.id, [(time.time(), "recovered", marker), *entries])
+        for _, kind, data in entries:
+            self.publish("warning" if kind == "warning" else "event", data)
+
     def sync_traces(self, rec: MissionRecord, why: str) -> int:
         """Log the trace events of `rec` that its log lacks (see the module rules);
         returns how many."""
-        trace_dir = self.data_dir / "traces" / rec.id
+        trace_dir = recorded_dir(self.data_dir, rec.id)
         if not trace_dir.is_dir():
             return 0
         self.flush()

@@ -11,8 +11,8 @@ Duties, every tick (README "A driver's duties"):
    regions its core hears: `hearing.py`), apply its Command to the executor, and publish
    Effort (to the world: every step while executing, else when it changes and every
    EFFORT_EVERY steps), RobotState (to everyone: every 3rd step and on a role change)
-   and AgentEvents (role changes, warnings; also appended to
-   DATA_DIR/traces/{mission}/{robot}.jsonl).
+   and AgentEvents (role changes, warnings; also appended to its own trace,
+   DATA_DIR/traces/{mission}/{robot}.jsonl, whose numbering they carry).
 3. Sleep until the next tick boundary. A tick that starts late counts as an overrun.
 
 Missions that change (docs/design.md § "Missions that change"): a package of the running
@@ -21,6 +21,11 @@ ignored); its RobotState echoes the version it holds, and the commander sends it
 until it does. The core's tables follow what the team knows: whenever the package's
 version or the tasks released by the current step (`core/arrivals.py`) change, the step's
 inbox starts with a `Revision`.
+
+Its trace travels over the fabric (services/protocol/tracelog.py): the recorder (the
+commander) takes in the AgentEvents it publishes, and asks for what it missed (a query
+on its trace key, answered from the file); a partition that puts the commander on the
+other side cuts that stream both ways, as it cuts distribution.
 
 Presence is a liveliness token: a SIGKILL removes it within milliseconds and the others'
 precautions do the rest. A deletion is a death only while this agent's own session stays
@@ -46,7 +51,6 @@ member whose work counts.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import random
@@ -57,7 +61,6 @@ import time
 import types
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -80,6 +83,7 @@ from services.protocol.faults import FaultRules
 from services.protocol.mission import MissionError, parse_mission
 from services.protocol.presence import CONFIRM_S, Presence
 from services.protocol.trace import core_event_record
+from services.protocol.tracelog import TraceLog
 from services.protocol.wire import (
     Ack,
     AgentEvents,
@@ -89,6 +93,8 @@ from services.protocol.wire import (
     MissionPackage,
     RobotAnnounce,
     RobotState,
+    TraceLines,
+    TracePull,
     WireError,
     WorldState,
     control_reply,
@@ -109,6 +115,8 @@ MAX_IDLE_S = 0.25
 # An Effort that says nothing new (the robot does not execute, and stands where it stood)
 # goes out at least this often (`Agent._publish_effort`).
 EFFORT_EVERY = 10
+# The traces of this many of its latest missions stay open for the recorder's pulls.
+TRACES_KEPT = 2
 
 
 @dataclass
@@ -124,7 +132,7 @@ class _Run:
     planner: Callable[[RobotSpec], Planner] | None = None
     start_at: float | None = None
     last_step: int = -1
-    trace: Path | None = None
+    trace: TraceLog | None = None
     world: WorldState | None = None
     # a large team's task broadcasts by region (hearing.py); None for a small team
     hearing: RegionHearing | None = None
@@ -207,6 +215,7 @@ class Agent:
         # sends the same Status step after step, and a decode costs more than a compare.
         self._last_heard: dict[str, tuple[bytes, Message]] = {}
         self._last_effort: tuple[int, tuple[object, ...]] | None = None  # (step, what it said)
+        self.traces: dict[str, TraceLog] = {}  # by mission: its latest TRACES_KEPT traces
 
     # ------------------------------------------------------------------ plumbing
 
@@ -219,6 +228,7 @@ class Agent:
         self._queryables = {
             "mission": session.declare_queryable(keys.mission_query(self.spec.id)),
             "control": session.declare_queryable(keys.control_query(self.spec.id)),
+            "trace": session.declare_queryable(keys.trace_query(self.spec.id)),
         }
         coord_inbox = ChannelInbox(session)
         subscribed_mission: str | None = None
@@ -267,6 +277,8 @@ class Agent:
             token.undeclare()
             pubs.close()
             session.close()
+            for log in self.traces.values():
+                log.close()
 
     def _idle(self, seconds: float) -> None:
         """Wait (a stop ends it early); the one place the loop sleeps."""
@@ -323,8 +335,33 @@ class Agent:
             if not self.drop.keep_incoming("commander", what, now):
                 continue
             payload = query.payload.to_bytes() if query.payload is not None else b""
+            if what == "trace":
+                lines = self._trace_lines(payload)
+                if lines is not None:
+                    query.reply(str(query.key_expr), encode(lines))
+                continue
             ack = self._mission(payload) if what == "mission" else self._control(payload)
             query.reply(str(query.key_expr), encode(ack))
+
+    def _trace_lines(self, payload: bytes) -> TraceLines | None:
+        """The recorder's pull: what this robot's trace of that mission holds from there
+        on (None, unanswered, for a malformed pull or a mission it has no trace of)."""
+        try:
+            pull = decode(TracePull, payload)
+        except WireError:
+            self.counters.malformed += 1
+            return None
+        log = self.traces.get(pull.mission)
+        if log is None:
+            return None
+        events = log.read(pull.first)
+        return TraceLines(
+            source=self.spec.id,
+            mission=pull.mission,
+            first=pull.first,
+            events=events,
+            count=log.count,
+        )
 
     def _mission(self, payload: bytes) -> Ack:
         try:
@@ -372,10 +409,7 @@ class Agent:
         self.drop.rng = random.Random(f"netem:{package.seed}:{spec.id}")
         self.counters = _Counters()  # the figures of this mission, from zero
         self._last_heard.clear()
-        trace_dir = self.settings.data_dir / "traces" / package.mission_id
-        trace_dir.mkdir(parents=True, exist_ok=True)
-        trace = trace_dir / f"{spec.id}.jsonl"
-        trace.write_text("")
+        trace = self._trace_of(package.mission_id)
         self.run = _Run(
             package,
             core,
@@ -393,6 +427,16 @@ class Agent:
             self.run.joining = True
             self.run.team_key = None  # its first revision gives it the team and the world
         return Ack(robot=self.spec.id, mission_id=package.mission_id, op="mission")
+
+    def _trace_of(self, mission_id: str) -> TraceLog:
+        """This robot's trace of the mission: a restarted agent goes on with its file."""
+        log = self.traces.get(mission_id)
+        if log is None:
+            path = self.settings.data_dir / "traces" / mission_id / f"{self.spec.id}.jsonl"
+            log = self.traces[mission_id] = TraceLog(path)
+            for old in list(self.traces)[:-TRACES_KEPT]:
+                self.traces.pop(old).close()
+        return log
 
     def _nack(self, mission_id: str, op: str, detail: str) -> Ack:
         fields = {"robot": self.spec.id, "mission_id": mission_id, "op": op}
@@ -546,14 +590,15 @@ class Agent:
         )
 
     def _record(self, pubs: Publishers, run: _Run, events: list[dict[str, Any]]) -> None:
-        """Trace events: appended to this agent's half of the trace and published."""
-        if run.trace is not None:
-            with run.trace.open("a") as f:
-                for ev in events:
-                    f.write(json.dumps(ev, sort_keys=True) + "\n")
+        """Trace events: appended to this agent's half of the trace and published, with
+        the first one's number, unless a partition cuts it off from the recorder."""
+        seq = run.trace.append(events) if run.trace is not None else None
+        if self.drop.partitioned_from("commander", time.time()):
+            return  # the recorder asks for them once the partition is over
+        mission = run.package.mission_id
         pubs.put(
             keys.events(self.spec.id),
-            encode(AgentEvents(robot=self.spec.id, mission=run.package.mission_id, events=events)),
+            encode(AgentEvents(robot=self.spec.id, mission=mission, events=events, seq=seq)),
         )
 
     def _hold(self, run: _Run, step: int, stood_still: bool) -> None:
@@ -688,6 +733,7 @@ class Agent:
             task_states={t: s.value for t, s in core.task_states().items()},
             retiring=core.retiring,
             retired=core.retired,
+            trace_count=run.trace.count if run.trace is not None else 0,
         )
 
 

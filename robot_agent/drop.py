@@ -55,6 +55,17 @@ class DropLayer:
             return False
         return True
 
+    def partitioned_from(self, other: str, now_s: float) -> bool:
+        """Whether an active partition puts `other` (a robot, or a service such as the
+        commander, which no partition names) on the other side from this robot."""
+        me = self.robot
+        return any(
+            rule.type == "partition"
+            and rule.active(now_s)
+            and rule.targets_robot(me) != rule.targets_robot(other)
+            for rule in self.rules.rules
+        )
+
     def outgoing_delay_s(self, kind: str, now_s: float) -> float:
         """How long this robot must hold a message it sends (delay rules)."""
         delay_ms = 0

@@ -15,6 +15,8 @@ Rules (the same as the simulator's world, robot_agent/sim/runner.py):
 - Every step it publishes WorldState; events (work, achieved, kill, revive, end) go to
   `mrcf/world/events` and to DATA_DIR/traces/{mission}/world.jsonl, the world half of
   the deployment's trace (services/protocol/deploy_trace.py merges it with the agents' halves).
+  The events carry their numbers in that file and its states the count, and the recorder
+  asks for what it missed on `mrcf/world/trace` (services/protocol/tracelog.py).
 - Presence (services/protocol/presence.py): a robot is dead once its liveliness token is gone
   while the world's own session stays connected; a router restart kills nobody. A dead
   robot is alive again (`revive`) when its token is back and its Effort carries a later
@@ -55,11 +57,14 @@ from services.protocol.mission import MissionError, parse_mission
 from services.protocol.physics import Task, reached, tally_work
 from services.protocol.presence import Presence
 from services.protocol.trace import Event
+from services.protocol.tracelog import TraceLog
 from services.protocol.wire import (
     Ack,
     Control,
     Effort,
     MissionPackage,
+    TraceLines,
+    TracePull,
     WireError,
     WorldEvents,
     WorldState,
@@ -238,9 +243,10 @@ class WorldModel:
             )
         return events
 
-    def state(self, malformed: int = 0) -> WorldState:
+    def state(self, malformed: int = 0, trace_count: int = 0) -> WorldState:
         return WorldState(
             malformed=malformed,
+            trace_count=trace_count,
             mission=self.mission_id,
             mission_version=self.version,
             step=self.step,
@@ -260,7 +266,8 @@ class WorldService:
         self.model: WorldModel | None = None
         self.package: MissionPackage | None = None
         self.start_at: float | None = None
-        self.trace: Path | None = None
+        self.trace: TraceLog | None = None
+        self.traces: dict[str, TraceLog] = {}  # by mission: the latest two stay open for pulls
         self._queryables: dict[str, Any] = {}
         self.presence = Presence()
         self.malformed = 0  # payloads dropped as not valid (counted in the world's state)
@@ -294,7 +301,8 @@ class WorldService:
             return False
         trace = self.settings.data_dir / "traces" / package.mission_id / "world.jsonl"
         model.replay(_read_trace(trace))
-        self.package, self.model, self.trace = package, model, trace
+        self.package, self.model = package, model
+        self.trace = self._open_trace(package.mission_id, trace)
         self.start_at = float(start_at) if start_at is not None else None
         print(
             f"mrcf world: resumed {package.mission_id} at step {model.step}"
@@ -313,6 +321,7 @@ class WorldService:
         self._queryables = {
             "mission": session.declare_queryable(keys.WORLD_MISSION),
             "control": session.declare_queryable(keys.WORLD_CONTROL),
+            "trace": session.declare_queryable(keys.WORLD_TRACE),
         }
         try:
             inbox.subscribe(keys.EFFORT_ALL)
@@ -326,6 +335,14 @@ class WorldService:
                 q.undeclare()
             pubs.close()
             session.close()
+            for log in self.traces.values():
+                log.close()
+
+    def _open_trace(self, mission_id: str, path: Path) -> TraceLog:
+        log = self.traces[mission_id] = TraceLog(path)
+        for old in list(self.traces)[:-2]:
+            self.traces.pop(old).close()
+        return log
 
     def _answer_queries(self) -> None:
         for what, queryable in self._queryables.items():
@@ -334,6 +351,23 @@ class WorldService:
 
     def _answer(self, what: str, query: zenoh.Query) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
+        if what == "trace":
+            try:
+                pull = decode(TracePull, payload)
+            except WireError:
+                self.malformed += 1
+                return
+            log = self.traces.get(pull.mission)
+            if log is not None:
+                lines = TraceLines(
+                    source="world",
+                    mission=pull.mission,
+                    first=pull.first,
+                    events=log.read(pull.first),
+                    count=log.count,
+                )
+                query.reply(str(query.key_expr), encode(lines))
+            return
         try:
             ack = self._mission(payload) if what == "mission" else self._control(payload)
         except (WireError, MissionError) as exc:
@@ -355,8 +389,11 @@ class WorldService:
             self.start_at = None
             trace_dir = self.settings.data_dir / "traces" / package.mission_id
             trace_dir.mkdir(parents=True, exist_ok=True)
-            self.trace = trace_dir / "world.jsonl"
-            self.trace.write_text("")
+            old = self.traces.pop(package.mission_id, None)
+            if old is not None:
+                old.close()
+            (trace_dir / "world.jsonl").write_text("")
+            self.trace = self._open_trace(package.mission_id, trace_dir / "world.jsonl")
             self._save()
         return Ack(robot="world", mission_id=package.mission_id, op="mission")
 
@@ -400,18 +437,17 @@ class WorldService:
             events.extend(model.died(robot, step))
         if step > model.step and step >= 0:
             events.extend(model.advance(step))
-            pubs.put(keys.WORLD_STATE, encode(model.state(self.malformed)))
+            count = self.trace.count if self.trace is not None else 0
+            pubs.put(keys.WORLD_STATE, encode(model.state(self.malformed, count)))
         if events:
             self._record(pubs, model, events)
         due = start_at + (model.step + 1) * tick
         self.stop.wait(max(0.0, min(due - time.time(), 0.02)))
 
     def _record(self, pubs: Publishers, model: WorldModel, events: list[Event]) -> None:
-        if self.trace is not None:
-            with self.trace.open("a") as f:
-                for e in events:
-                    f.write(json.dumps(e, sort_keys=True) + "\n")
-        pubs.put(keys.WORLD_EVENTS, encode(WorldEvents(mission=model.mission_id, events=events)))
+        seq = self.trace.append(events) if self.trace is not None else None
+        body = WorldEvents(mission=model.mission_id, events=events, seq=seq)
+        pubs.put(keys.WORLD_EVENTS, encode(body))
 
 
 def _read_trace(path: Path) -> list[Event]:

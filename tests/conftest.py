@@ -98,6 +98,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_roles": (UNIT, False),
     "test_scenarios": (UNIT, False),
     "test_spatial": (UNIT, False),
+    "test_trace_stream": (INTEGRATION, True),
     "test_trace_check": (INTEGRATION, False),
     "test_trace_fingerprints": (UNIT, False),
     "test_validator": (UNIT, False),

@@ -115,10 +115,36 @@ def completed(dep: Deployment, mission_id: str) -> dict[str, Any]:
     return m
 
 
+def recorded(dep: Deployment, mission_id: str) -> Path:
+    """The recorder's copy of the mission's trace, once it holds all its sources said
+    they hold; asserted to agree with what each source kept on its own disk (read first:
+    the robots go on writing), event by event, and to hold all of it unless the source
+    was killed before it could send the last of it."""
+    sources = [p.name for p in (dep.data / "services").iterdir() if p.is_dir()]
+    own = {s: _lines(dep.own_trace(s, mission_id)) for s in sources}
+    wait_for("the recorder to hold the trace", lambda: dep.trace_recorded(mission_id), 60)
+    trace_dir = dep.trace_dir(mission_id)
+    killed = {e.get("robot") for e in _lines(trace_dir / "world.jsonl") if e.get("ev") == "kill"}
+    for source, mine in own.items():
+        rec = _lines(trace_dir / dep.own_trace(source, mission_id).name)
+        n = min(len(rec), len(mine))
+        assert rec[:n] == mine[:n], f"{source}: the recorder's copy is not its own trace"
+        if source not in killed:
+            assert len(rec) >= len(mine), (source, len(rec), len(mine))
+    return trace_dir
+
+
+def _lines(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
 def valid_trace(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:
-    """The mission's merged trace, asserted complete with no violation."""
+    """The mission's merged trace (the recorder's copy), asserted complete with no
+    violation."""
     spec = load_mission(MISSION).to_spec()
-    trace = merge(spec, dep.data / "traces" / mission_id)
+    trace = merge(spec, recorded(dep, mission_id))
     violations = validate(spec, trace)
     assert not violations, format_violations(violations)
     assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True
@@ -128,7 +154,7 @@ def valid_trace(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:
 def trace_check_cli(dep: Deployment, mission_id: str) -> str:
     """`mrcf trace check` on the mission's trace directory, as a user runs it: asserted
     "ok" with exit 0; its output."""
-    trace_dir = str(dep.data / "traces" / mission_id)
+    trace_dir = str(recorded(dep, mission_id))
     done = subprocess.run(
         [sys.executable, "-m", "services.devtools.cli", "trace", "check", trace_dir],
         cwd=ROOT,

@@ -968,7 +968,7 @@ def _trace(tmp_path: Path, n: int) -> list[dict[str, Any]]:
             world.append({"ev": "achieved", "step": step, "task": "scan"})
         if step == 60:
             world.append({"ev": "achieved", "step": step, "task": "lift"})
-    trace = tmp_path / "traces" / "m-1"
+    trace = tmp_path / "recorded" / "m-1"  # the recorder's copy (mission_commander/recorder.py)
     trace.mkdir(parents=True, exist_ok=True)
     for name, events in (("world", world), ("r1", r1)):
         lines = "".join(json.dumps(e, sort_keys=True) + "\n" for e in events)

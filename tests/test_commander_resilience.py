@@ -77,7 +77,7 @@ def logged(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:
 
 
 def world_trace(dep: Deployment, mission_id: str) -> list[dict[str, Any]]:
-    path = dep.data / "traces" / mission_id / "world.jsonl"
+    path = dep.own_trace("world", mission_id)  # on the world's own disk
     out = []
     for line in path.read_text().splitlines():
         try:

@@ -58,6 +58,7 @@ MISSION = ROOT / "missions" / "construction-9.json"
 TOKEN = "compose-secret-token"
 SEED = 1
 HEAVY = ("r6", "r7", "r8", "r9")
+ROBOTS = [f"r{i}" for i in range(1, 10)]
 LOCAL_BASE = "mrcf-base:bookworm"
 
 
@@ -294,16 +295,67 @@ def _achieved(dep: Compose, mission_id: str, n: int) -> bool:
     return m is not None and m["state"] == "running" and m["achieved"] >= n
 
 
+def _lines(path: Path) -> list[str]:
+    return path.read_text().splitlines() if path.exists() else []
+
+
 def _valid_trace(dep: Compose, mission_id: str, tmp: Path) -> list[dict[str, Any]]:
-    out = tmp / "traces"
-    out.mkdir(exist_ok=True)
-    dep("cp", f"world:/data/traces/{mission_id}", str(out / mission_id))
+    """The recorder's copy of the mission's trace (the commander's volume), merged and
+    validated, after checking it against what each robot and the world kept on their own
+    volumes (read first: the robots go on writing): event by event the same, nothing
+    doubled, and all of it for every source that was not killed."""
+    out = tmp / mission_id
+    own = out / "own"
+    own.mkdir(parents=True, exist_ok=True)
+    for source in [*ROBOTS, "world"]:
+        name = f"{source}.jsonl" if source != "world" else "world.jsonl"
+        with contextlib.suppress(AssertionError):  # a robot that never had the mission
+            dep("cp", f"{source}:/data/traces/{mission_id}/{name}", str(own / name))
+    wait_for(
+        "the recorder to hold the trace",
+        lambda: (t := dep.try_get(f"/api/v1/missions/{mission_id}/trace")) and t["complete"],
+        60,
+        every=0.5,
+    )
+    dep("cp", f"commander:/data/recorded/{mission_id}", str(out / "recorded"))
+    killed = {
+        json.loads(line).get("robot")
+        for line in _lines(out / "recorded" / "world.jsonl")
+        if '"kill"' in line
+    }
+    for path in sorted(own.glob("*.jsonl")):
+        mine, rec = _lines(path), _lines(out / "recorded" / path.name)
+        n = min(len(mine), len(rec))
+        assert rec[:n] == mine[:n], f"{path.stem}: the recorder's copy differs from its own"
+        if path.stem not in killed:
+            assert len(rec) >= len(mine), (path.stem, len(rec), len(mine))
     spec = load_mission(MISSION).to_spec()
-    trace = merge(spec, out / mission_id)
+    trace = merge(spec, out / "recorded")
     violations = validate(spec, trace)
     assert not violations, format_violations(violations)
     assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True
     return trace
+
+
+def test_no_volume_is_mounted_by_two_services(engine: None) -> None:
+    """Nothing shared but the fabric: each service's data volume is its own, as compose
+    itself resolves the file."""
+    config = json.loads(
+        _run("docker", "compose", "-f", str(ROOT / "compose.yaml"), "config", "--format", "json")
+    )
+    users: dict[str, list[str]] = {}
+    for name, svc in config["services"].items():
+        for vol in svc.get("volumes", []):
+            if vol.get("type") in ("volume", "bind") and vol.get("source"):
+                users.setdefault(str(vol["source"]), []).append(name)
+    shared = {source: names for source, names in users.items() if len(names) > 1}
+    assert shared == {}, shared
+    data = [
+        n
+        for n, svc in config["services"].items()
+        if any(v.get("target") == "/data" for v in svc.get("volumes", []))
+    ]
+    assert {"world", "commander", *ROBOTS} <= set(data), data
 
 
 def _sim_steps() -> int:
@@ -428,6 +480,9 @@ def test_compose_deployment_in_containers(deployment: Compose, tmp_path: Path) -
         dep.figures["steps_containers_faults"] = done["steps"]
         trace = _valid_trace(dep, mission_id, tmp_path)
         assert any(e["ev"] == "kill" and e["robot"] == victim for e in trace)
+        # Store-and-forward over a real cut: what the island wrote reached the recorder.
+        recorder = dep.get(f"/api/v1/missions/{mission_id}/trace")["sources"][island]
+        dep.figures["island_trace"] = recorder
         assert not dep.container(victim)["State"]["Running"]  # a killed robot stays dead
         overruns, ticks = counters.rate()
         dep.figures["tick_overruns"] = overruns

@@ -36,6 +36,7 @@ from tests.deployment import (
     achieved_at_least,
     completed,
     deployed,
+    recorded,
     trace_check_cli,
     upload,
 )
@@ -108,7 +109,7 @@ def test_tasks_arrive_are_cancelled_and_change_while_the_mission_runs(dep: Deplo
     assert states.pop("push_d3") == "cancelled"
     assert set(states.values()) == {"achieved"} and {"scout_e", "shove_e"} <= set(states)
 
-    trace_dir = dep.data / "traces" / mission_id
+    trace_dir = recorded(dep, mission_id)
     check = check_dir(trace_dir)
     assert check.ok and check.completed, check.violations
     body = dep.get(f"/api/v1{base}")
@@ -132,7 +133,7 @@ def test_tasks_arrive_are_cancelled_and_change_while_the_mission_runs(dep: Deplo
 def _revised_spec(dep: Deployment, mission_id: str) -> Any:
     from mission_commander.store import Store
 
-    store = Store(dep.data / "commander.sqlite")
+    store = Store(dep.store)
     try:
         row = store.get_mission(mission_id)
     finally:
@@ -212,7 +213,7 @@ def test_everything_changes_at_once_under_a_20_percent_drop(dep: Deployment) -> 
         )
         assert rows["r9"]["state"] == "active"
         trace_check_cli(dep, mission_id)
-        trace = merge(_revised_spec(dep, mission_id), dep.data / "traces" / mission_id)
+        trace = merge(_revised_spec(dep, mission_id), recorded(dep, mission_id))
         assert not [e for e in trace if e.get("task") == "push_d3" and e["ev"] == "work"]
         assert any(e["ev"] == "work" and "r9" in e["counted"] for e in trace)  # it worked
         assert [e["ev"] for e in trace if e.get("robot") == "r5" and e["ev"].startswith("retire")][

@@ -111,7 +111,17 @@ def test_access_control_denies_by_default_and_keeps_to_the_key_table() -> None:
         "mrcf/robot/*/control",
         keys.WORLD_MISSION,
         keys.WORLD_CONTROL,
+        "mrcf/robot/*/trace",
+        keys.WORLD_TRACE,
     }
+    # the trace keys: the commander alone reads them; a robot answers pulls on its own
+    trace_keys = {keys.EVENTS_ALL, keys.WORLD_EVENTS}
+    assert trace_keys <= allowed("commander", "ingress", "declare_subscriber")
+    for p in ("world", "faults", "observer", "r1"):
+        subscribed = allowed(p, "ingress", "declare_subscriber")
+        assert not subscribed & trace_keys and acl.EVERYTHING not in subscribed, p
+    assert keys.trace_query("r1") in allowed("r1", "ingress", "reply")
+    assert keys.trace_query("r2") not in allowed("r1", "ingress", "reply")
     assert allowed("faults", "ingress", "put") == {keys.FAULT_RULES, "mrcf/robot/*/kill"}
     assert allowed("world", "ingress", "put") == {keys.WORLD_STATE, keys.WORLD_EVENTS}
     assert allowed("observer", "ingress", "put") == set()
@@ -210,7 +220,7 @@ def test_each_principal_publishes_only_its_own_keys(fabric: tuple[str, Path]) ->
         cmd.subscribe(keys.WORLD_EVENTS)
         world.subscribe(keys.EFFORT_ALL)
         faults.subscribe(keys.FAULT_RULES, keys.SPEC_ALL, keys.MISSION_CURRENT)
-        obs.subscribe(f"{keys.ROOT}/**")
+        obs.subscribe(*acl.OBSERVED)
         tokens: queue.SimpleQueue[str] = queue.SimpleQueue()
         watch = cmd.session.liveliness().declare_subscriber(
             keys.ALIVE_ALL, lambda s: tokens.put(str(s.key_expr)), history=True

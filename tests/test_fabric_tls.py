@@ -32,7 +32,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from services import credentials
 from services.devtools.testbed import ProcessSet, free_port, port_open, wait_for
-from services.protocol import keys
+from services.protocol import acl, keys
 from services.protocol.fabric import Publishers, session_config
 
 PRINCIPALS = ["router", "world", "commander", "faults", "r1", "r2", "r3"]
@@ -302,7 +302,7 @@ def test_a_password_with_another_principals_certificate_is_no_one(fabric: Fabric
             )
         clients["mixed"] = Client(session_config("client", fabric.endpoint, credentials=mixed))
         obs, r1, r3, bad = (clients[p] for p in ("observer", "r1", "r3", "mixed"))
-        obs.subscribe(f"{keys.ROOT}/**")
+        obs.subscribe(*acl.OBSERVED)  # everything but the trace keys
         r1.subscribe(*keys.coord_inbox(MISSION, "r1"))
         # What r1 and r2 may hear: broadcasts, what is addressed to them, the world state.
         bad.subscribe(*keys.coord_inbox(MISSION, "r1"), *keys.coord_inbox(MISSION, "r2"))

@@ -51,7 +51,7 @@ from services.protocol.wire import (
     decode,
     decode_message,
 )
-from tests.deployment import Deployment, deployed, running
+from tests.deployment import Deployment, deployed, recorded, running
 from tests.test_wire_fuzz import HOSTILE
 
 MISSION = ROOT / "missions" / "construction-9.json"
@@ -213,7 +213,7 @@ def test_hostile_payloads_on_every_key_leave_every_process_running(tmp_path: Pat
         assert after == pids, f"a process was restarted: {pids} -> {after}"
         assert all(running(pid) for pid in after.values()), after
         spec = load_mission(MISSION).to_spec()
-        trace = merge(spec, dep.data / "traces" / mission_id)
+        trace = merge(spec, recorded(dep, mission_id))
         violations = validate(spec, trace)
         assert not violations, format_violations(violations)
         assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True

@@ -104,7 +104,7 @@ def test_a_paused_leader_comes_back_as_a_fresh_member(dep: Deployment) -> None:
             return any(r["id"] == victim and not r["alive"] for r in rows)
 
         wait_for(f"{victim} to be taken for dead", seen_dead, 20)
-        world = dep.data / "traces" / mission_id / "world.jsonl"
+        world = dep.own_trace("world", mission_id)
         wait_for(
             "the world's kill event",
             lambda: f'"robot": "{victim}"' in world.read_text() and "kill" in world.read_text(),

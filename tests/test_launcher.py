@@ -87,10 +87,10 @@ def test_plan_is_compose_but_for_the_documented_remappings(
     plans = joined  # every service, r10 too, is compose but for the remappings
     local = {"7447": str(zenoh), "8000": str(api), "8001": str(faults)}
 
-    def expected(key: str, value: str) -> str:
-        if key == "MRCF_DATA_DIR":
+    def expected(key: str, value: str, service: str) -> str:
+        if key == "MRCF_DATA_DIR":  # each service's own directory: nothing shared
             assert value == "/data"
-            return str(data)
+            return str(data / "services" / service)
         if key == "MRCF_BIND":
             assert value == "0.0.0.0"
             return "127.0.0.1"
@@ -125,7 +125,7 @@ def test_plan_is_compose_but_for_the_documented_remappings(
         assert want_argv[0] == "python"
         assert p.argv == (sys.executable, *map(mounted, want_argv[1:])), p.name
         compose_env = {k: str(v) for k, v in svc["environment"].items()}
-        want_env = {k: expected(k, v) for k, v in compose_env.items()}
+        want_env = {k: expected(k, v, p.name) for k, v in compose_env.items()}
         assert dict(p.environment) == want_env, p.name
         assert dict(p.env) == {**ENVIRON, **want_env}, p.name
         assert p.log == data / "logs" / f"{p.name}.log"
@@ -591,7 +591,8 @@ def test_up_starts_in_order_and_sigterm_leaves_no_process_behind(
         "--grace",
         "1",
     )
-    _wait("the worker", lambda: (run.data / "worker-ready").exists(), run)
+    own = run.data / "services" / "worker"  # its own data directory
+    _wait("the worker", lambda: (own / "worker-ready").exists(), run)
     _wait("launcher.json", lambda: run.service("worker").get("state") == "running", run)
     socket.create_connection(("127.0.0.1", port), 2).close()
     state = run.state()
@@ -606,7 +607,7 @@ def test_up_starts_in_order_and_sigterm_leaves_no_process_behind(
     assert str(token_file) in run.output()
     worker = psutil.Process(state["services"]["worker"]["pid"])
     assert worker.environ()["MRCF_API_TOKEN"] == token
-    assert worker.environ()["MRCF_DATA_DIR"] == str(run.data)
+    assert worker.environ()["MRCF_DATA_DIR"] == str(own)
 
     run.proc.send_signal(signal.SIGTERM)
     assert run.proc.wait(timeout=DEADLINE_S) == 0, run.output()
@@ -650,7 +651,7 @@ def test_restart_policies_are_honoured(launch: Callable[..., Run]) -> None:
 
     def starts(name: str) -> int:
         try:
-            return len((run.data / f"{name}.starts").read_text().splitlines())
+            return len((run.data / "services" / name / f"{name}.starts").read_text().splitlines())
         except OSError:
             return 0
 

@@ -35,7 +35,7 @@ from services.devtools.launcher.compose import plan_with_profiled, profiled
 from services.devtools.launcher.processes import Child
 from services.devtools.testbed import ROOT, wait_for
 from services.devtools.trace_check import check_dir
-from tests.deployment import MISSION, TOKEN, Deployment, deployed, trace_check_cli
+from tests.deployment import MISSION, TOKEN, Deployment, deployed, recorded, trace_check_cli
 
 COMPOSE = ROOT / "compose.yaml"
 ENVIRON = {"PATH": "/usr/bin:/bin", "HOME": "/tmp"}
@@ -493,7 +493,7 @@ def test_robot_add_joins_a_running_mission(dep: Deployment) -> None:
     assert {t["state"] for t in final["tasks"]} == {"achieved"}
     assert {"survey_j", "lift_j"} <= {t["id"] for t in final["tasks"]}
 
-    trace_dir = dep.data / "traces" / mission_id
+    trace_dir = recorded(dep, mission_id)
     check = check_dir(trace_dir)
     assert check.ok and check.completed, check.violations
     trace_check_cli(dep, mission_id)

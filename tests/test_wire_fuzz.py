@@ -50,6 +50,8 @@ from services.protocol.wire import (
     RobotAnnounce,
     RobotState,
     RosterEntry,
+    TraceLines,
+    TracePull,
     WireError,
     WireModel,
     WorldEvents,
@@ -157,7 +159,15 @@ MODEL_EXAMPLES: dict[type[WireModel], WireModel] = {
         task_states={"lift": "own"},
     ),
     AgentEvents: AgentEvents(
-        robot="r1", mission="m-1", events=[{"ev": "role", "step": 3, "robot": "r1"}]
+        robot="r1", mission="m-1", events=[{"ev": "role", "step": 3, "robot": "r1"}], seq=4
+    ),
+    TracePull: TracePull(mission="m-1", first=12),
+    TraceLines: TraceLines(
+        source="r1",
+        mission="m-1",
+        first=12,
+        events=[{"ev": "warning", "step": 40, "robot": "r1"}],
+        count=13,
     ),
     RosterEntry: ROSTER[0],
     MissionPackage: MissionPackage(mission_id="m-1", mission=MISSION, roster=ROSTER, tick_s=0.1),
@@ -175,7 +185,9 @@ MODEL_EXAMPLES: dict[type[WireModel], WireModel] = {
     WorldState: WorldState(
         mission="m-1", step=9, progress={"scan": 3, "lift": 1}, achieved=["scan"], dead=["r2"]
     ),
-    WorldEvents: WorldEvents(mission="m-1", events=[{"ev": "work", "step": 2, "task": "scan"}]),
+    WorldEvents: WorldEvents(
+        mission="m-1", events=[{"ev": "work", "step": 2, "task": "scan"}], seq=0
+    ),
     KillOrder: KillOrder(robot="r4"),
     MissionAnnounce: MissionAnnounce(mission_id="m-1", state="running", start_at=5.0),
     FaultRule: FaultRule(id="f1", type="drop", rate=0.3, kinds=["status"], created_at=1.0),

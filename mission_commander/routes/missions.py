@@ -21,6 +21,7 @@ Rules:
   (the commander resends until each live robot echoes it). 422 names the bad task and
   field (nothing of the request is applied), 409 a task that has started or that others
   depend on, or a mission that ended; 404 an unknown mission or task.
+- GET /{id}/trace says what the recorder holds of the mission's trace.
 - Validation stays off the event loop: a mission of more than MAX_TASKS tasks is refused
   at once (the fabric's limit, checked before the per-task checks, whose cost grows faster
   than the tasks), and the upload is first validated in a worker thread against a
@@ -138,6 +139,16 @@ async def mission_events(
     rec = commander.get(mission_id)
     rows = commander.store.events(rec.id, after=after, limit=limit)
     return [EventOut(seq=r.seq, ts=r.ts, kind=r.kind, data=r.data) for r in rows]
+
+
+@router.get("/{mission_id}/trace", responses=error_responses(404, 503))
+async def mission_trace(commander: CommanderDep, mission_id: MissionId) -> dict[str, Any]:
+    """What the recorder holds of the mission's trace (mission_commander/recorder.py):
+    per source (each robot and the world) the events recorded, known to exist, come by a
+    pull and dropped as duplicates; `complete` when every known event is recorded. The
+    merged trace is DATA_DIR/traces/<mission id>/ in the commander's data directory."""
+    rec = commander.get(mission_id)
+    return commander.observer.recorder.status(rec.id)
 
 
 @router.post(

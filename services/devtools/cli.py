@@ -342,7 +342,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_quality_parsers(bsub)
 
     r = sub.add_parser("replay", help="serve the dashboard over a recorded trace")
-    r.add_argument("trace", help="a `mrcf sim --trace` file or DATA_DIR/traces/<mission id>/")
+    r.add_argument(
+        "trace",
+        help="a `mrcf sim --trace` file or a recorded trace directory"
+        " (the commander's DATA_DIR/recorded/<mission id>/)",
+    )
     r.add_argument("--mission", help="the mission file (default: found by the trace's name)")
     r.add_argument(
         "--port", type=int, default=REPLAY_PORT, help=f"HTTP port (default {REPLAY_PORT})"
@@ -354,7 +358,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("trace", help="deployment traces")
     tsub = t.add_subparsers(dest="trace_command", required=True)
-    tc = tsub.add_parser("check", help="merge and validate DATA_DIR/traces/<mission id>/")
+    tc = tsub.add_parser(
+        "check",
+        help="merge and validate a recorded trace"
+        " (the commander's DATA_DIR/recorded/<mission id>/)",
+    )
     tc.add_argument("dir", help="a deployment's trace directory")
     tc.add_argument("--mission", help="the mission file (default: the commander store beside)")
     tc.add_argument("--json", action="store_true", help="print the verdict as JSON")

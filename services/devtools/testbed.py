@@ -49,8 +49,10 @@ from mission_commander.distribution import (
     Target,
     zenoh_query,
 )
+from mission_commander.recorder import recorded_dir
 from robot_agent.core.model import MissionSpec
 from services import credentials
+from services.devtools.launcher.options import service_data
 from services.protocol import keys
 from services.protocol.acl import OBSERVER
 from services.protocol.fabric import CA_FILE, session_config
@@ -445,6 +447,30 @@ class LocalDeployment:
     def pid(self, name: str) -> int | None:
         pid = self.service(name).get("pid")
         return int(pid) if isinstance(pid, int) and pid > 0 else None
+
+    def service_data(self, name: str) -> Path:
+        """A service's (or robot's) own data directory (launcher: service_data)."""
+        return service_data(self.data, name)
+
+    @property
+    def store(self) -> Path:
+        """The commander's SQLite store."""
+        return self.service_data("commander") / "commander.sqlite"
+
+    def trace_dir(self, mission_id: str) -> Path:
+        """The recorder's copy of the mission's trace (mission_commander/recorder.py): what
+        `mrcf trace check` and the commander's recovery read."""
+        return recorded_dir(self.service_data("commander"), mission_id)
+
+    def own_trace(self, source: str, mission_id: str) -> Path:
+        """A robot's (or the world's) own trace of the mission, on its own disk."""
+        name = "world.jsonl" if source == "world" else f"{source}.jsonl"
+        return self.service_data(source) / "traces" / mission_id / name
+
+    def trace_recorded(self, mission_id: str) -> bool:
+        """The recorder holds every event its sources said they hold."""
+        status = self.try_get(f"/api/v1/missions/{mission_id}/trace")
+        return isinstance(status, dict) and status.get("complete") is True
 
     def credentials(self, principal: str) -> Path:
         """The principal's `zenoh.json` (services/credentials.py) in the data directory."""

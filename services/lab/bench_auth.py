@@ -4,9 +4,9 @@ A router with the deployment's users, certificates and access control (generated
 services/credentials.py, loaded as services/router.py does: TLS only, client certificates
 demanded) and real client sessions. Each attempt says what it got: a session refused at
 opening, or how many of its puts and queries reached anyone. The observer (read-only,
-subscribed to `mrcf/**`) and the addressees are the witnesses; a legitimate put of r1's is
-the control that shows they hear what is allowed. The tests that hold these answers are
-tests/test_fabric_auth.py and tests/test_fabric_tls.py.
+subscribed to every key but the trace keys) and the addressees are the witnesses; a
+legitimate put of r1's is the control that shows they hear what is allowed. The tests
+that hold these answers are tests/test_fabric_auth.py and tests/test_fabric_tls.py.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import zenoh
 from services import credentials
 from services.devtools.testbed import free_port, wait_for
 from services.protocol import keys
+from services.protocol.acl import OBSERVED
 from services.protocol.fabric import (
     CA_FILE,
     CERT_FILE,
@@ -119,7 +120,8 @@ def run() -> list[dict[str, Any]]:
 
             clients = {p: _Client(endpoint, creds(p)) for p in ("observer", "r1", "r2", "r3")}
             obs, r1, r2, r3 = (clients[p] for p in ("observer", "r1", "r2", "r3"))
-            obs.subscribe(f"{keys.ROOT}/**")
+            for key in OBSERVED:  # everything but the trace keys
+                obs.subscribe(key)
             for c, rid in ((r1, "r1"), (r3, "r3")):
                 for k in keys.coord_inbox(MISSION, rid):
                     c.subscribe(k)

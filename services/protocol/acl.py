@@ -37,6 +37,20 @@ from services.protocol import keys
 WORLD, COMMANDER, FAULTS, OBSERVER, ROUTER = "world", "commander", "faults", "observer", "router"
 SERVICES = (ROUTER, WORLD, COMMANDER, FAULTS, OBSERVER)
 EVERYTHING = f"{keys.ROOT}/**"
+# The trace keys (services/protocol/tracelog.py): only the recorder reads them.
+TRACE_STREAMS = (keys.EVENTS_ALL, keys.WORLD_EVENTS)
+TRACE_QUERIES = (keys.TRACE_QUERY_ALL, keys.WORLD_TRACE)
+# What an observer hears: every key of keys.py's table but the trace keys.
+OBSERVED = (
+    keys.SPEC_ALL,
+    keys.STATE_ALL,
+    keys.kill("*"),
+    f"{keys.ROOT}/coord/**",
+    keys.EFFORT_ALL,
+    keys.WORLD_STATE,
+    keys.FAULT_RULES,
+    keys.MISSION_CURRENT,
+)
 # A robot id as the mission model allows it: one wildcard-free key chunk.
 ROBOT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
@@ -107,7 +121,7 @@ def robot_grants(robot: str) -> Grants:
             keys.coord("*", robot, "*"),
             keys.coord_region("*", robot, None),
         )
-        .answer(keys.mission_query(robot), keys.control_query(robot))
+        .answer(keys.mission_query(robot), keys.control_query(robot), keys.trace_query(robot))
         .subscribe(
             broadcast,
             directed,
@@ -124,15 +138,15 @@ def world_grants() -> Grants:
     return (
         Grants()
         .publish(keys.WORLD_STATE, keys.WORLD_EVENTS)
-        .answer(keys.WORLD_MISSION, keys.WORLD_CONTROL)
+        .answer(keys.WORLD_MISSION, keys.WORLD_CONTROL, keys.WORLD_TRACE)
         .subscribe(keys.EFFORT_ALL)
         .watch(keys.ALIVE_ALL)
     )
 
 
 def commander_grants() -> Grants:
-    """The commander alone distributes, starts and aborts (queries), and announces the
-    current mission."""
+    """The commander alone distributes, starts and aborts (queries), announces the
+    current mission, and records the traces (it alone reads the trace keys)."""
     return (
         Grants()
         .publish(keys.MISSION_CURRENT)
@@ -141,10 +155,9 @@ def commander_grants() -> Grants:
             keys.control_query("*"),
             keys.WORLD_MISSION,
             keys.WORLD_CONTROL,
+            *TRACE_QUERIES,
         )
-        .subscribe(
-            keys.SPEC_ALL, keys.STATE_ALL, keys.EVENTS_ALL, keys.WORLD_STATE, keys.WORLD_EVENTS
-        )
+        .subscribe(keys.SPEC_ALL, keys.STATE_ALL, keys.WORLD_STATE, *TRACE_STREAMS)
         .watch(keys.ALIVE_ALL)
     )
 
@@ -160,8 +173,9 @@ def faults_grants() -> Grants:
 
 
 def observer_grants() -> Grants:
-    """Read-only: hear everything, watch liveliness, publish and query nothing."""
-    return Grants().subscribe(EVERYTHING).watch(EVERYTHING)
+    """Read-only: hear everything but the trace keys, watch liveliness, publish and query
+    nothing."""
+    return Grants().subscribe(*OBSERVED).watch(EVERYTHING)
 
 
 def grants(principal: str) -> Grants:

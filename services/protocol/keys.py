@@ -12,6 +12,9 @@ Rules:
   Zenoh does not carry them to robots far away.
 - Distribution and control use query/reply, so the sender gets an acknowledgement (or a
   timeout) per robot: `mrcf/robot/{id}/mission` and `mrcf/robot/{id}/control`.
+- Traces travel over the fabric (services/protocol/tracelog.py): the events keys and the
+  trace queries are the *trace keys*, and only the recorder (the commander) may read
+  them.
 - Presence is a liveliness token, `mrcf/alive/{id}`: it vanishes within milliseconds when
   the agent's process dies, and when its lease runs out if it hangs.
 
@@ -21,6 +24,7 @@ Rules:
 | mrcf/robot/{robot}/spec | agent, at start and every few seconds | RobotAnnounce |
 | mrcf/robot/{robot}/state | agent, every tick | RobotState |
 | mrcf/robot/{robot}/events | agent, on role change or warning | AgentEvents |
+| mrcf/robot/{robot}/trace | agent queryable; the recorder queries | TracePull -> TraceLines |
 | mrcf/robot/{robot}/mission | agent queryable; commander queries | MissionPackage -> Ack |
 | mrcf/robot/{robot}/control | agent queryable; commander queries | Control -> Ack |
 | mrcf/robot/{robot}/kill | fault injector (container deployments) | KillOrder |
@@ -31,6 +35,7 @@ Rules:
 | mrcf/world/effort/{robot} | agent executor, every tick | Effort |
 | mrcf/world/state | world, every tick | WorldState |
 | mrcf/world/events | world, when something happens | WorldEvents |
+| mrcf/world/trace | world queryable; the recorder queries | TracePull -> TraceLines |
 | mrcf/faults/rules | fault injector, on change and every second | FaultRules |
 | mrcf/mission/current | commander, on change and every second | MissionAnnounce |
 """
@@ -77,6 +82,13 @@ def control_query(robot: str) -> str:
     return f"{ROOT}/robot/{robot}/control"
 
 
+def trace_query(robot: str) -> str:
+    return f"{ROOT}/robot/{robot}/trace"
+
+
+TRACE_QUERY_ALL = f"{ROOT}/robot/*/trace"
+
+
 def kill(robot: str) -> str:
     return f"{ROOT}/robot/{robot}/kill"
 
@@ -110,6 +122,7 @@ WORLD_MISSION = f"{ROOT}/world/mission"
 WORLD_CONTROL = f"{ROOT}/world/control"
 WORLD_STATE = f"{ROOT}/world/state"
 WORLD_EVENTS = f"{ROOT}/world/events"
+WORLD_TRACE = f"{ROOT}/world/trace"
 FAULT_RULES = f"{ROOT}/faults/rules"
 MISSION_CURRENT = f"{ROOT}/mission/current"
 

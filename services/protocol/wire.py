@@ -459,14 +459,17 @@ class RobotState(WireModel):
     task_states: dict[Id, str] = {}
     retiring: bool = False  # told to retire: it finishes its role and takes nothing new
     retired: bool = False  # retired and holding no role: out of the mission
+    trace_count: Count = 0  # events in its trace of the mission (services/protocol/tracelog.py)
 
 
 class AgentEvents(WireModel):
-    """Trace events of one agent (role changes and warnings), in its step numbering."""
+    """Trace events of one agent (role changes and warnings), in its step numbering;
+    `seq` is the first one's number in its trace (services/protocol/tracelog.py)."""
 
     robot: Id
     mission: Id
     events: Annotated[list[dict[str, Any]], Field(max_length=1024)]
+    seq: Count | None = None
 
 
 class RobotLike(Protocol):
@@ -595,11 +598,32 @@ class WorldState(WireModel):
     active_time: int = 0  # robot-steps spent executing at task sites so far
     completed: bool = False
     malformed: Count = 0  # payloads the world dropped as not valid
+    trace_count: Count = 0  # events in its trace of the mission (services/protocol/tracelog.py)
 
 
 class WorldEvents(WireModel):
     mission: Id
     events: Annotated[list[dict[str, Any]], Field(max_length=4096)]
+    seq: Count | None = None  # the first one's number in the world's trace
+
+
+class TracePull(WireModel):
+    """The recorder asks a source for the events of its trace of `mission` from `first`
+    on (a query on keys.trace_query / keys.WORLD_TRACE)."""
+
+    mission: Id
+    first: Count
+
+
+class TraceLines(WireModel):
+    """A source's answer to a TracePull: `events` are numbers `first`, `first + 1`, ...
+    of its trace, which holds `count` events in all."""
+
+    source: Id
+    mission: Id
+    first: Count
+    events: Annotated[list[dict[str, Any]], Field(max_length=1024)]
+    count: Count
 
 
 class KillOrder(WireModel):

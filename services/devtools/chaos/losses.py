@@ -1,11 +1,13 @@
-"""What a user would lose: `lost_items` compares a run's traces (jsonl) with the
-commander's event log and the robots' processes."""
+"""What a user would lose: `lost_items` compares the traces the sources wrote (jsonl) with
+the commander's event log and the robots' processes; `unrecorded` compares them with the
+recorder's copy."""
 
 from __future__ import annotations
 
 import json
+import shutil
 from collections import Counter
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -132,4 +134,34 @@ def lost_items(
                     f" {proc.get('returncode')}), never killed",
                 }
             )
+    return out
+
+
+def gather_own_traces(own: Callable[[str], Path], sources: Iterable[str], out: Path) -> None:
+    """Copy each source's own trace (`own(source)`: a robot's or the world's file on its
+    own disk) into `out`, named as in a trace directory, for `lost_items`."""
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    for source in sources:
+        path = own(source)
+        if path.exists():
+            shutil.copyfile(path, out / path.name)
+
+
+def unrecorded(own_dir: Path, recorded_dir: Path, killed: Iterable[str]) -> list[dict[str, Any]]:
+    """What the recorder's copy lacks of the sources' own traces as gathered before it
+    was read (store-and-forward): a copy must agree with its source's trace event by
+    event (in order, nothing doubled) and hold all of it, unless the schedule killed the
+    source (what it wrote just before may never have been sent)."""
+    killed = set(killed)
+    out: list[dict[str, Any]] = []
+    for path in sorted(own_dir.glob("*.jsonl")):
+        own, rec = _read_jsonl(path), _read_jsonl(recorded_dir / path.name)
+        source, n = path.stem, min(len(own), len(rec))
+        if rec[:n] != own[:n]:
+            detail = f"{source}: the recorder's copy is not what it wrote (order or doubles)"
+            out.append({"kind": "recorder", "robot": source, "detail": detail})
+        elif len(rec) < len(own) and source not in killed:
+            detail = f"{source}: the recorder holds {len(rec)} of its {len(own)} events"
+            out.append({"kind": "recorder", "robot": source, "detail": detail})
     return out

@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import httpx
 
-from services.devtools.chaos.losses import held_dead, lost_items, world_events
+from services.devtools.chaos.losses import (
+    gather_own_traces,
+    held_dead,
+    lost_items,
+    unrecorded,
+    world_events,
+)
 from services.devtools.chaos.monitor import (
     HTTP_S,
     SAMPLE_S,
@@ -508,18 +514,27 @@ class _Run:
         The traces as they were at that read are kept (`log_read_traces`): the robots go on
         stepping after the mission ends, so what they write afterwards, before the
         deployment stops, is not missing from a log read earlier."""
-        trace_dir = dep.data / "traces" / mission_id
         deadline = time.monotonic() + SETTLE_S
         snapshot = dep.data / "log-read-traces"
+        sources = [*self.robots, "world"]
         while True:
-            shutil.rmtree(snapshot, ignore_errors=True)
-            if trace_dir.is_dir():
-                shutil.copytree(trace_dir, snapshot)
+            # What each source wrote on its own disk, against what the commander logged.
+            gather_own_traces(partial(dep.own_trace, mission_id=mission_id), sources, snapshot)
             events = self._events(dep, mission_id)
             gaps = lost_items(snapshot, events, self.robots, self._killed(), {})
             if not any(g["kind"] != "robot" for g in gaps) or time.monotonic() > deadline:
                 self.log_read_traces = snapshot
                 return events
+            time.sleep(0.25)
+
+    def _recorded(self, dep: LocalDeployment, mission_id: str) -> dict[str, Any] | None:
+        """The recorder's account of the trace, once complete or after SETTLE_S."""
+        deadline = time.monotonic() + SETTLE_S
+        while True:
+            status = dep.try_get(f"/api/v1/missions/{mission_id}/trace", timeout=HTTP_S)
+            done = isinstance(status, dict) and status.get("complete") is True
+            if done or time.monotonic() > deadline:
+                return status if isinstance(status, dict) else None
             time.sleep(0.25)
 
     def _processes(self, dep: LocalDeployment) -> dict[str, Any]:
@@ -598,7 +613,7 @@ class _Run:
         res = self.result
         samples = self.monitor.history() if self.monitor is not None else []
         mission_id = res["mission_id"]
-        trace_dir = dep.data / "traces" / mission_id if mission_id is not None else None
+        trace_dir = dep.trace_dir(mission_id) if mission_id is not None else None
         not_back = self._back(samples, world_events(trace_dir) if trace_dir else [])
         by_kind: dict[str, float | None] = {}
         for a in self.faults:
@@ -632,9 +647,13 @@ class _Run:
             # the event log against the traces as they were when it was read; deaths and
             # revives against the final world trace; a paused robot not back is its own
             # item (`_back`), not the world's "never back"
-            read = self.log_read_traces or trace_dir
+            own, sources = dep.data / "own-traces", [*self.robots, "world"]
+            gather_own_traces(partial(dep.own_trace, mission_id=mission_id), sources, own)
+            read = self.log_read_traces or own
             logged = lost_items(read, events, self.robots, self._killed(), processes)
-            final = lost_items(trace_dir, [], self.robots, self._killed(), processes)
+            final = lost_items(own, [], self.robots, self._killed(), processes)
+            res["recorder"] = self._recorded(dep, mission_id)
+            res["lost"].extend(unrecorded(own, trace_dir, self._killed()))
             paused = {self._robot(a) for a in self._paused()}
             res["lost"].extend(
                 [g for g in logged if g["kind"] not in ("robot", "robot_process")]

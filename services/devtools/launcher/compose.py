@@ -374,7 +374,7 @@ def plan_with_profiled(
         compose_env = _environment(name, svc.get("environment"), variables)
         mounts = _data_mounts(name, svc.get("volumes"), data)
         environment = {
-            k: remap_mounted(remap_env(k, v, hosts, ports, options), mounts)
+            k: remap_mounted(remap_env(k, v, hosts, ports, options, name), mounts)
             for k, v in compose_env.items()
         }
         argv = _argv(name, svc.get("command"), options.python)

@@ -56,6 +56,7 @@ AGENT = ("-m", "robot_agent")
 FLAGS = ("--id", "--capabilities", "--speed", "--start")
 CREDENTIALS_ENV = "MRCF_ZENOH_CREDENTIALS"
 AUTH_DIR_ENV = "MRCF_ZENOH_AUTH_DIR"
+DATA_ENV = "MRCF_DATA_DIR"
 
 
 # --------------------------------------------------------------------------- the request
@@ -319,6 +320,9 @@ def robot_plan(request: JoinRequest, template: ServicePlan) -> ServicePlan:
         return value
 
     environment = {k: retarget(v) for k, v in template.environment.items()}
+    if DATA_ENV in environment:  # its own data directory, not its template's
+        data = Path(environment[DATA_ENV])
+        environment[DATA_ENV] = str(data.parent / request.id)
     return dataclasses.replace(
         template,
         name=request.id,

@@ -14,6 +14,7 @@ from services.protocol.ports import API_PORT, FAULTS_PORT, LOOPBACK, ZENOH_PORT
 
 LOCALHOST = LOOPBACK
 LOCAL_HOSTS = frozenset({"0.0.0.0", "[::]", "localhost", LOCALHOST})
+SERVICES_DIR = "services"  # DATA_DIR/services/<service>: each service's own data directory
 # The container ports with a local counterpart chosen on the command line.
 PORT_FLAGS = {ZENOH_PORT: "--zenoh-port", API_PORT: "--api-port", FAULTS_PORT: "--faults-port"}
 
@@ -56,6 +57,11 @@ class Options:
     def data_path(self) -> Path:
         return Path(os.path.abspath(self.data_dir))
 
+    def service_data_path(self, service: str) -> Path:
+        """A service's own data directory (its MRCF_DATA_DIR): nothing shared, as in
+        containers, where each service has a volume of its own."""
+        return service_data(self.data_path(), service)
+
     def local_url(self, container_port: int) -> str:
         """http://127.0.0.1:<the local port of `container_port`>."""
         return f"http://{LOCALHOST}:{self.port_map().get(container_port, container_port)}"
@@ -78,14 +84,24 @@ def remap_addresses(value: str, hosts: frozenset[str], ports: Mapping[int, int])
     return _ADDRESS.sub(one, value)
 
 
+def service_data(data: Path, service: str) -> Path:
+    """DATA_DIR/services/<service>: the data directory of one service of `mrcf up`."""
+    return data / SERVICES_DIR / service
+
+
 def remap_env(
-    key: str, value: str, hosts: frozenset[str], ports: Mapping[int, int], options: Options
+    key: str,
+    value: str,
+    hosts: frozenset[str],
+    ports: Mapping[int, int],
+    options: Options,
+    service: str,
 ) -> str:
     """One variable of a service's compose environment as its local process gets it."""
     if key == "MRCF_BIND":
         return LOCALHOST
     if key == "MRCF_DATA_DIR":
-        return str(options.data_path())
+        return str(options.service_data_path(service))
     if key == "MRCF_API_TOKEN" and options.token is not None:
         return options.token
     if key == "MRCF_TICK_S" and options.tick is not None:

@@ -127,6 +127,9 @@ class Launcher:
         name = c.plan.name
         if name == self.router_name and self.auth_dir is not None:
             self.router_users = joiners.known_principals(self.auth_dir)
+        own = c.plan.environment.get("MRCF_DATA_DIR")
+        if own:  # its own data directory exists, as a container's volume does
+            Path(own).mkdir(parents=True, exist_ok=True)
         error = c.spawn(self._preexec)
         if error is not None or c.proc is None:
             self.say(name, f"cannot start: {error}")
