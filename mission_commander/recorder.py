@@ -28,7 +28,7 @@ Rules:
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -147,9 +147,11 @@ class Recorder:
 
     # ------------------------------------------------------------------ status
 
-    def status(self, mission: str) -> dict[str, Any]:
+    def status(self, mission: str, gone: Collection[str] = ()) -> dict[str, Any]:
         """Per source: events recorded, known to exist, come by a pull, dropped as
-        duplicates; `complete` when every known event is recorded."""
+        duplicates; `complete` when every known event is recorded but those of the
+        sources `gone` (dead robots: what they had not sent is on their disk only), which
+        `unreachable` lists with how many events the copy lacks."""
         folder = self.root / mission
         if folder.is_dir():
             for path in sorted(folder.glob("*.jsonl")):
@@ -165,5 +167,14 @@ class Recorder:
             for (m, source), c in sorted(self._copies.items())
             if m == mission
         }
-        complete = all(s["recorded"] >= s["known"] for s in sources.values())
-        return {"mission": mission, "sources": sources, "complete": complete}
+        short = {
+            n: s["known"] - s["recorded"] for n, s in sources.items() if s["recorded"] < s["known"]
+        }
+        unreachable = {n: k for n, k in short.items() if n in gone}
+        complete = len(short) == len(unreachable)
+        return {
+            "mission": mission,
+            "sources": sources,
+            "complete": complete,
+            "unreachable": unreachable,
+        }

@@ -91,6 +91,9 @@ def test_the_recorder_keeps_each_event_once_and_in_order(tmp_path: Path) -> None
     # a loss at the end of the stream: only the source's count says so
     rec.announce("m-1", "r1", 7)
     assert rec.status("m-1")["complete"] is False
+    # ... unless the source is dead: what it had not sent is on its own disk only
+    dead = rec.status("m-1", gone={"r1"})
+    assert (dead["complete"], dead["unreachable"]) == (True, {"r1": 2})
     assert rec.due_pulls(400.0, ["m-1"]) == [("m-1", "r1", 5)]
 
 

@@ -146,9 +146,13 @@ async def mission_trace(commander: CommanderDep, mission_id: MissionId) -> dict[
     """What the recorder holds of the mission's trace (mission_commander/recorder.py):
     per source (each robot and the world) the events recorded, known to exist, come by a
     pull and dropped as duplicates; `complete` when every known event is recorded. The
-    merged trace is DATA_DIR/traces/<mission id>/ in the commander's data directory."""
+    merged trace is DATA_DIR/recorded/<mission id>/ in the commander's data directory.
+    `complete` leaves out the robots that are not alive (`unreachable`: what they had
+    not sent is on their own disk only)."""
     rec = commander.get(mission_id)
-    return commander.observer.recorder.status(rec.id)
+    robots = commander.observer.fleet.robots
+    gone = {r for r in rec.team if r not in robots or not robots[r].alive}
+    return commander.observer.recorder.status(rec.id, gone)
 
 
 @router.post(
