@@ -3,7 +3,7 @@ real HTTP; tests/deployment.py):
 
 1. The commander SIGKILLed mid-mission: the launcher restarts it, the mission completes,
    and its event log holds every event of the world's trace exactly once, those of the
-   commander's downtime included (recovered from the deployment's trace).
+   commander's downtime included (pulled by the recorder from the world's own trace).
 2. The Zenoh router SIGKILLed mid-mission: the commander takes nobody for dead (no
    `robot_lost` in the log, every robot alive), the mission completes, and the world's
    events published while the fabric was down reach the log too.
@@ -135,7 +135,11 @@ def test_the_commander_killed_mid_mission_logs_what_it_missed(dep: Deployment) -
     )
     events = logged(dep, mission_id)
     recovered = [e["data"] for e in events if e["kind"] == "recovered"]
-    assert recovered and recovered[0]["why"] == "commander start", [e["kind"] for e in events]
+    # What it missed while down is in no copy of its own: the recorder pulls it from the
+    # sources' own traces (mission_commander/recorder.py), the world's first of all.
+    whys = [r["why"] for r in recovered]
+    assert "pulled from world" in whys, whys
+    assert all(w == "commander start" or w.startswith("pulled from ") for w in whys), whys
     print(
         f"\ncommander down {down_s:.1f} s; recovered {sum(r['events'] for r in recovered)}"
         f" events from the trace ({recovered})"

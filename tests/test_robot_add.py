@@ -189,9 +189,11 @@ def test_a_new_robot_copies_a_compose_robot_service(tmp_path: Path) -> None:
     assert new.environment["MRCF_ZENOH_CREDENTIALS"] == own
     assert new.env["MRCF_ZENOH_CREDENTIALS"] == own
     assert joiners.credentials_root(new) == data / "credentials"
-    assert {k: v for k, v in new.environment.items() if k != "MRCF_ZENOH_CREDENTIALS"} == {
-        k: v for k, v in template.environment.items() if k != "MRCF_ZENOH_CREDENTIALS"
+    own_dirs = ("MRCF_ZENOH_CREDENTIALS", "MRCF_DATA_DIR")
+    assert {k: v for k, v in new.environment.items() if k not in own_dirs} == {
+        k: v for k, v in template.environment.items() if k not in own_dirs
     }
+    assert new.environment["MRCF_DATA_DIR"] == str(data / "services" / "r11")  # its own
     assert new.log == data / "logs" / "r11.log"
     assert (new.restart, new.depends_on, new.probe, new.cwd) == (
         template.restart, template.depends_on, template.probe, template.cwd
