@@ -61,7 +61,10 @@ Rules:
   world marked dead, and robot processes that exited, without being killed by the
   schedule; paused robots not back (above); fault rules still unexpired
   at a fault-injector kill that the restarted injector no longer lists; a mission the
-  commander no longer knows (404).
+  commander no longer knows (404); a `recorder` item for each source whose own trace
+  (world.jsonl and <robot>.jsonl, on its own disk) the recorder's copy does not hold,
+  event for event, once it has what the sources said they hold (`recorder` in the
+  run's row: GET /missions/{id}/trace) - a robot the schedule killed may lack its last.
 - Output: OUT/chaos.json {"runs": [{"seed", "faults", "completed", "violations",
   "steps", "recovery_s", "lost", "baseline_steps", ...}], "summary": {...}}, OUT/chaos.md
   (a table per run and the summary), each run's data in OUT/runs/<seed>-faults/ and

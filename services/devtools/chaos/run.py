@@ -105,6 +105,7 @@ class _Run:
         self.body = mission_body
         self.robots = list(robots)
         self.log_read_traces: Path | None = None  # the traces when the event log was read
+        self.unrecorded: list[dict[str, Any]] = []  # what the recorder lacks (losses.py)
         self.result: dict[str, Any] = {
             "seed": seed,
             "faults": [],
@@ -226,6 +227,13 @@ class _Run:
         if self.rule_checks:
             self._check_rules(dep)  # the injector never came back during the run
         events = self._settled_events(dep, mission_id)
+        # The recorder's copy against what the sources had written when the log was read
+        # (they go on writing): once it holds what they said they hold.
+        res["recorder"] = self._recorded(dep, mission_id)
+        if self.log_read_traces is not None:
+            self.unrecorded = unrecorded(
+                self.log_read_traces, dep.trace_dir(mission_id), self._killed()
+            )
         # Robots still paused: resumed now that the event log is read, and given until
         # BACK_WAIT_S after their SIGCONT to come back (`_back`).
         self._continue_all("the mission's end")
@@ -652,8 +660,7 @@ class _Run:
             read = self.log_read_traces or own
             logged = lost_items(read, events, self.robots, self._killed(), processes)
             final = lost_items(own, [], self.robots, self._killed(), processes)
-            res["recorder"] = self._recorded(dep, mission_id)
-            res["lost"].extend(unrecorded(own, trace_dir, self._killed()))
+            res["lost"].extend(self.unrecorded)
             paused = {self._robot(a) for a in self._paused()}
             res["lost"].extend(
                 [g for g in logged if g["kind"] not in ("robot", "robot_process")]
