@@ -221,6 +221,9 @@ def test_each_principal_publishes_only_its_own_keys(fabric: tuple[str, Path]) ->
         world.subscribe(keys.EFFORT_ALL)
         faults.subscribe(keys.FAULT_RULES, keys.SPEC_ALL, keys.MISSION_CURRENT)
         obs.subscribe(*acl.OBSERVED)
+        # The trace keys are the recorder's (the commander's) alone: these are refused.
+        obs.subscribe(keys.EVENTS_ALL, keys.WORLD_EVENTS)
+        r2.subscribe(keys.EVENTS_ALL, keys.WORLD_EVENTS)
         tokens: queue.SimpleQueue[str] = queue.SimpleQueue()
         watch = cmd.session.liveliness().declare_subscriber(
             keys.ALIVE_ALL, lambda s: tokens.put(str(s.key_expr)), history=True
@@ -232,6 +235,8 @@ def test_each_principal_publishes_only_its_own_keys(fabric: tuple[str, Path]) ->
             (r1, keys.coord(MISSION, "r1", "r2"), r2),
             (r1, keys.coord_region(MISSION, "r1", (1, 2)), r2),
             (r1, keys.state("r1"), cmd),
+            (r1, keys.events("r1"), cmd),
+            (world, keys.WORLD_EVENTS, cmd),
             (r1, keys.effort("r1"), world),
             (faults, keys.FAULT_RULES, r2),
             (faults, keys.kill("r2"), r2),
@@ -260,6 +265,10 @@ def test_each_principal_publishes_only_its_own_keys(fabric: tuple[str, Path]) ->
         for name in ("r1", "r3", "commander", "faults", "world", "observer"):
             forged = {k for k, p in clients[name].heard() if p == b"forged"}
             assert not forged, (name, forged)
+        trace_keys = {keys.events("r1"), keys.WORLD_EVENTS}
+        for name in ("observer", "r2"):  # (r2 hears its own forgeries, in its own session)
+            heard = {k for k, p in clients[name].heard() if p == b"ok"} & trace_keys
+            assert not heard, (name, heard)
         # r1 never hears what is addressed to r2, r3 neither: directed means directed.
         assert (keys.coord(MISSION, "r1", "r2"), b"ok") not in r3.heard()
         # The commander sees r3's token, never r2's forgery of r1's.
