@@ -19,8 +19,11 @@ Remapping rules, the only differences between a compose service and its local pr
    interpolation (`$$`, `$VAR`, `${VAR}`, `${VAR:-default}`, `${VAR-default}`,
    `${VAR:+alt}`, `${VAR+alt}`, `${VAR:?error}`, `${VAR?error}`; variables come from
    os.environ, then from a `.env` file beside compose.yaml). Then, per variable:
-   a. MRCF_BIND becomes 127.0.0.1; MRCF_DATA_DIR the local data directory (absolute,
-      default ./data); MRCF_API_TOKEN the launcher's token; MRCF_TICK_S --tick if given.
+   a. MRCF_BIND becomes 127.0.0.1; MRCF_DATA_DIR the service's own directory under the
+      local data directory (absolute, DATA_DIR/services/<service>, DATA_DIR by default
+      ./data; made before the service starts, as a container's volume is): no two
+      services share one, as in containers; MRCF_API_TOKEN the launcher's token;
+      MRCF_TICK_S --tick if given.
    b. A `*_PORT` variable whose value is a container port takes its local port.
    c. Any other value: an address `host:port` (bare, in a URL, or in a Zenoh endpoint such
       as `tls/router:PORT`) whose host is a compose service, 0.0.0.0, [::], localhost or
@@ -38,7 +41,7 @@ Remapping rules, the only differences between a compose service and its local pr
    the launcher never reads the healthcheck itself, and tests/test_launcher.py checks that
    each probe names the address its healthcheck tests, so the two cannot drift apart.
 4. `ports` are not published (each service listens on its local port itself), `volumes`
-   are not mounted (every service shares the local data directory), and image, build and
+   are not mounted (each service has its own data directory, rule 2a), and image, build and
    other container settings do not apply. A bind mount from under `./data` (such as
    `./data/credentials/r1:/run/mrcf/credentials:ro`) is a path map instead: an argv
    element or environment value that is its container path, or below it, becomes the same
