@@ -101,6 +101,7 @@ KINDS: dict[str, tuple[str, bool]] = {
     "test_scenarios": (UNIT, False),
     "test_sites": (INTEGRATION, True),
     "test_spatial": (UNIT, False),
+    "test_trace_stream": (INTEGRATION, True),
     "test_trace_check": (INTEGRATION, False),
     "test_trace_fingerprints": (UNIT, False),
     "test_validator": (UNIT, False),

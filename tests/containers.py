@@ -49,6 +49,7 @@ from services.protocol.wire import RobotState, decode
 MISSION = ROOT / "missions" / "construction-9.json"
 TOKEN = "compose-secret-token"
 SEED = 1
+ROBOTS = [f"r{i}" for i in range(1, 10)]
 LOCAL_BASE = "mrcf-base:bookworm"
 
 
@@ -311,12 +312,42 @@ def achieved(dep: Compose, mission_id: str, n: int) -> bool:
     return m is not None and m["state"] == "running" and m["achieved"] >= n
 
 
+def _lines(path: Path) -> list[str]:
+    return path.read_text().splitlines() if path.exists() else []
+
+
 def valid_trace(dep: Compose, mission_id: str, tmp: Path) -> list[dict[str, Any]]:
-    out = tmp / "traces"
-    out.mkdir(exist_ok=True)
-    dep("cp", f"world:/data/traces/{mission_id}", str(out / mission_id))
+    """The recorder's copy of the mission's trace (the commander's volume), merged and
+    validated, after checking it against what each robot and the world kept on their own
+    volumes (read first: the robots go on writing): event by event the same, nothing
+    doubled, and all of it for every source that was not killed."""
+    out = tmp / mission_id
+    own = out / "own"
+    own.mkdir(parents=True, exist_ok=True)
+    for source in [*ROBOTS, "world"]:
+        name = f"{source}.jsonl"
+        with contextlib.suppress(AssertionError):  # a robot that never had the mission
+            dep("cp", f"{source}:/data/traces/{mission_id}/{name}", str(own / name))
+    wait_for(
+        "the recorder to hold the trace",
+        lambda: (t := dep.try_get(f"/api/v1/missions/{mission_id}/trace")) and t["complete"],
+        60,
+        every=0.5,
+    )
+    dep("cp", f"commander:/data/recorded/{mission_id}", str(out / "recorded"))
+    killed = {
+        json.loads(line).get("robot")
+        for line in _lines(out / "recorded" / "world.jsonl")
+        if '"kill"' in line
+    }
+    for path in sorted(own.glob("*.jsonl")):
+        mine, rec = _lines(path), _lines(out / "recorded" / path.name)
+        n = min(len(mine), len(rec))
+        assert rec[:n] == mine[:n], f"{path.stem}: the recorder's copy differs from its own"
+        if path.stem not in killed:
+            assert len(rec) >= len(mine), (path.stem, len(rec), len(mine))
     spec = load_mission(MISSION).to_spec()
-    trace = merge(spec, out / mission_id)
+    trace = merge(spec, out / "recorded")
     violations = validate(spec, trace)
     assert not violations, format_violations(violations)
     assert trace[-1]["ev"] == "end" and trace[-1]["completed"] is True

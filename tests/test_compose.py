@@ -39,6 +39,7 @@ import pytest
 from services.devtools.testbed import ROOT, poll, wait_for
 from tests.containers import (
     MISSION,
+    ROBOTS,
     SEED,
     Compose,
     Counters,
@@ -59,6 +60,27 @@ def deployment(engine: None, tmp_path_factory: pytest.TempPathFactory) -> Iterat
     files = [ROOT / "compose.yaml", ROOT / "compose.router-port.yaml"]
     with deploy(tmp_path_factory.mktemp("compose"), files) as dep:
         yield dep
+
+
+def test_no_volume_is_mounted_by_two_services(engine: None) -> None:
+    """Nothing shared but the fabric: each service's data volume is its own, as compose
+    itself resolves the file."""
+    config = json.loads(
+        run("docker", "compose", "-f", str(ROOT / "compose.yaml"), "config", "--format", "json")
+    )
+    users: dict[str, list[str]] = {}
+    for name, svc in config["services"].items():
+        for vol in svc.get("volumes", []):
+            if vol.get("type") in ("volume", "bind") and vol.get("source"):
+                users.setdefault(str(vol["source"]), []).append(name)
+    shared = {source: names for source, names in users.items() if len(names) > 1}
+    assert shared == {}, shared
+    data = [
+        n
+        for n, svc in config["services"].items()
+        if any(v.get("target") == "/data" for v in svc.get("volumes", []))
+    ]
+    assert {"world", "commander", *ROBOTS} <= set(data), data
 
 
 def _sim_steps() -> int:
@@ -146,6 +168,9 @@ def test_compose_deployment_in_containers(deployment: Compose, tmp_path: Path) -
         dep.figures["steps_containers_faults"] = done["steps"]
         trace = valid_trace(dep, mission_id, tmp_path)
         assert any(e["ev"] == "kill" and e["robot"] == victim for e in trace)
+        # Store-and-forward over a real cut: what the island wrote reached the recorder.
+        recorder = dep.get(f"/api/v1/missions/{mission_id}/trace")["sources"][island]
+        dep.figures["island_trace"] = recorder
         assert not dep.container(victim)["State"]["Running"]  # a killed robot stays dead
         overruns, ticks = counters.rate()
         dep.figures["tick_overruns"] = overruns

@@ -114,7 +114,17 @@ def test_access_control_denies_by_default_and_keeps_to_the_key_table() -> None:
         "mrcf/robot/*/control",
         keys.WORLD_MISSION,
         keys.WORLD_CONTROL,
+        "mrcf/robot/*/trace",
+        keys.WORLD_TRACE,
     }
+    # the trace keys: the commander alone reads them; a robot answers pulls on its own
+    trace_keys = {keys.EVENTS_ALL, keys.WORLD_EVENTS}
+    assert trace_keys <= allowed("commander", "ingress", "declare_subscriber")
+    for p in ("world", "faults", "observer", "r1"):
+        subscribed = allowed(p, "ingress", "declare_subscriber")
+        assert not subscribed & trace_keys and acl.EVERYTHING not in subscribed, p
+    assert keys.trace_query("r1") in allowed("r1", "ingress", "reply")
+    assert keys.trace_query("r2") not in allowed("r1", "ingress", "reply")
     assert allowed("faults", "ingress", "put") == {keys.FAULT_RULES, "mrcf/robot/*/kill"}
     assert allowed("world", "ingress", "put") == {keys.WORLD_STATE, keys.WORLD_EVENTS}
     assert allowed("observer", "ingress", "put") == set()
@@ -218,7 +228,10 @@ def test_each_principal_publishes_only_its_own_keys(fabric: tuple[str, Path]) ->
         cmd.subscribe(keys.WORLD_EVENTS)
         world.subscribe(keys.EFFORT_ALL)
         faults.subscribe(keys.FAULT_RULES, keys.SPEC_ALL, keys.MISSION_CURRENT)
-        obs.subscribe(f"{keys.ROOT}/**")
+        obs.subscribe(*acl.OBSERVED)
+        # The trace keys are the recorder's (the commander's) alone: these are refused.
+        obs.subscribe(keys.EVENTS_ALL, keys.WORLD_EVENTS)
+        r2.subscribe(keys.EVENTS_ALL, keys.WORLD_EVENTS)
         tokens: queue.SimpleQueue[str] = queue.SimpleQueue()
         watch = cmd.session.liveliness().declare_subscriber(
             keys.ALIVE_ALL, lambda s: tokens.put(str(s.key_expr)), history=True
@@ -230,6 +243,8 @@ def test_each_principal_publishes_only_its_own_keys(fabric: tuple[str, Path]) ->
             (r1, keys.coord(MISSION, "r1", "r2"), r2),
             (r1, keys.coord_region(MISSION, "r1", (1, 2)), r2),
             (r1, keys.state("r1"), cmd),
+            (r1, keys.events("r1"), cmd),
+            (world, keys.WORLD_EVENTS, cmd),
             (r1, keys.effort("r1"), world),
             (faults, keys.FAULT_RULES, r2),
             (faults, keys.kill("r2"), r2),
@@ -258,6 +273,10 @@ def test_each_principal_publishes_only_its_own_keys(fabric: tuple[str, Path]) ->
         for name in ("r1", "r3", "commander", "faults", "world", "observer"):
             forged = {k for k, p in clients[name].heard() if p == b"forged"}
             assert not forged, (name, forged)
+        trace_keys = {keys.events("r1"), keys.WORLD_EVENTS}
+        for name in ("observer", "r2"):  # (r2 hears its own forgeries, in its own session)
+            heard = {k for k, p in clients[name].heard() if p == b"ok"} & trace_keys
+            assert not heard, (name, heard)
         # r1 never hears what is addressed to r2, r3 neither: directed means directed.
         assert (keys.coord(MISSION, "r1", "r2"), b"ok") not in r3.heard()
         # The commander sees r3's token, never r2's forgery of r1's.

@@ -35,7 +35,7 @@ from services.devtools.launcher.compose import plan_with_profiled, profiled
 from services.devtools.launcher.processes import Child
 from services.devtools.testbed import ROOT, wait_for
 from services.devtools.trace_check import check_dir
-from tests.deployment import MISSION, TOKEN, Deployment, deployed, trace_check_cli
+from tests.deployment import MISSION, TOKEN, Deployment, deployed, recorded, trace_check_cli
 
 COMPOSE = ROOT / "compose.yaml"
 ENVIRON = {"PATH": "/usr/bin:/bin", "HOME": "/tmp"}
@@ -189,9 +189,11 @@ def test_a_new_robot_copies_a_compose_robot_service(tmp_path: Path) -> None:
     assert new.environment["MRCF_ZENOH_CREDENTIALS"] == own
     assert new.env["MRCF_ZENOH_CREDENTIALS"] == own
     assert joiners.credentials_root(new) == data / "credentials"
-    assert {k: v for k, v in new.environment.items() if k != "MRCF_ZENOH_CREDENTIALS"} == {
-        k: v for k, v in template.environment.items() if k != "MRCF_ZENOH_CREDENTIALS"
+    own_dirs = ("MRCF_ZENOH_CREDENTIALS", "MRCF_DATA_DIR")
+    assert {k: v for k, v in new.environment.items() if k not in own_dirs} == {
+        k: v for k, v in template.environment.items() if k not in own_dirs
     }
+    assert new.environment["MRCF_DATA_DIR"] == str(data / "services" / "r11")  # its own
     assert new.log == data / "logs" / "r11.log"
     assert (new.restart, new.depends_on, new.probe, new.cwd) == (
         template.restart, template.depends_on, template.probe, template.cwd
@@ -493,7 +495,7 @@ def test_robot_add_joins_a_running_mission(dep: Deployment) -> None:
     assert {t["state"] for t in final["tasks"]} == {"achieved"}
     assert {"survey_j", "lift_j"} <= {t["id"] for t in final["tasks"]}
 
-    trace_dir = dep.data / "traces" / mission_id
+    trace_dir = recorded(dep, mission_id)
     check = check_dir(trace_dir)
     assert check.ok and check.completed, check.violations
     trace_check_cli(dep, mission_id)
