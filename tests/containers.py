@@ -201,10 +201,15 @@ def data_override(tmp: Path, data: Path, files: Sequence[Path]) -> Path:
 
 @contextlib.contextmanager
 def deploy(
-    tmp: Path, files: Sequence[Path], robots: int = 9, prefix: str = "mrcftest"
+    tmp: Path,
+    files: Sequence[Path],
+    robots: int = 9,
+    prefix: str = "mrcftest",
+    services: Sequence[str] = (),
 ) -> Iterator[Compose]:
-    """`files` (plus the data override) built and up under a project of its own, until
-    `robots` are alive at the commander; taken down, with no trace left, afterwards."""
+    """`files` (plus the data override) built and up under a project of its own (only
+    `services`, when given), until `robots` are alive at the commander; taken down, with
+    no trace left, afterwards."""
     project = f"{prefix}{uuid.uuid4().hex[:8]}"
     api, faults, zport = free_port(), free_port(), free_port()
     env = {
@@ -233,7 +238,7 @@ def deploy(
         dep("build")
         dep.figures["build_s"] = round(time.monotonic() - t0, 1)
         t0 = time.monotonic()
-        dep("up", "-d", "--wait", "--wait-timeout", "300")
+        dep("up", "-d", "--wait", "--wait-timeout", "300", *services)
         dep.figures["healthy_s"] = round(time.monotonic() - t0, 1)
         wait_for(
             f"{robots} robots alive at the commander",

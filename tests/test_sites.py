@@ -25,6 +25,13 @@ with construction-9 (seed 1) run to completion and its merged trace validated:
    steps past the one the commander had at the kill; GET /robots, polled every POLL_S); a
    kill's figure is its last robot's, and the median and worst of the KILLS are printed.
 
+First, in a deployment of its own (before the module's, so that the two never run at
+once), README § Across two hosts or sites as one machine can run it: host A is
+compose.yaml without site b's robots, its router published; host B is local processes, a
+router linked to host A's and r6-r9 listing it first; construction-9 runs to completion
+with r6-r9 reaching the commander through the routers' link, and its trace, r6-r9's
+included (streamed from host B to the recorder), is valid.
+
 Figures (build, healthy, steps, the cut's, the failover times: each kill's, their median
 and worst) are printed (`-s`).
 """
@@ -39,8 +46,9 @@ from functools import partial
 from pathlib import Path
 
 import pytest
+import yaml
 
-from services.devtools.testbed import ROOT, wait_for
+from services.devtools.testbed import ROOT, ProcessSet, free_port, wait_for
 from services.protocol.ports import ZENOH_PORT
 from tests.containers import (
     Compose,
@@ -82,6 +90,57 @@ def _networks(dep: Compose, service: str) -> set[str]:
 def _mission_step(dep: Compose, mission_id: str) -> int:
     m = dep.try_get(f"/api/v1/missions/{mission_id}")
     return int(m["steps"]) if m is not None else 0
+
+
+def test_two_hosts_as_the_readme_runs_them(engine: None, tmp_path: Path) -> None:
+    """README § Across two hosts or sites, on one machine: host A is compose.yaml without
+    site b's robots, its router published (compose.router-port.yaml); host B is local
+    processes with the README's variables: a router linked to A's (MRCF_ZENOH_CONNECT)
+    and r6-r9 listing it first and A's second. Names differ only where one machine must
+    stand for two (localhost and a port each instead of the hosts' names)."""
+    files = [ROOT / "compose.yaml", ROOT / "compose.router-port.yaml"]
+    host_a = ["credentials", "router", "world", "commander", "faults", *SITE_A]
+    with deploy(tmp_path, files, robots=5, prefix="mrcfhosts", services=host_a) as dep:
+        creds = dep.data / "credentials"
+        port_b = free_port()
+        host_b = ProcessSet(tmp_path / "host-b", {})
+        try:
+            host_b.start(
+                "router",
+                "-m",
+                "services.router",
+                env={
+                    "MRCF_ZENOH_ENDPOINT": f"tls/0.0.0.0:{port_b}",
+                    "MRCF_ZENOH_AUTH_DIR": str(creds / "router"),
+                    "MRCF_ZENOH_CONNECT": dep.zenoh.replace("127.0.0.1", "localhost"),
+                },
+            )
+            for robot in SITE_B:
+                host_b.start(
+                    robot,
+                    "-m",
+                    "robot_agent",
+                    *_command(robot),
+                    env={
+                        "MRCF_ZENOH_ENDPOINT": f"tls/localhost:{port_b},{dep.zenoh}",
+                        "MRCF_ZENOH_CREDENTIALS": str(creds / robot / "zenoh.json"),
+                        "MRCF_DATA_DIR": str(tmp_path / "host-b" / robot),
+                    },
+                )
+            wait_for(
+                "site b's robots (host B) alive at the commander",
+                lambda: all(_alive(dep, SITE_B).values()),
+                60,
+                every=0.5,
+            )
+            mission_id = upload(dep)
+            done = completed(dep, mission_id)
+            dep.figures["steps_two_hosts"] = done["steps"]
+            valid_trace(dep, mission_id, tmp_path)
+            sources = dep.get(f"/api/v1/missions/{mission_id}/trace")["sources"]
+            assert set(SITE_B) <= set(sources), sorted(sources)
+        finally:
+            host_b.close()
 
 
 def test_a_mission_across_the_sites(sites: Compose, tmp_path: Path) -> None:
@@ -291,3 +350,10 @@ def test_a_router_killed_its_robots_fail_over(sites: Compose, tmp_path: Path) ->
         f"(each: {', '.join(f'{w:.2f}' for w in worst)}; per robot: median "
         f"{statistics.median(every):.2f} s)"
     )
+
+
+def _command(robot: str) -> list[str]:
+    """compose.yaml's arguments of `robot`'s agent (after `python -m robot_agent`)."""
+    compose = yaml.safe_load((ROOT / "compose.yaml").read_text())
+    command: str = compose["services"][robot]["command"]
+    return command.split()[3:]
