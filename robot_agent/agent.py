@@ -469,8 +469,16 @@ class Agent:
         step = math.floor((now - run.start_at) / tick)
         stood_still = run.last_tick_mono is not None and mono - run.last_tick_mono > self.lease_s
         run.last_tick_mono = mono
-        if (stood_still or not online) and step >= 0:
-            self._hold(run, step, stood_still)
+        # The world silent for half a lease, the session connected: a partition may have
+        # put the world on the other side (two sites, the routers' link cut), where this
+        # robot is about to be taken for dead; it holds as when offline.
+        silent = (
+            run.hold_for_step is None
+            and run.world is not None
+            and step - run.world.step > math.ceil(self.lease_s / 2 / tick)
+        )
+        if (stood_still or not online or silent) and step >= 0:
+            self._hold(run, step, stood_still, silent)
         if step <= run.last_step:
             due = run.start_at + (run.last_step + 1) * tick
             self._idle(max(0.0, min(due - time.time(), MAX_IDLE_S)))
@@ -601,12 +609,18 @@ class Agent:
             encode(AgentEvents(robot=self.spec.id, mission=mission, events=events, seq=seq)),
         )
 
-    def _hold(self, run: _Run, step: int, stood_still: bool) -> None:
+    def _hold(self, run: _Run, step: int, stood_still: bool, silent: bool = False) -> None:
         """It may have been taken for dead: no step before a world state of a step
         HOLD_SETTLE_S after this one (module docstring)."""
         settle = math.ceil(HOLD_SETTLE_S / run.package.tick_s)
         if run.hold_for_step is None:
-            why = f"stood still past its {self.lease_s:g} s lease" if stood_still else "offline"
+            why = (
+                f"stood still past its {self.lease_s:g} s lease"
+                if stood_still
+                else "the world silent"
+                if silent
+                else "offline"
+            )
             print(f"{self.spec.id}: {why} at step {step}; holding for the world", flush=True)
         run.hold_for_step = max(run.hold_for_step or 0, step + settle)
 
