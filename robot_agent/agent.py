@@ -34,8 +34,9 @@ and loses nobody. SIGTERM and SIGINT close the session cleanly.
 
 Presumed dead, and back: an agent that the world lists as dead in its current incarnation
 (its lease ran out while the process was paused, say) was taken for dead by everyone.
-Whenever it may have been (its ticks stood still for longer than the lease, or its own
-session lost the router), it *holds*: it takes no step until a world state published at
+Whenever it may have been (its ticks stood still for longer than the lease, its own
+session lost the router, or, connected, it heard no world state for half a lease: a
+partition between sites), it *holds*: it takes no step until a world state published at
 least HOLD_SETTLE_S after it could act again says whether that happened. The world
 confirms a death CONFIRM_S after the token went, so a state that late lists it dead if
 it died. Two details make this hold (docs/design.md § 5.1): the stand-still is measured at
