@@ -48,7 +48,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from services.devtools.testbed import ROOT, ProcessSet, free_port, wait_for
+from services.devtools.testbed import ROOT, ProcessSet, free_port, poll, wait_for
 from services.protocol.ports import ZENOH_PORT
 from tests.containers import (
     Compose,
@@ -291,6 +291,12 @@ def _failover(dep: Compose, victim: str, robots: tuple[str, ...]) -> dict[str, f
     return back
 
 
+def _all_on(dep: Compose, robots: tuple[str, ...], router: str, seen: dict[str, set[str]]) -> bool:
+    """Whether every robot's one link is to `router` (the table read into `seen`)."""
+    seen.update(_linked_to(dep, robots))
+    return all(v == {router} for v in seen.values())
+
+
 def _started(dep: Compose, service: str) -> None:
     """`docker start` the service's container and wait until it is healthy."""
     run("docker", "start", _id(dep, service))
@@ -329,10 +335,12 @@ def test_a_router_killed_its_robots_fail_over(sites: Compose, tmp_path: Path) ->
                 "last_s": round(max(back.values()), 2),
             }
         )
-        # Through the other router: every robot's one link is to the survivor, and still
-        # is once the victim is back (nothing moves them to it).
-        linked = _linked_to(dep, robots)
-        assert all(v == {survivor} for v in linked.values()), linked
+        # Through the other router: every robot's one link is to the survivor (a socket to
+        # the dead router that heard no FIN may linger a moment: polled), and still is
+        # once the victim is back (nothing moves them to it).
+        seen: dict[str, set[str]] = {}
+        across = partial(_all_on, dep, robots, survivor, seen)
+        assert poll(across, 10, every=0.5), f"not all on {survivor}: {seen}"
         _started(dep, victim)
         linked = _linked_to(dep, robots)
         assert all(v == {survivor} for v in linked.values()), linked
