@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from services.protocol.tracelog import complete_lines
+
 RECORDED = "recorded"
 PULL_RETRY_S = 1.0  # an unanswered pull is asked again after this long
 MAX_AHEAD = 4096  # events held in memory past a gap, per source (more wait for the pull)
@@ -50,18 +52,6 @@ class _Copy:
     pulls: int = 0  # pulls asked
 
 
-def _complete_lines(path: Path) -> int:
-    """Lines of `path` (a last line cut short is cut off the file)."""
-    if not path.exists():
-        return 0
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        data = data[: data.rfind(b"\n") + 1]
-        with path.open("r+b") as f:
-            f.truncate(len(data))
-    return data.count(b"\n")
-
-
 def recorded_dir(data_dir: Path, mission: str) -> Path:
     """The recorder's copy of `mission`'s trace, in the commander's data directory."""
     return data_dir / RECORDED / mission
@@ -77,7 +67,7 @@ class Recorder:
         if c is None:
             path = self.root / mission / f"{source}.jsonl"
             path.parent.mkdir(parents=True, exist_ok=True)
-            held = _complete_lines(path)
+            held = complete_lines(path).count(b"\n")
             c = self._copies[(mission, source)] = _Copy(path, held, held)
         return c
 

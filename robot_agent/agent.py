@@ -84,7 +84,7 @@ from services.protocol.faults import FaultRules
 from services.protocol.mission import MissionError, parse_mission
 from services.protocol.presence import CONFIRM_S, Presence
 from services.protocol.trace import core_event_record
-from services.protocol.tracelog import TraceLog
+from services.protocol.tracelog import TraceLog, TraceLogs
 from services.protocol.wire import (
     Ack,
     AgentEvents,
@@ -95,7 +95,6 @@ from services.protocol.wire import (
     RobotAnnounce,
     RobotState,
     TraceLines,
-    TracePull,
     WireError,
     WorldState,
     control_reply,
@@ -116,8 +115,6 @@ MAX_IDLE_S = 0.25
 # An Effort that says nothing new (the robot does not execute, and stands where it stood)
 # goes out at least this often (`Agent._publish_effort`).
 EFFORT_EVERY = 10
-# The traces of this many of its latest missions stay open for the recorder's pulls.
-TRACES_KEPT = 2
 
 
 @dataclass
@@ -216,7 +213,7 @@ class Agent:
         # sends the same Status step after step, and a decode costs more than a compare.
         self._last_heard: dict[str, tuple[bytes, Message]] = {}
         self._last_effort: tuple[int, tuple[object, ...]] | None = None  # (step, what it said)
-        self.traces: dict[str, TraceLog] = {}  # by mission: its latest TRACES_KEPT traces
+        self.traces = TraceLogs(spec.id)  # its traces of its latest missions
 
     # ------------------------------------------------------------------ plumbing
 
@@ -278,8 +275,7 @@ class Agent:
             token.undeclare()
             pubs.close()
             session.close()
-            for log in self.traces.values():
-                log.close()
+            self.traces.close()
 
     def _idle(self, seconds: float) -> None:
         """Wait (a stop ends it early); the one place the loop sleeps."""
@@ -348,21 +344,10 @@ class Agent:
         """The recorder's pull: what this robot's trace of that mission holds from there
         on (None, unanswered, for a malformed pull or a mission it has no trace of)."""
         try:
-            pull = decode(TracePull, payload)
+            return self.traces.reply(payload)
         except WireError:
             self.counters.malformed += 1
             return None
-        log = self.traces.get(pull.mission)
-        if log is None:
-            return None
-        events = log.read(pull.first)
-        return TraceLines(
-            source=self.spec.id,
-            mission=pull.mission,
-            first=pull.first,
-            events=events,
-            count=log.count,
-        )
 
     def _mission(self, payload: bytes) -> Ack:
         try:
@@ -431,13 +416,8 @@ class Agent:
 
     def _trace_of(self, mission_id: str) -> TraceLog:
         """This robot's trace of the mission: a restarted agent goes on with its file."""
-        log = self.traces.get(mission_id)
-        if log is None:
-            path = self.settings.data_dir / "traces" / mission_id / f"{self.spec.id}.jsonl"
-            log = self.traces[mission_id] = TraceLog(path)
-            for old in list(self.traces)[:-TRACES_KEPT]:
-                self.traces.pop(old).close()
-        return log
+        path = self.settings.data_dir / "traces" / mission_id / f"{self.spec.id}.jsonl"
+        return self.traces.get(mission_id) or self.traces.open(mission_id, path)
 
     def _nack(self, mission_id: str, op: str, detail: str) -> Ack:
         fields = {"robot": self.spec.id, "mission_id": mission_id, "op": op}

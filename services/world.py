@@ -57,14 +57,12 @@ from services.protocol.mission import MissionError, parse_mission
 from services.protocol.physics import Task, reached, tally_work
 from services.protocol.presence import Presence
 from services.protocol.trace import Event
-from services.protocol.tracelog import TraceLog
+from services.protocol.tracelog import TraceLog, TraceLogs, complete_lines
 from services.protocol.wire import (
     Ack,
     Control,
     Effort,
     MissionPackage,
-    TraceLines,
-    TracePull,
     WireError,
     WorldEvents,
     WorldState,
@@ -267,7 +265,7 @@ class WorldService:
         self.package: MissionPackage | None = None
         self.start_at: float | None = None
         self.trace: TraceLog | None = None
-        self.traces: dict[str, TraceLog] = {}  # by mission: the latest two stay open for pulls
+        self.traces = TraceLogs("world")  # its traces of the latest missions, open for pulls
         self._queryables: dict[str, Any] = {}
         self.presence = Presence()
         self.malformed = 0  # payloads dropped as not valid (counted in the world's state)
@@ -302,7 +300,7 @@ class WorldService:
         trace = self.settings.data_dir / "traces" / package.mission_id / "world.jsonl"
         model.replay(_read_trace(trace))
         self.package, self.model = package, model
-        self.trace = self._open_trace(package.mission_id, trace)
+        self.trace = self.traces.open(package.mission_id, trace)
         self.start_at = float(start_at) if start_at is not None else None
         print(
             f"mrcf world: resumed {package.mission_id} at step {model.step}"
@@ -335,14 +333,7 @@ class WorldService:
                 q.undeclare()
             pubs.close()
             session.close()
-            for log in self.traces.values():
-                log.close()
-
-    def _open_trace(self, mission_id: str, path: Path) -> TraceLog:
-        log = self.traces[mission_id] = TraceLog(path)
-        for old in list(self.traces)[:-2]:
-            self.traces.pop(old).close()
-        return log
+            self.traces.close()
 
     def _answer_queries(self) -> None:
         for what, queryable in self._queryables.items():
@@ -353,19 +344,11 @@ class WorldService:
         payload = query.payload.to_bytes() if query.payload is not None else b""
         if what == "trace":
             try:
-                pull = decode(TracePull, payload)
+                lines = self.traces.reply(payload)
             except WireError:
                 self.malformed += 1
                 return
-            log = self.traces.get(pull.mission)
-            if log is not None:
-                lines = TraceLines(
-                    source="world",
-                    mission=pull.mission,
-                    first=pull.first,
-                    events=log.read(pull.first),
-                    count=log.count,
-                )
+            if lines is not None:
                 query.reply(str(query.key_expr), encode(lines))
             return
         try:
@@ -389,11 +372,8 @@ class WorldService:
             self.start_at = None
             trace_dir = self.settings.data_dir / "traces" / package.mission_id
             trace_dir.mkdir(parents=True, exist_ok=True)
-            old = self.traces.pop(package.mission_id, None)
-            if old is not None:
-                old.close()
             (trace_dir / "world.jsonl").write_text("")
-            self.trace = self._open_trace(package.mission_id, trace_dir / "world.jsonl")
+            self.trace = self.traces.open(package.mission_id, trace_dir / "world.jsonl")
             self._save()
         return Ack(robot="world", mission_id=package.mission_id, op="mission")
 
@@ -453,16 +433,8 @@ class WorldService:
 def _read_trace(path: Path) -> list[Event]:
     """The events of a world trace; a last line cut short (a kill mid-write) is cut off
     the file too, so what the restarted world appends starts on a line of its own."""
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        return []
-    if data and not data.endswith(b"\n"):
-        data = data[: data.rfind(b"\n") + 1]
-        with path.open("r+b") as f:
-            f.truncate(len(data))
     events: list[Event] = []
-    for line in data.splitlines():
+    for line in complete_lines(path).splitlines():
         with contextlib.suppress(ValueError):
             e = json.loads(line)
             if isinstance(e, dict):

@@ -17,6 +17,8 @@ Rules:
   end of the stream too.
 - `read(first, limit)` answers the recorder's pulls (wire.TracePull -> wire.TraceLines)
   from the file itself: the log keeps only the byte offset of each line in memory.
+- `TraceLogs` holds a source's logs of its latest missions, open for pulls that come after
+  a mission ended, and answers a pull (`reply`).
 """
 
 from __future__ import annotations
@@ -26,18 +28,31 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from services.protocol.wire import TraceLines, TracePull, decode
+
 PULL_LIMIT = 256  # events in one TraceLines reply (wire.TraceLines holds at most 1024)
+KEPT = 2  # missions whose logs a source keeps open
+
+
+def complete_lines(path: Path) -> bytes:
+    """The complete lines of a JSON-lines file (b"" when absent); a last line cut short (a
+    kill mid-write) is cut off the file too, so what is appended next starts a line."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return b""
+    if data and not data.endswith(b"\n"):
+        data = data[: data.rfind(b"\n") + 1]
+        with path.open("r+b") as f:
+            f.truncate(len(data))
+    return data
 
 
 class TraceLog:
     def __init__(self, path: Path) -> None:
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
-        data = path.read_bytes() if path.exists() else b""
-        if data and not data.endswith(b"\n"):
-            data = data[: data.rfind(b"\n") + 1]
-            with path.open("r+b") as f:
-                f.truncate(len(data))
+        data = complete_lines(path)
         self._offsets: list[int] = []
         at = 0
         for line in data.splitlines(keepends=True):
@@ -78,3 +93,45 @@ class TraceLog:
 
     def close(self) -> None:
         self._file.close()
+
+
+class TraceLogs:
+    """A source's trace logs by mission: the latest KEPT stay open."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self._logs: dict[str, TraceLog] = {}
+
+    def open(self, mission: str, path: Path) -> TraceLog:
+        """The log of `mission` at `path` (opened again if it was open)."""
+        old = self._logs.pop(mission, None)
+        if old is not None:
+            old.close()
+        log = self._logs[mission] = TraceLog(path)
+        for gone in list(self._logs)[:-KEPT]:
+            self._logs.pop(gone).close()
+        return log
+
+    def get(self, mission: str) -> TraceLog | None:
+        return self._logs.get(mission)
+
+    def reply(self, payload: bytes) -> TraceLines | None:
+        """The answer to a TracePull (None for a mission it has no log of); a malformed
+        pull raises wire.WireError."""
+        pull = decode(TracePull, payload)
+        log = self._logs.get(pull.mission)
+        if log is None:
+            return None
+        events = log.read(pull.first)
+        return TraceLines(
+            source=self.source,
+            mission=pull.mission,
+            first=pull.first,
+            events=events,
+            count=log.count,
+        )
+
+    def close(self) -> None:
+        for log in self._logs.values():
+            log.close()
+        self._logs.clear()
