@@ -290,8 +290,14 @@ def trace_log_events(
             order = _TRACE_ORDER.get(e["ev"], 1) if source == "world" else 0
             keyed.append((step, order, i, j, source, e))
     keyed.sort(key=lambda t: t[:4])
+    return [trace_log_entry(source, mission_id, e, start_at, tick_s) for *_, source, e in keyed]
+
+
+def trace_log_entry(
+    source: str, mission_id: str, e: dict[str, Any], start_at: float | None, tick_s: float
+) -> tuple[float, str, dict[str, Any]]:
+    """A trace event of `source` as the log entry its live event would have made (ts = the
+    wall time of its step; see the module rules)."""
     base = start_at if start_at is not None else 0.0
-    return [
-        (base + step * tick_s, str(e["ev"]), {"source": source, "mission": mission_id} | e)
-        for step, _, _, _, source, e in keyed
-    ]
+    ts = base + int(e.get("step", 0)) * tick_s
+    return ts, str(e.get("ev", "event")), {"source": source, "mission": mission_id} | e

@@ -30,7 +30,7 @@ from mission_commander.hub import Hub
 from mission_commander.lifecycle import MissionRecord
 from mission_commander.recorder import recorded_dir
 from mission_commander.schemas import MissionOut, Notice
-from mission_commander.store import Store, log_key, trace_log_events
+from mission_commander.store import Store, log_key, trace_log_entry, trace_log_events
 
 log = logging.getLogger("mrcf.commander")
 
@@ -120,19 +120,15 @@ class EventStream:
         if not events:
             return
         self.flush()
-        base = rec.start_at if rec.start_at is not None else 0.0
-        entries = [
-            (
-                base + int(e.get("step", 0)) * rec.tick_s,
-                str(e.get("ev", "event")),
-                {"source": source, "mission": rec.id} | e,
-            )
-            for e in events
-        ]
-        marker = {"source": "commander", "mission": rec.id, "events": len(entries), "why": why}
-        self.store.append_events(rec.id, [(time.time(), "recovered", marker), *entries])
+        entries = [trace_log_entry(source, rec.id, e, rec.start_at, rec.tick_s) for e in events]
+        self._append_recovered(rec, entries, why)
         for _, kind, data in entries:
             self.publish("warning" if kind == "warning" else "event", data)
+
+    def _append_recovered(self, rec: MissionRecord, entries: list[LogEntry], why: str) -> None:
+        """`entries` in the log behind a `recovered` marker saying how many and why."""
+        marker = {"source": "commander", "mission": rec.id, "events": len(entries), "why": why}
+        self.store.append_events(rec.id, [(time.time(), "recovered", marker), *entries])
 
     def sync_traces(self, rec: MissionRecord, why: str) -> int:
         """Log the trace events of `rec` that its log lacks (see the module rules);
@@ -149,8 +145,7 @@ class EventStream:
             return 0
         if not missing:
             return 0
-        marker = {"source": "commander", "mission": rec.id, "events": len(missing), "why": why}
-        self.store.append_events(rec.id, [(time.time(), "recovered", marker), *missing])
+        self._append_recovered(rec, missing, why)
         log.info("mission %s: %d events recovered from its trace (%s)", rec.id, len(missing), why)
         last = max(int(d.get("step", 0)) for _, _, d in missing)
         for _, kind, data in missing:
