@@ -6,6 +6,7 @@ the plan, deaths told by `PeerLost`)."""
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 import random
@@ -483,3 +484,28 @@ def test_a_large_plan_team_run_is_deterministic() -> None:
         return hashlib.sha256(json.dumps(res.trace, sort_keys=True).encode()).hexdigest()
 
     assert digest() == digest()
+
+
+def _gossip_steps(core: RobotCore, steps: int) -> list[int]:
+    """The steps at which a plan robot sent a Status to someone its plan does not need."""
+    planner = core.planner
+    assert isinstance(planner, TeamPlanner)
+    out = []
+    for step in range(steps):
+        sent = core.step(step, [Observation(core.position, None, 0, False, True)]).messages
+        dsts = {m.dst for m in sent if isinstance(m, Status)}
+        if dsts - set(planner.status_peers(core)):
+            out.append(step)
+    return out
+
+
+def test_a_large_plan_robot_gossips_only_every_few_steps_each_on_its_own_phase() -> None:
+    sim = _sim(20)
+    every = sim.cores["r1"].params.plan_gossip_every
+    assert every > 1
+    gossiped = _gossip_steps(sim.cores["r1"], 3 * every)
+    assert len(gossiped) == 3
+    assert [b - a for a, b in itertools.pairwise(gossiped)] == [every, every]
+    # the team does not gossip in step: the robots' first gossip steps differ
+    firsts = {_gossip_steps(c, every)[0] for c in sim.cores.values()}
+    assert len(firsts) > 1

@@ -55,6 +55,12 @@ class CoreParams:
     broadcast_team: int = 9
     # Gossip recipients of a Status per step, in a large team. >= 1.
     status_fanout: int = 4
+    # A large plan team (`RobotCore.plan_scoped`) draws its gossip recipients only every
+    # this many steps (each robot on its own phase): its plan, completions taken in by
+    # everyone and the driver's failure detector tell it what the gossip told the
+    # distance-scoped protocol, and gossip was most of its deliveries
+    # (docs/agent-cost.md). 1: every step. >= 1.
+    plan_gossip_every: int = 4
     # In a large team, a robot holds off opening an auction for a free task for this
     # fraction of its travel time to it: the nearest robots open first, and the others,
     # hearing their offers, bid instead of opening auctions of their own. Without it
@@ -78,6 +84,7 @@ class CoreParams:
             "released_memory": self.released_memory >= 1,
             "broadcast_team": self.broadcast_team >= 2,
             "status_fanout": self.status_fanout >= 1,
+            "plan_gossip_every": self.plan_gossip_every >= 1,
             "auction_hold": self.auction_hold >= 0,
         }
         bad = [name for name, ok in checks.items() if not ok]

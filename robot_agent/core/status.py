@@ -119,6 +119,8 @@ def statuses(core: RobotCore) -> list[Status]:
         if peers is not None:
             targets.update(peers(core))
         targets.discard(core.id)
+    if core.plan_scoped and not _gossip_step(core):
+        fanout = 0  # a plan team gossips every `plan_gossip_every` steps (params)
     # Gossip: `fanout` distinct others drawn by rejection (fanout << team size, so
     # this stays O(fanout) per step; a few draws may come up short, which is fine).
     n, drawn, tries = len(team), 0, 0
@@ -129,6 +131,13 @@ def statuses(core: RobotCore) -> list[Status]:
             targets.add(r)
             drawn += 1
     return [Status(**fields, dst=r) for r in sorted(targets)]
+
+
+def _gossip_step(core: RobotCore) -> bool:
+    """Whether this robot gossips this step: every `plan_gossip_every` steps, each robot
+    on a phase of its own (from its id's bytes: the same in every run and driver)."""
+    every = core.params.plan_gossip_every
+    return (core.now + sum(core.id.encode())) % every == 0
 
 
 def _targets(core: RobotCore) -> set[str]:
