@@ -274,6 +274,9 @@ def _progress(op: str, done: int, total: int) -> None:
         print(f"{op}: {done} of {total} acknowledged", file=sys.stderr, flush=True)
 
 
+WINDOW_SKIP_S = 2.0  # `bench_ticks`: the start-up left out of the CPU window, at most
+
+
 def bench_ticks(
     robots: int,
     tasks: int,
@@ -284,7 +287,8 @@ def bench_ticks(
     transport: str = "tls",
 ) -> dict[str, Any]:
     """Tick overruns over the whole run; CPU per agent-tick and RSS over a window that
-    leaves out the first quarter (start-up, first plans): mid-mission."""
+    leaves out the start-up (the first quarter, at most WINDOW_SKIP_S: a large team may
+    finish its tasks within seconds) and ends when the mission does: mid-mission."""
     mission = generated_mission(robots, tasks, seed=1)
     mission["params"] = {"strategy": strategy}  # the agents plan with the mission's
     spec = parse_mission(mission).to_spec()
@@ -300,7 +304,7 @@ def bench_ticks(
                     mission, spec, "bench-ticks", tick, progress=_progress
                 )
                 deadline = start_at + seconds
-                window_at = start_at + seconds / 4
+                window_at = start_at + min(seconds / 4, WINDOW_SKIP_S)
                 while time.time() < window_at and not watch.completed():
                     time.sleep(0.2)
                 watch.pump()
