@@ -15,6 +15,7 @@ import os
 import re
 import sys
 
+import robot_agent.lean  # noqa: F401  (first: before anything imports hashlib)
 from robot_agent.agent import Agent, install_signal_handlers
 from robot_agent.core.model import RobotSpec
 from services.protocol.config import DeploymentSettings

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -43,6 +45,9 @@ def test_agents_complete_a_mission_and_the_trace_is_valid(bed: Testbed) -> None:
         bed.distribute_and_start(json.loads(TRIO.read_text()), spec, "m-trio", TICK)
         wait_for("the world to report the mission complete", watch.completed, 60)
         assert {"r1", "r2", "r3"} <= set(watch.robots)
+        for r in spec.team:  # TLS and all, without OpenSSL (robot_agent/lean.py)
+            maps = Path(f"/proc/{bed.procs.procs[r.id].pid}/maps").read_text()
+            assert "libcrypto" not in maps, f"{r.id} loaded OpenSSL"
     finally:
         watch.close()
     trace = merge(spec, bed.data / "traces" / "m-trio")
@@ -178,3 +183,30 @@ def test_agent_counts_and_drops_garbage_and_exits_cleanly_on_sigterm(bed: Testbe
         wait_for("r1's liveliness token to vanish", lambda: "r1" not in bed.alive(), 15)
     finally:
         watch.close()
+
+
+def test_the_agents_hashes_work_without_openssl() -> None:
+    """robot_agent/lean.py keeps OpenSSL out; hashlib and hmac fall back to CPython's
+    built-in hashes, with the same digests."""
+    code = (
+        "import sys, robot_agent.lean, robot_agent.agent, hashlib, hmac, random\n"
+        "assert sys.modules['_hashlib'] is None\n"
+        "print(hashlib.sha256(b'mrcf').hexdigest(), hmac.new(b'k', b'm', 'sha256').hexdigest(),"
+        " random.Random('netem:1:r1').random())"
+    )
+    lean = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert lean.returncode == 0, lean.stderr
+    plain = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            code.replace("robot_agent.lean, ", "").replace(
+                "assert sys.modules['_hashlib'] is None", "assert sys.modules['_hashlib']"
+            ),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert plain.returncode == 0, plain.stderr
+    assert lean.stdout == plain.stdout
