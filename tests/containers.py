@@ -38,6 +38,7 @@ import pytest
 import yaml
 import zenoh
 
+from services.devtools.chaos.losses import unrecorded
 from services.devtools.testbed import ROOT, free_port, wait_for
 from services.lab.validator import format_violations, validate
 from services.protocol import keys
@@ -345,12 +346,8 @@ def valid_trace(dep: Compose, mission_id: str, tmp: Path) -> list[dict[str, Any]
         for line in _lines(out / "recorded" / "world.jsonl")
         if '"kill"' in line
     }
-    for path in sorted(own.glob("*.jsonl")):
-        mine, rec = _lines(path), _lines(out / "recorded" / path.name)
-        n = min(len(mine), len(rec))
-        assert rec[:n] == mine[:n], f"{path.stem}: the recorder's copy differs from its own"
-        if path.stem not in killed:
-            assert len(rec) >= len(mine), (path.stem, len(rec), len(mine))
+    faults = unrecorded(own, out / "recorded", {str(r) for r in killed})
+    assert not faults, faults
     spec = load_mission(MISSION).to_spec()
     trace = merge(spec, out / "recorded")
     violations = validate(spec, trace)

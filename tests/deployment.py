@@ -21,6 +21,7 @@ from typing import Any
 
 import httpx
 
+from services.devtools.chaos.losses import copy_faults
 from services.devtools.testbed import (
     ROOT,
     LocalDeployment,
@@ -125,12 +126,9 @@ def recorded(dep: Deployment, mission_id: str) -> Path:
     wait_for("the recorder to hold the trace", lambda: dep.trace_recorded(mission_id), 60)
     trace_dir = dep.trace_dir(mission_id)
     killed = {e.get("robot") for e in _lines(trace_dir / "world.jsonl") if e.get("ev") == "kill"}
-    for source, mine in own.items():
-        rec = _lines(trace_dir / dep.own_trace(source, mission_id).name)
-        n = min(len(rec), len(mine))
-        assert rec[:n] == mine[:n], f"{source}: the recorder's copy is not its own trace"
-        if source not in killed:
-            assert len(rec) >= len(mine), (source, len(rec), len(mine))
+    copies = {s: _lines(trace_dir / dep.own_trace(s, mission_id).name) for s in own}
+    faults = copy_faults(own, copies, {str(r) for r in killed})
+    assert not faults, faults
     return trace_dir
 
 

@@ -47,6 +47,7 @@ from services.devtools.chaos import (
     summarize,
     summary_lines,
 )
+from services.devtools.chaos.losses import copy_faults
 from services.devtools.testbed import ROOT
 
 TEAM = [f"r{i}" for i in range(1, 10)]
@@ -211,6 +212,19 @@ def test_lost_items_compare_the_traces_with_the_commanders_log(tmp_path: Path) -
     (tmp_path / "world.jsonl").write_text("".join(json.dumps(e) + "\n" for e in back))
     lost = lost_items(tmp_path, None, ["r1", "r2", "r3"], {"r2"}, processes)
     assert [x["kind"] for x in lost] == ["event_log"]
+
+
+def test_a_recorders_copy_must_be_its_sources_trace_in_order_and_whole() -> None:
+    a, b, c = ({"ev": "role", "step": i} for i in range(3))
+    own = {"r1": [a, b, c], "r2": [a, b, c], "r3": [a, b], "r4": [a, b, c], "world": [a]}
+    later: dict[str, Any] = {"ev": "later"}
+    copies = {"r1": [a, b, c, later], "r2": [a, c], "r3": [a], "r4": [a, b]}
+    faults = copy_faults(own, copies, killed={"r4"})
+    assert [(f["robot"], f["detail"].split(": ")[1]) for f in faults] == [
+        ("r2", "the recorder's copy is not what it wrote (order or doubles)"),
+        ("r3", "the recorder holds 1 of its 2 events"),
+        ("world", "the recorder holds 0 of its 1 events"),
+    ]  # r1's copy went on past the read; r4 was killed before it could send its last
 
 
 def test_summary_and_markdown_of_runs() -> None:

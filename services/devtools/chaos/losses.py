@@ -148,20 +148,33 @@ def gather_own_traces(own: Callable[[str], Path], sources: Iterable[str], out: P
             shutil.copyfile(path, out / path.name)
 
 
-def unrecorded(own_dir: Path, recorded_dir: Path, killed: Iterable[str]) -> list[dict[str, Any]]:
-    """What the recorder's copy lacks of the sources' own traces as gathered before it
-    was read (store-and-forward): a copy must agree with its source's trace event by
-    event (in order, nothing doubled) and hold all of it, unless the schedule killed the
-    source (what it wrote just before may never have been sent)."""
+def copy_faults(
+    own: Mapping[str, Sequence[Mapping[str, Any]]],
+    copies: Mapping[str, Sequence[Mapping[str, Any]]],
+    killed: Iterable[str],
+) -> list[dict[str, Any]]:
+    """Where a recorder's copy (`copies`, per source) fails its source's own trace (`own`,
+    read first: sources go on writing): a copy must agree with it event by event (in
+    order, nothing doubled) and hold all of it, unless the source was killed (what it
+    wrote just before may never have been sent). The store-and-forward check of the fault
+    campaign and of every end-to-end test."""
     killed = set(killed)
     out: list[dict[str, Any]] = []
-    for path in sorted(own_dir.glob("*.jsonl")):
-        own, rec = _read_jsonl(path), _read_jsonl(recorded_dir / path.name)
-        source, n = path.stem, min(len(own), len(rec))
-        if rec[:n] != own[:n]:
+    for source in sorted(own):
+        mine, rec = list(own[source]), list(copies.get(source, ()))
+        n = min(len(mine), len(rec))
+        if rec[:n] != mine[:n]:
             detail = f"{source}: the recorder's copy is not what it wrote (order or doubles)"
             out.append({"kind": "recorder", "robot": source, "detail": detail})
-        elif len(rec) < len(own) and source not in killed:
-            detail = f"{source}: the recorder holds {len(rec)} of its {len(own)} events"
+        elif len(rec) < len(mine) and source not in killed:
+            detail = f"{source}: the recorder holds {len(rec)} of its {len(mine)} events"
             out.append({"kind": "recorder", "robot": source, "detail": detail})
     return out
+
+
+def unrecorded(own_dir: Path, recorded_dir: Path, killed: Iterable[str]) -> list[dict[str, Any]]:
+    """`copy_faults` of the sources' own traces gathered in `own_dir` (before the
+    recorder's copy was read) against the copies in `recorded_dir`."""
+    own = {path.stem: _read_jsonl(path) for path in sorted(own_dir.glob("*.jsonl"))}
+    copies = {source: _read_jsonl(recorded_dir / f"{source}.jsonl") for source in own}
+    return copy_faults(own, copies, killed)
