@@ -37,6 +37,7 @@ from tests.deployment import (
     upload,
     valid_trace,
 )
+from tests.fabric_client import Client
 
 PRINCIPALS = ["router", "world", "commander", "faults", "r1", "r2", "r3"]
 
@@ -154,29 +155,9 @@ def fabric(tmp_path: Path) -> Iterator[tuple[str, Path]]:
         router.close()
 
 
-class Client:
-    """A client session as `principal`; its subscriptions collect (key, payload) pairs."""
-
-    def __init__(self, endpoint: str, root: Path, principal: str) -> None:
-        creds = root / principal / "zenoh.json"
-        self.session = zenoh.open(session_config("client", endpoint, credentials=creds))
-        self._queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-        self._heard: set[tuple[str, bytes]] = set()
-
-    def subscribe(self, *key_exprs: str) -> None:
-        for k in key_exprs:
-            self.session.declare_subscriber(
-                k, lambda s: self._queue.put((str(s.key_expr), s.payload.to_bytes()))
-            )
-
-    def heard(self) -> set[tuple[str, bytes]]:
-        """Everything heard so far."""
-        while not self._queue.empty():
-            self._heard.add(self._queue.get())
-        return self._heard
-
-    def close(self) -> None:
-        self.session.close()
+def _config(endpoint: str, root: Path, principal: str) -> zenoh.Config:
+    """A client config as `principal`, with its credentials from `root`."""
+    return session_config("client", endpoint, credentials=root / principal / "zenoh.json")
 
 
 def test_anonymous_and_wrong_password_are_refused(fabric: tuple[str, Path]) -> None:
@@ -216,7 +197,7 @@ FORGED = [
 def test_each_principal_publishes_only_its_own_keys(fabric: tuple[str, Path]) -> None:
     endpoint, root = fabric
     names = ["r1", "r2", "r3", "commander", "faults", "world", "observer"]
-    clients = {p: Client(endpoint, root, p) for p in names}
+    clients = {p: Client(_config(endpoint, root, p)) for p in names}
     watch = None
     try:
         r1, r2, r3 = clients["r1"], clients["r2"], clients["r3"]
@@ -300,7 +281,7 @@ def _drain(q: queue.SimpleQueue[str], into: set[str]) -> set[str]:
 
 def test_only_the_commander_queries_robots(fabric: tuple[str, Path]) -> None:
     endpoint, root = fabric
-    clients = {p: Client(endpoint, root, p) for p in ["r1", "r2", "commander", "observer"]}
+    clients = {p: Client(_config(endpoint, root, p)) for p in ["r1", "r2", "commander", "observer"]}
     try:
         for key in (keys.mission_query("r1"), keys.control_query("r1")):
             clients["r1"].session.declare_queryable(key, lambda q: q.reply(q.key_expr, b"ack"))

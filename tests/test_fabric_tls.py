@@ -39,6 +39,7 @@ from services.devtools.testbed import ProcessSet, free_port, port_open, wait_for
 from services.protocol import acl, keys
 from services.protocol.config import FabricSettings, SettingsError, parse_endpoints
 from services.protocol.fabric import Publishers, session_config
+from tests.fabric_client import Client
 
 PRINCIPALS = ["router", "world", "commander", "faults", "r1", "r2", "r3"]
 MISSION = "m1"
@@ -196,33 +197,6 @@ def fabric(tmp_path: Path) -> Iterator[Fabric]:
         yield f
     finally:
         f.close()
-
-
-class Client:
-    """A client session; its subscriptions collect (key, payload) pairs."""
-
-    def __init__(self, config: zenoh.Config) -> None:
-        self.session = zenoh.open(config)
-        self.pubs = Publishers(self.session)
-        self._queue: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-        self._heard: set[tuple[str, bytes]] = set()
-
-    def subscribe(self, *key_exprs: str) -> None:
-        for k in key_exprs:
-            self.session.declare_subscriber(
-                k, lambda s: self._queue.put((str(s.key_expr), s.payload.to_bytes()))
-            )
-
-    def heard(self) -> set[tuple[str, bytes]]:
-        while not self._queue.empty():
-            self._heard.add(self._queue.get())
-        return self._heard
-
-    def close(self) -> None:
-        try:
-            self.pubs.close()
-        finally:
-            self.session.close()
 
 
 def _with_certificate(config: zenoh.Config, home: Path) -> zenoh.Config:
