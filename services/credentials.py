@@ -68,6 +68,22 @@ CERT_VALIDITY = datetime.timedelta(days=397)
 RENEW_BEFORE = datetime.timedelta(days=30)
 
 
+def _signing_only(ca: bool) -> x509.KeyUsage:
+    """The key usage of mrcf's EC keys: digital signatures (TLS 1.3's handshakes), and
+    for the CA the signing of certificates and revocation lists; nothing else."""
+    return x509.KeyUsage(
+        digital_signature=True,
+        content_commitment=False,
+        key_encipherment=False,
+        data_encipherment=False,
+        key_agreement=False,
+        key_cert_sign=ca,
+        crl_sign=ca,
+        encipher_only=False,
+        decipher_only=False,
+    )
+
+
 def _write_private(path: Path, text: str) -> None:
     """Write `text` to `path` atomically, mode 0600."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
@@ -173,17 +189,7 @@ def project_ca(root: Path) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey
         .not_valid_after(now + CA_VALIDITY)
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
         .add_extension(
-            x509.KeyUsage(
-                digital_signature=True,
-                content_commitment=False,
-                key_encipherment=False,
-                data_encipherment=False,
-                key_agreement=False,
-                key_cert_sign=True,
-                crl_sign=True,
-                encipher_only=False,
-                decipher_only=False,
-            ),
+            _signing_only(ca=True),
             critical=True,
         )
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
@@ -267,17 +273,7 @@ def principal_certificate(
         .not_valid_after(min(now + CERT_VALIDITY, ca_cert.not_valid_after_utc))
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
         .add_extension(
-            x509.KeyUsage(
-                digital_signature=True,
-                content_commitment=False,
-                key_encipherment=False,
-                data_encipherment=False,
-                key_agreement=False,
-                key_cert_sign=False,
-                crl_sign=False,
-                encipher_only=False,
-                decipher_only=False,
-            ),
+            _signing_only(ca=False),
             critical=True,
         )
         .add_extension(x509.ExtendedKeyUsage(usage), critical=False)
