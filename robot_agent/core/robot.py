@@ -272,6 +272,11 @@ class RobotCore:
         self.listen_until = now + JOIN_LISTEN
 
     @property
+    def joined(self) -> bool:
+        """Whether this core joined a mission under way (`join`)."""
+        return self.listen_until != NEVER
+
+    @property
     def retired(self) -> bool:
         """Retiring and holding no role any more: it may leave."""
         return self.retiring and self.duty is None

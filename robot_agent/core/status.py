@@ -119,8 +119,12 @@ def statuses(core: RobotCore) -> list[Status]:
         if peers is not None:
             targets.update(peers(core))
         targets.discard(core.id)
-    if core.plan_scoped and not _gossip_step(core):
-        fanout = 0  # a plan team gossips every `plan_gossip_every` steps (params)
+    if core.plan_scoped and not core.joined and not _gossip_step(core):
+        # A plan team gossips every `plan_gossip_every` steps (params). A robot that
+        # joined a running mission gossips every step: the team it joined may be one that
+        # started small and runs the broadcast protocol, whose robots take silence for
+        # death (tests/test_team_changes.py).
+        fanout = 0
     # Gossip: `fanout` distinct others drawn by rejection (fanout << team size, so
     # this stays O(fanout) per step; a few draws may come up short, which is fine).
     n, drawn, tries = len(team), 0, 0
