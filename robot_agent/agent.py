@@ -265,7 +265,11 @@ class Agent:
                     self._idle(0.05)
                     continue
                 self.clock.mark("tick bookkeeping")
-                self._tick(run, coord_inbox, pubs, online)
+                if self._tick(run, coord_inbox, pubs, online):
+                    # Stepped: sleep to the next boundary now, so that the loop's other
+                    # duties run once a tick, on waking, and not a second time between
+                    # (every pass costs CPU, docs/agent-cost.md).
+                    self._idle_to_next(run)
         finally:
             self.clock.write(self.spec.id, self.counters.ticks)
             coord_inbox.close()
@@ -276,6 +280,12 @@ class Agent:
             pubs.close()
             session.close()
             self.traces.close()
+
+    def _idle_to_next(self, run: _Run) -> None:
+        """Sleep to the next tick boundary (at most MAX_IDLE_S)."""
+        assert run.start_at is not None
+        due = run.start_at + (run.last_step + 1) * run.package.tick_s
+        self._idle(max(0.0, min(due - time.time(), MAX_IDLE_S)))
 
     def _idle(self, seconds: float) -> None:
         """Wait (a stop ends it early); the one place the loop sleeps."""
@@ -441,7 +451,8 @@ class Agent:
 
     # ------------------------------------------------------------------ coordination
 
-    def _tick(self, run: _Run, coord: ChannelInbox, pubs: Publishers, online: bool) -> None:
+    def _tick(self, run: _Run, coord: ChannelInbox, pubs: Publishers, online: bool) -> bool:
+        """The tick's duties (module rules) if a new step is due; whether it was."""
         assert run.start_at is not None
         tick = run.package.tick_s
         now = time.time()
@@ -461,9 +472,8 @@ class Agent:
         if (stood_still or not online or silent) and step >= 0:
             self._hold(run, step, stood_still, silent)
         if step <= run.last_step:
-            due = run.start_at + (run.last_step + 1) * tick
-            self._idle(max(0.0, min(due - time.time(), MAX_IDLE_S)))
-            return
+            self._idle_to_next(run)
+            return False
         lateness = now - (run.start_at + step * tick)
         if step >= 0:
             self.counters.ticks += 1
@@ -476,7 +486,7 @@ class Agent:
                 run.last_step = step
                 for _ in coord.drain():
                     pass  # heard before it knows it is alive: as good as lost
-                return
+                return True
             print(
                 f"{self.spec.id}: hold over at step {step} (the world's step {world.step}"
                 f" {'lists it dead' if self._presumed_dead(run, world) else 'counts it alive'})",
@@ -502,18 +512,18 @@ class Agent:
         self.clock.mark("tick bookkeeping")
         if step < 0:
             run.last_step = step
-            return
+            return True
         if run.rejoining:
             run.last_step = step
             if world is None or self.spec.id in world.dead:
                 self._publish_effort(pubs, run, step, None)  # "I am back, incarnation n"
-                return
+                return True
             run.rejoining = False  # the world counts this incarnation: coordinate again
         if run.core.retired:  # out of the mission: it only says so
             run.last_step = step
             if step % self._state_every == 0:
                 self._publish_state(pubs, run, [], step)
-            return
+            return True
         retiring = run.core.retiring
         self.clock.mark("core step")
         out = run.core.step(step, inbox)
@@ -541,6 +551,7 @@ class Agent:
         if changed != self._last_state or step % self._state_every == 0:
             self._last_state = changed
             self._publish_state(pubs, run, out.messages, step)
+        return True
 
     def _publish_state(self, pubs: Publishers, run: _Run, sent: list[Message], step: int) -> None:
         pubs.put(keys.state(self.spec.id), encode(self._state(run, sent, step)))
