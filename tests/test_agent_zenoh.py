@@ -188,25 +188,19 @@ def test_agent_counts_and_drops_garbage_and_exits_cleanly_on_sigterm(bed: Testbe
 def test_the_agents_hashes_work_without_openssl() -> None:
     """robot_agent/lean.py keeps OpenSSL out; hashlib and hmac fall back to CPython's
     built-in hashes, with the same digests."""
-    code = (
-        "import sys, robot_agent.lean, robot_agent.agent, hashlib, hmac, random\n"
-        "assert sys.modules['_hashlib'] is None\n"
+    digests = (
+        "import hashlib, hmac, random\n"
         "print(hashlib.sha256(b'mrcf').hexdigest(), hmac.new(b'k', b'm', 'sha256').hexdigest(),"
         " random.Random('netem:1:r1').random())"
     )
-    lean = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
-    assert lean.returncode == 0, lean.stderr
-    plain = subprocess.run(
-        [
-            sys.executable,
-            "-c",
-            code.replace("robot_agent.lean, ", "").replace(
-                "assert sys.modules['_hashlib'] is None", "assert sys.modules['_hashlib']"
-            ),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-    assert plain.returncode == 0, plain.stderr
-    assert lean.stdout == plain.stdout
+    lean = "import sys, robot_agent.lean, robot_agent.agent\n"
+    lean += "assert sys.modules['_hashlib'] is None\n"
+    plain = "import sys, robot_agent.agent\nassert sys.modules['_hashlib']\n"
+    out = [
+        subprocess.run(
+            [sys.executable, "-c", head + digests], capture_output=True, text=True, cwd=ROOT
+        )
+        for head in (lean, plain)
+    ]
+    assert [o.returncode for o in out] == [0, 0], [o.stderr for o in out]
+    assert out[0].stdout == out[1].stdout
